@@ -1,0 +1,60 @@
+"""Errors a user can act on: each names the file (and prim) and the problem on one line.
+
+The CLI maps each class to an exit code (see ``cli.EXIT_CODES``); the library never exits.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class VolskinError(Exception):
+    """Base class: ``str()`` is one line, ``<file>: <prim>: <problem>``."""
+
+    exit_code = 65
+
+    def __init__(self, path: str | Path | None, problem: str, *, prim: str | None = None):
+        self.path = None if path is None else str(path)
+        self.prim = prim
+        self.problem = " ".join(str(problem).split())
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        parts = [p for p in (self.path, self.prim) if p]
+        return ": ".join([*parts, self.problem])
+
+
+class InputMissingError(VolskinError):
+    """The input file does not exist or cannot be read."""
+
+    exit_code = 66
+
+
+class InputError(VolskinError):
+    """The input exists but its data is malformed or has nothing to bake."""
+
+    exit_code = 65
+
+
+class UnsupportedError(VolskinError):
+    """The input needs a feature volskin cannot decode (e.g. a required glTF extension)."""
+
+    exit_code = 69
+
+
+class RigError(VolskinError):
+    """A precomputed rig file is unreadable or does not match the input."""
+
+    exit_code = 65
+
+
+class ConfigError(VolskinError):
+    """A TOML config or preset has an unknown key or a bad value."""
+
+    exit_code = 64
+
+
+class OutputError(VolskinError):
+    """The output cannot be created (missing folder, permission, same as input)."""
+
+    exit_code = 73

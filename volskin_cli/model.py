@@ -1,0 +1,220 @@
+"""The format-neutral data model: readers produce it, writers consume it, the solver sees only it.
+
+Conventions (shared by every format):
+
+- Matrices are ``(4, 4) float64`` in the **row-vector** convention of OpenUSD's Gf: a point
+  ``p`` maps to ``p @ M[:3, :3] + M[3, :3]`` and ``A @ B`` means "apply A, then B".
+  glTF's column-major arrays read row-major are already in this form (gltf.md §4).
+- Skinning happens in **skeleton space**: ``bind = rest_points · geom_bind`` is the bind-pose
+  shape, ``skel_p = Σ_k w_k · (bind · skinning_xforms[idx_k])``. ``skel_to_mesh`` then takes
+  skeleton space to the mesh's own (output) space, where point caches are written.
+- Volume correction happens in skeleton space, against the bind-pose shape (method.md §4), so a
+  moving or scaled mesh transform never changes the target volume.
+- Arrays are read-only once a model object is built; per-frame arrays have a leading ``T`` axis
+  matching ``times``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+LINEAR = "classicLinear"
+DUAL_QUATERNION = "dualQuaternion"
+SKINNING_METHODS = (LINEAR, DUAL_QUATERNION)
+
+MESH = "mesh"
+CURVES = "curves"
+POINTS = "points"
+
+
+def _frozen(array: np.ndarray | None, dtype, shape: tuple, name: str) -> np.ndarray | None:
+    """A read-only copy of ``array`` after checking its shape (``-1`` matches any length)."""
+    if array is None:
+        return None
+    array = np.array(array, dtype=dtype, order="C")
+    if array.ndim != len(shape) or any(s not in (-1, n) for s, n in zip(shape, array.shape)):
+        raise ValueError(f"{name}: expected shape {shape}, got {array.shape}")
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class SkinnedMesh:
+    """One skinned point-based prim (mesh, curves or points) and its animation over ``times``.
+
+    Arrays (V points, K influences per point, J joints in this prim's joint order, T frames):
+
+    - ``rest_points`` (V, 3) float32: as authored, before ``geom_bind``.
+    - ``face_vertex_counts`` (F,) int32 / ``face_vertex_indices`` (sum counts,) int32: polygons
+      (for curves: curve vertex counts and no indices).
+    - ``joint_indices`` (V, K) int32 / ``joint_weights`` (V, K) float32: as stored, unused
+      slots have weight 0; not renormalised here.
+    - ``joint_names`` (J,): this prim's joint order (the indices refer to it).
+    - ``joint_parents`` (J,) int32: parent's index in this order, -1 for roots or parents the
+      prim does not list.
+    - ``joint_bind_xforms`` (J, 4, 4): joint bind transforms in skeleton space.
+    - ``skinning_xforms`` (T, J, 4, 4): ``inverse(bind_j) · joint_skel_j(t)``.
+    - ``geom_bind`` (T, 4, 4): mesh-to-skeleton transform at bind time.
+    - ``skel_to_mesh`` (T, 4, 4): skeleton space to the mesh's own space.
+    - ``root_motion`` (T, 4, 4): skinning transform of the skeleton's first root joint; a frame
+      that moves with the character (method.md §6, ``axes``).
+    - ``posed_rest_points`` (T, V, 3) float32 or None: pre-skinning points per frame when blend
+      shapes or time-sampled points change them (None: ``rest_points`` at every frame).
+    - ``normals`` (N, 3) float32 or None, with ``normals_interpolation`` (vertex, varying,
+      faceVarying); skinned like points but without translation.
+    """
+
+    prim_path: str
+    kind: str
+    rest_points: np.ndarray
+    face_vertex_counts: np.ndarray
+    face_vertex_indices: np.ndarray
+    joint_names: tuple[str, ...]
+    joint_parents: np.ndarray
+    joint_indices: np.ndarray
+    joint_weights: np.ndarray
+    joint_bind_xforms: np.ndarray
+    skinning_method: str
+    times: np.ndarray
+    skinning_xforms: np.ndarray
+    geom_bind: np.ndarray
+    skel_to_mesh: np.ndarray
+    root_motion: np.ndarray
+    posed_rest_points: np.ndarray | None = None
+    normals: np.ndarray | None = None
+    normals_interpolation: str | None = None
+
+    def __post_init__(self) -> None:
+        v = len(self.rest_points)
+        j = len(self.joint_names)
+        t = len(self.times)
+        fix = object.__setattr__
+        fix(self, "rest_points", _frozen(self.rest_points, np.float32, (v, 3), "rest_points"))
+        fix(self, "face_vertex_counts",
+            _frozen(self.face_vertex_counts, np.int32, (-1,), "face_vertex_counts"))
+        fix(self, "face_vertex_indices",
+            _frozen(self.face_vertex_indices, np.int32, (-1,), "face_vertex_indices"))
+        fix(self, "joint_parents", _frozen(self.joint_parents, np.int32, (j,), "joint_parents"))
+        fix(self, "joint_indices",
+            _frozen(self.joint_indices, np.int32, (v, -1), "joint_indices"))
+        fix(self, "joint_weights",
+            _frozen(self.joint_weights, np.float32, self.joint_indices.shape, "joint_weights"))
+        fix(self, "joint_bind_xforms",
+            _frozen(self.joint_bind_xforms, np.float64, (j, 4, 4), "joint_bind_xforms"))
+        fix(self, "times", _frozen(self.times, np.float64, (t,), "times"))
+        fix(self, "skinning_xforms",
+            _frozen(self.skinning_xforms, np.float64, (t, j, 4, 4), "skinning_xforms"))
+        fix(self, "geom_bind", _frozen(self.geom_bind, np.float64, (t, 4, 4), "geom_bind"))
+        fix(self, "skel_to_mesh",
+            _frozen(self.skel_to_mesh, np.float64, (t, 4, 4), "skel_to_mesh"))
+        fix(self, "root_motion", _frozen(self.root_motion, np.float64, (t, 4, 4), "root_motion"))
+        fix(self, "posed_rest_points",
+            _frozen(self.posed_rest_points, np.float32, (t, v, 3), "posed_rest_points"))
+        fix(self, "normals", _frozen(self.normals, np.float32, (-1, 3), "normals"))
+        if self.skinning_method not in SKINNING_METHODS:
+            raise ValueError(f"unknown skinning method {self.skinning_method!r}")
+        if self.kind not in (MESH, CURVES, POINTS):
+            raise ValueError(f"unknown prim kind {self.kind!r}")
+
+    @property
+    def num_points(self) -> int:
+        return len(self.rest_points)
+
+    @property
+    def influences_per_point(self) -> int:
+        return self.joint_indices.shape[1]
+
+    def bind_points(self, frame: int = 0) -> np.ndarray:
+        """(V, 3) float64: the bind-pose shape in skeleton space, the volume reference."""
+        points = self.rest_points.astype(np.float64)
+        return points @ self.geom_bind[frame, :3, :3] + self.geom_bind[frame, 3, :3]
+
+    def faces(self) -> list[np.ndarray]:
+        """Polygons as index arrays (a view per face); only meaningful for ``kind == MESH``."""
+        return np.split(self.face_vertex_indices, np.cumsum(self.face_vertex_counts)[:-1])
+
+
+@dataclass(frozen=True, eq=False)
+class RigidPrim:
+    """A rigidly skinned prim (one influence set for the whole prim): it moves, never deforms.
+
+    ``skinned_xforms`` (T, 4, 4): the prim's skinned transform in skeleton space;
+    ``skel_to_parent`` (T, 4, 4): skeleton space to the prim's parent space, so the local
+    transform to author is ``skinned_xforms @ skel_to_parent``.
+    """
+
+    prim_path: str
+    times: np.ndarray
+    skinned_xforms: np.ndarray
+    skel_to_parent: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = len(self.times)
+        fix = object.__setattr__
+        fix(self, "times", _frozen(self.times, np.float64, (t,), "times"))
+        fix(self, "skinned_xforms",
+            _frozen(self.skinned_xforms, np.float64, (t, 4, 4), "skinned_xforms"))
+        fix(self, "skel_to_parent",
+            _frozen(self.skel_to_parent, np.float64, (t, 4, 4), "skel_to_parent"))
+
+    def local_xforms(self) -> np.ndarray:
+        """(T, 4, 4) float64: the local transform a point cache authors on the prim."""
+        return self.skinned_xforms @ self.skel_to_parent
+
+
+@dataclass(frozen=True)
+class StageInfo:
+    """Timing and unit conventions carried from input to output."""
+
+    time_codes_per_second: float = 24.0
+    frames_per_second: float = 24.0
+    start_time_code: float | None = None
+    end_time_code: float | None = None
+    up_axis: str = "Y"
+    meters_per_unit: float = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """Everything a reader found to bake in one input file."""
+
+    source: Path
+    format: str
+    meshes: tuple[SkinnedMesh, ...]
+    rigid_prims: tuple[RigidPrim, ...] = ()
+    stage: StageInfo = StageInfo()
+
+
+@dataclass(frozen=True, eq=False)
+class MeshCache:
+    """Baked result for one ``SkinnedMesh``: what a writer stores as a point cache.
+
+    ``points`` (T, V, 3) float32 in the mesh's own space; ``extents`` (T, 2, 3) float32;
+    ``normals`` (T, N, 3) float32 or None. ``face_regions`` (F,) int32 and ``point_gamma``
+    (V,) float32 are the correction's segmentation and γ map, when a correction ran.
+    ``point_colors`` (V, 3) float32: optional display colours for viewers.
+    """
+
+    mesh: SkinnedMesh
+    points: np.ndarray
+    extents: np.ndarray
+    normals: np.ndarray | None = None
+    face_regions: np.ndarray | None = None
+    point_gamma: np.ndarray | None = None
+    point_colors: np.ndarray | None = None
+
+    @property
+    def times(self) -> np.ndarray:
+        return self.mesh.times
+
+
+@dataclass(frozen=True, eq=False)
+class BakedScene:
+    """The writer's input: the scene it came from plus a cache per mesh."""
+
+    scene: Scene
+    meshes: tuple[MeshCache, ...]
+    settings: dict = field(default_factory=dict)
