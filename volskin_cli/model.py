@@ -64,7 +64,9 @@ class SkinnedMesh:
     - ``posed_rest_points`` (T, V, 3) float32 or None: pre-skinning points per frame when blend
       shapes or time-sampled points change them (None: ``rest_points`` at every frame).
     - ``normals`` (N, 3) float32 or None, with ``normals_interpolation`` (vertex, varying,
-      faceVarying); skinned like points but without translation.
+      faceVarying); skinned by the inverse transpose of each transform's rotation part.
+    - ``posed_rest_normals`` (T, N, 3) float32 or None: pre-skinning normals per frame when
+      blend-shape normal offsets change them.
     """
 
     prim_path: str
@@ -86,6 +88,7 @@ class SkinnedMesh:
     posed_rest_points: np.ndarray | None = None
     normals: np.ndarray | None = None
     normals_interpolation: str | None = None
+    posed_rest_normals: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         v = len(self.rest_points)
@@ -114,6 +117,9 @@ class SkinnedMesh:
         fix(self, "posed_rest_points",
             _frozen(self.posed_rest_points, np.float32, (t, v, 3), "posed_rest_points"))
         fix(self, "normals", _frozen(self.normals, np.float32, (-1, 3), "normals"))
+        n = -1 if self.normals is None else len(self.normals)
+        fix(self, "posed_rest_normals",
+            _frozen(self.posed_rest_normals, np.float32, (t, n, 3), "posed_rest_normals"))
         if self.skinning_method not in SKINNING_METHODS:
             raise ValueError(f"unknown skinning method {self.skinning_method!r}")
         if self.kind not in (MESH, CURVES, POINTS):
@@ -141,28 +147,19 @@ class SkinnedMesh:
 class RigidPrim:
     """A rigidly skinned prim (one influence set for the whole prim): it moves, never deforms.
 
-    ``skinned_xforms`` (T, 4, 4): the prim's skinned transform in skeleton space;
-    ``skel_to_parent`` (T, 4, 4): skeleton space to the prim's parent space, so the local
-    transform to author is ``skinned_xforms @ skel_to_parent``.
+    ``local_xforms`` (T, 4, 4): the prim's transform relative to its parent at each time,
+    the value a point cache authors on it (usdskel.md §4, "Rigid prims").
     """
 
     prim_path: str
     times: np.ndarray
-    skinned_xforms: np.ndarray
-    skel_to_parent: np.ndarray
+    local_xforms: np.ndarray
 
     def __post_init__(self) -> None:
         t = len(self.times)
-        fix = object.__setattr__
-        fix(self, "times", _frozen(self.times, np.float64, (t,), "times"))
-        fix(self, "skinned_xforms",
-            _frozen(self.skinned_xforms, np.float64, (t, 4, 4), "skinned_xforms"))
-        fix(self, "skel_to_parent",
-            _frozen(self.skel_to_parent, np.float64, (t, 4, 4), "skel_to_parent"))
-
-    def local_xforms(self) -> np.ndarray:
-        """(T, 4, 4) float64: the local transform a point cache authors on the prim."""
-        return self.skinned_xforms @ self.skel_to_parent
+        object.__setattr__(self, "times", _frozen(self.times, np.float64, (t,), "times"))
+        object.__setattr__(
+            self, "local_xforms", _frozen(self.local_xforms, np.float64, (t, 4, 4), "local_xforms"))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,91 @@
+"""Format registry: the only place that maps file suffixes to readers and writers.
+
+Readers return a ``model.Scene``; writers take a ``model.BakedScene``. They meet nowhere else.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import InputError, OutputError
+from ..model import BakedScene, Scene
+
+
+@dataclass(frozen=True)
+class ReadOptions:
+    """What a reader needs beyond the path; formats ignore what does not apply to them.
+
+    ``frames``: time codes to sample (None: the format's natural range).
+    ``fps``: frames per second for formats timed in seconds (glTF).
+    ``animation``: glTF animation name or index (None: the first).
+    ``weights``: "normalize" renormalises influences that do not sum to 1; "keep" uses them.
+    """
+
+    frames: tuple[float, ...] | None = None
+    fps: float = 24.0
+    animation: str | int | None = None
+    weights: str = "normalize"
+
+
+@dataclass(frozen=True)
+class Format:
+    name: str
+    read_suffixes: tuple[str, ...]
+    write_suffixes: tuple[str, ...]
+    read: Callable[[Path, ReadOptions], Scene]
+    write: Callable[[BakedScene, Path], None]
+
+
+_FORMATS: list[Format] = []
+
+
+def register(fmt: Format) -> None:
+    _FORMATS.append(fmt)
+
+
+def input_suffixes() -> list[str]:
+    return [s for f in _FORMATS for s in f.read_suffixes]
+
+
+def output_suffixes() -> list[str]:
+    return [s for f in _FORMATS for s in f.write_suffixes]
+
+
+def format_of(path: Path, *, for_writing: bool = False) -> Format:
+    """The format for ``path``'s suffix; an unknown suffix is a one-line error."""
+    suffix = path.suffix.lower()
+    for fmt in _FORMATS:
+        if suffix in (fmt.write_suffixes if for_writing else fmt.read_suffixes):
+            return fmt
+    if for_writing:
+        raise OutputError(
+            path, f"unsupported output type (expected {', '.join(output_suffixes())})")
+    raise InputError(path, f"unsupported input type (expected {', '.join(input_suffixes())})")
+
+
+def read_scene(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
+    """Read any supported input into the neutral model."""
+    return format_of(path).read(path, options)
+
+
+def write_scene(baked: BakedScene, path: Path, *, suffix_of: Path | None = None) -> None:
+    """Write ``baked`` to ``path`` with the writer chosen by ``suffix_of`` (default ``path``)."""
+    format_of(suffix_of or path, for_writing=True).write(baked, path)
+
+
+def _read_usd(path: Path, options: ReadOptions) -> Scene:
+    from .usd_read import read_usd
+
+    return read_usd(path, frames=options.frames)
+
+
+def _write_usd(baked: BakedScene, path: Path) -> None:
+    from .usd_write import write_usd
+
+    write_usd(baked, path)
+
+
+register(Format("usd", (".usd", ".usda", ".usdc", ".usdz"), (".usd", ".usda", ".usdc"),
+                _read_usd, _write_usd))

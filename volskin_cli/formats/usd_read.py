@@ -1,0 +1,407 @@
+"""Read skinned animation from a USD stage into the neutral model, honouring all of UsdSkel.
+
+Everything is resolved through UsdSkel's own queries (``UsdSkel.Cache``), exactly as
+``UsdSkel.BakeSkinning`` does, so inherited bindings, ``skel:joints`` orders, constant (rigid)
+influences, instance proxies and animation sources behave as the reference (usdskel.md §1, §5).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
+
+from ..errors import InputError, InputMissingError
+from ..model import CURVES, MESH, POINTS, RigidPrim, Scene, SkinnedMesh, StageInfo
+
+PREDICATE = Usd.TraverseInstanceProxies()
+NORMAL_INTERPOLATIONS = (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying)
+
+
+def open_stage(path: Path) -> Usd.Stage:
+    """Open ``path`` as a USD stage, turning every failure into a one-line input error."""
+    if not path.is_file():
+        raise InputMissingError(path, "no such file")
+    try:
+        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
+    except Tf.ErrorException as error:
+        raise InputError(path, f"not a readable USD file ({_first_line(error)})") from None
+    if stage is None:
+        raise InputError(path, "not a readable USD file")
+    return stage
+
+
+def read_usd(path: Path, *, frames: Sequence[float] | None = None) -> Scene:
+    """Read every skinned prim under every SkelRoot of ``path``.
+
+    ``frames``: time codes to sample; ``None`` uses the times ``UsdSkel.BakeSkinning`` bakes.
+    """
+    path = Path(path)
+    stage = open_stage(path)
+    cache = UsdSkel.Cache()
+    meshes: list[SkinnedMesh] = []
+    rigid: list[RigidPrim] = []
+    for root_prim in stage.Traverse(PREDICATE):
+        if not root_prim.IsA(UsdSkel.Root):
+            continue
+        root = UsdSkel.Root(root_prim)
+        cache.Populate(root, PREDICATE)
+        for binding in cache.ComputeSkelBindings(root, PREDICATE):
+            skel_query = cache.GetSkelQuery(binding.GetSkeleton())
+            _check_skeleton(path, skel_query)
+            for skinning_query in binding.GetSkinningTargets():
+                reader = _PrimReader(path, stage, skel_query, skinning_query, frames)
+                if skinning_query.HasJointInfluences() and skinning_query.IsRigidlyDeformed():
+                    rigid.append(reader.read_rigid())
+                elif reader.is_point_based() and (skinning_query.HasJointInfluences()
+                                                  or skinning_query.HasBlendShapes()):
+                    meshes.append(reader.read_points())
+    if not meshes and not rigid:
+        raise InputError(path, "nothing to bake: no skinned prim under a SkelRoot")
+    return Scene(
+        source=path, format="usd", meshes=tuple(meshes), rigid_prims=tuple(rigid),
+        stage=_stage_info(stage),
+    )
+
+
+def _stage_info(stage: Usd.Stage) -> StageInfo:
+    has_range = stage.HasAuthoredTimeCodeRange()
+    return StageInfo(
+        time_codes_per_second=stage.GetTimeCodesPerSecond(),
+        frames_per_second=stage.GetFramesPerSecond(),
+        start_time_code=stage.GetStartTimeCode() if has_range else None,
+        end_time_code=stage.GetEndTimeCode() if has_range else None,
+        up_axis=str(UsdGeom.GetStageUpAxis(stage)),
+        meters_per_unit=UsdGeom.GetStageMetersPerUnit(stage),
+    )
+
+
+def _check_skeleton(path: Path, skel_query: UsdSkel.SkeletonQuery) -> None:
+    skeleton = skel_query.GetSkeleton()
+    joints = skeleton.GetJointsAttr().Get() or []
+    valid, reason = UsdSkel.Topology(joints).Validate()
+    if not valid:
+        raise InputError(path, f"invalid skeleton topology: {reason}", prim=str(skeleton.GetPath()))
+    if not skel_query:
+        raise InputError(path, "skeleton cannot be evaluated", prim=str(skeleton.GetPath()))
+    binds = skeleton.GetBindTransformsAttr().Get() or []
+    if len(binds) != len(joints):
+        raise InputError(
+            path, f"bindTransforms has {0 if binds is None else len(binds)} entries for "
+            f"{len(joints)} joints", prim=str(skeleton.GetPath()))
+
+
+def _first_line(error: Exception) -> str:
+    text = str(error).strip().splitlines()
+    return text[-1].strip(" -") if text else type(error).__name__
+
+
+def _matrix(m: Gf.Matrix4d) -> np.ndarray:
+    return np.array(m, dtype=np.float64).reshape(4, 4)
+
+
+def _matrices(array) -> np.ndarray:
+    return np.array(array, dtype=np.float64).reshape(-1, 4, 4)
+
+
+class _PrimReader:
+    """Samples one skinned prim of one skeleton instance over the bake's time codes."""
+
+    def __init__(self, path: Path, stage: Usd.Stage, skel_query: UsdSkel.SkeletonQuery,
+                 skinning_query: UsdSkel.SkinningQuery, frames: Sequence[float] | None):
+        self.path = path
+        self.stage = stage
+        self.skel_query = skel_query
+        self.query = skinning_query
+        self.prim = skinning_query.GetPrim()
+        self.prim_path = str(self.prim.GetPath())
+        self.times = (np.array(sorted(set(map(float, frames))), dtype=np.float64)
+                      if frames is not None else np.array(self._bake_times(), dtype=np.float64))
+        skel_joints = skel_query.GetJointOrder()
+        self.joint_names = tuple(str(j) for j in (skinning_query.GetJointOrder() or skel_joints))
+        self.mapper = skinning_query.GetJointMapper()
+
+    def error(self, problem: str) -> InputError:
+        return InputError(self.path, problem, prim=self.prim_path)
+
+    def is_point_based(self) -> bool:
+        return self.prim.IsA(UsdGeom.PointBased)
+
+    # -- times ------------------------------------------------------------------------------
+    def _bake_times(self) -> list[float]:
+        """The time codes ``UsdSkel.BakeSkinning`` writes for this prim (usdskel.md §4)."""
+        times: set[float] = set()
+        anim = self.skel_query.GetAnimQuery()
+        if anim:
+            times.update(anim.GetJointTransformTimeSamples())
+            times.update(anim.GetBlendShapeWeightTimeSamples())
+        if self.query.HasJointInfluences():
+            times.update(self.query.GetTimeSamples())
+        if self.prim.IsA(UsdGeom.PointBased):
+            point_based = UsdGeom.PointBased(self.prim)
+            times.update(point_based.GetPointsAttr().GetTimeSamples())
+            times.update(point_based.GetNormalsAttr().GetTimeSamples())
+        for prim in (self.prim, self.skel_query.GetPrim()):
+            while prim and not prim.IsPseudoRoot():
+                if prim.IsA(UsdGeom.Xformable):
+                    times.update(UsdGeom.Xformable(prim).GetTimeSamples())
+                prim = prim.GetParent()
+        ordered = sorted(times)
+        if len(ordered) > 1 and self.stage.HasAuthoredTimeCodeRange():
+            start = self.stage.GetStartTimeCode()
+            end = self.stage.GetEndTimeCode()
+            step = self.stage.GetTimeCodesPerSecond() / self.stage.GetFramesPerSecond()
+            first, last = ordered[0], ordered[-1]
+            count = int(np.floor((end - start) / step + 1e-9)) + 1 if step > 0 else 0
+            playback = start + step * np.arange(count)
+            times.update(float(t) for t in playback if first <= t <= last)
+            ordered = sorted(times)
+        return ordered or [Usd.TimeCode.Default().GetValue()]
+
+    @property
+    def sample_times(self) -> list[Usd.TimeCode]:
+        return [Usd.TimeCode(float(t)) for t in self.times]
+
+    # -- transforms -------------------------------------------------------------------------
+    def _skinning_xforms(self, time: Usd.TimeCode) -> tuple[Vt.Matrix4dArray, np.ndarray]:
+        """Skinning transforms in this prim's joint order, plus the first root's (skel order)."""
+        xforms = self.skel_query.ComputeSkinningTransforms(time)
+        root = _matrix(xforms[0]) if len(xforms) else np.eye(4)
+        if self.mapper is not None:
+            xforms = self.mapper.RemapTransforms(xforms, Vt.Matrix4dArray(len(self.joint_names)))
+        return xforms, root
+
+    def _world(self, xf_cache: UsdGeom.XformCache, prim: Usd.Prim) -> Gf.Matrix4d:
+        return xf_cache.GetLocalToWorldTransform(prim)
+
+    # -- rigid prims ------------------------------------------------------------------------
+    def read_rigid(self) -> RigidPrim:
+        locals_ = []
+        for time in self.sample_times:
+            xforms, _ = self._skinning_xforms(time)
+            xf_cache = UsdGeom.XformCache(time)
+            skinned = self.query.ComputeSkinnedTransform(xforms, time)
+            if skinned is None:
+                raise self.error("rigid skinning failed (joint index out of range?)")
+            skel_world = self._world(xf_cache, self.skel_query.GetPrim())
+            parent_world = xf_cache.GetParentToWorldTransform(self.prim)
+            locals_.append(_matrix(skinned * skel_world * parent_world.GetInverse()))
+        return RigidPrim(prim_path=self.prim_path, times=self.times,
+                         local_xforms=np.array(locals_))
+
+    # -- point-based prims ------------------------------------------------------------------
+    def read_points(self) -> SkinnedMesh:
+        point_based = UsdGeom.PointBased(self.prim)
+        first = self.sample_times[0]
+        rest = point_based.GetPointsAttr().Get(first)
+        if rest is None or len(rest) == 0:
+            raise self.error("has no points")
+        rest_points = np.array(rest, dtype=np.float32)
+        num_points = len(rest_points)
+        joint_indices, joint_weights = self._influences(num_points, first)
+        self._validate(rest_points, joint_indices, joint_weights)
+
+        kind, counts, face_indices = self._topology()
+        normals, interpolation = self._normals(num_points, len(face_indices))
+        xforms, roots, binds, skel_to_mesh, posed, posed_normals = [], [], [], [], [], []
+        deformer = _BlendShapeDeformer.create(self.query, self.skel_query)
+        time_varying_points = point_based.GetPointsAttr().ValueMightBeTimeVarying()
+        normals_attr = point_based.GetNormalsAttr()
+        for time in self.sample_times:
+            frame_xforms, root = self._skinning_xforms(time)
+            xforms.append(_matrices(frame_xforms))
+            roots.append(root)
+            xf_cache = UsdGeom.XformCache(time)
+            if joint_indices.shape[1]:
+                binds.append(_matrix(self.query.GetGeomBindTransform(time)))
+                s2g = (self._world(xf_cache, self.skel_query.GetPrim())
+                       * self._world(xf_cache, self.prim).GetInverse())
+                skel_to_mesh.append(_matrix(s2g))
+            else:  # blend shapes only: the bake leaves the points in the prim's space
+                binds.append(np.eye(4))
+                skel_to_mesh.append(np.eye(4))
+            if deformer is not None or time_varying_points:
+                points = point_based.GetPointsAttr().Get(time)
+                if len(points) != num_points:
+                    raise self.error("time-sampled points change the point count")
+                posed.append(deformer.points(points, time) if deformer
+                             else np.array(points, np.float32))
+            if normals is not None and (
+                    (deformer is not None and deformer.has_normal_offsets)
+                    or normals_attr.ValueMightBeTimeVarying()):
+                frame_normals = normals_attr.Get(time)
+                if len(frame_normals) != len(normals):
+                    raise self.error("time-sampled normals change their count")
+                posed_normals.append(deformer.normals(frame_normals, time) if deformer
+                                     else np.array(frame_normals, np.float32))
+
+        return SkinnedMesh(
+            prim_path=self.prim_path, kind=kind, rest_points=rest_points,
+            face_vertex_counts=counts, face_vertex_indices=face_indices,
+            joint_names=self.joint_names, joint_parents=self._joint_parents(),
+            joint_indices=joint_indices, joint_weights=joint_weights,
+            joint_bind_xforms=self._joint_bind_xforms(),
+            skinning_method=str(self.query.GetSkinningMethod()), times=self.times,
+            skinning_xforms=np.array(xforms), geom_bind=np.array(binds),
+            skel_to_mesh=np.array(skel_to_mesh), root_motion=np.array(roots),
+            posed_rest_points=np.array(posed) if posed else None,
+            normals=normals, normals_interpolation=interpolation,
+            posed_rest_normals=np.array(posed_normals) if posed_normals else None,
+        )
+
+    def _influences(self, num_points: int, time: Usd.TimeCode) -> tuple[np.ndarray, np.ndarray]:
+        """(V, K) indices and weights; K = 0 for prims deformed by blend shapes only."""
+        if not self.query.HasJointInfluences():
+            return np.zeros((num_points, 0), np.int32), np.zeros((num_points, 0), np.float32)
+        k = self.query.GetNumInfluencesPerComponent()
+        try:
+            indices, weights = self.query.ComputeVaryingJointInfluences(num_points, time)
+        except Tf.ErrorException as error:
+            raise self.error(f"joint influences cannot be read ({_first_line(error)})") from None
+        if indices is None or weights is None or k < 1 or len(indices) != num_points * k:
+            raise self.error("joint influences do not match the point count")
+        return (np.array(indices, dtype=np.int32).reshape(num_points, k),
+                np.array(weights, dtype=np.float32).reshape(num_points, k))
+
+    def _validate(self, points: np.ndarray, indices: np.ndarray, weights: np.ndarray) -> None:
+        if not np.isfinite(points).all():
+            bad = int((~np.isfinite(points)).any(axis=1).sum())
+            raise self.error(f"{bad} points are not finite")
+        if not np.isfinite(weights).all():
+            raise self.error(f"{int((~np.isfinite(weights)).sum())} joint weights are not finite")
+        if (weights < 0).any():
+            raise self.error(f"{int((weights < 0).sum())} joint weights are negative")
+        used = weights != 0
+        bad = used & ((indices < 0) | (indices >= len(self.joint_names)))
+        if bad.any():
+            worst = int(indices[bad].max() if (indices[bad] >= 0).all() else indices[bad].min())
+            raise self.error(
+                f"joint index {worst} out of range for {len(self.joint_names)} joints "
+                f"({int(bad.any(axis=1).sum())} points)")
+
+    def _topology(self) -> tuple[str, np.ndarray, np.ndarray]:
+        if self.prim.IsA(UsdGeom.Mesh):
+            mesh = UsdGeom.Mesh(self.prim)
+            counts = np.array(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int32)
+            indices = np.array(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int32)
+            if counts.sum() != len(indices) or (counts < 0).any():
+                raise self.error("faceVertexCounts do not add up to faceVertexIndices")
+            return MESH, counts, indices
+        if self.prim.IsA(UsdGeom.Curves):
+            counts = UsdGeom.Curves(self.prim).GetCurveVertexCountsAttr().Get() or []
+            return CURVES, np.array(counts, dtype=np.int32), np.zeros(0, np.int32)
+        return POINTS, np.zeros(0, np.int32), np.zeros(0, np.int32)
+
+    def _normals(self, num_points: int, num_face_vertices: int):
+        """Authored normals the bake would skin (vertex/varying, faceVarying on a Mesh)."""
+        if not self.prim.IsA(UsdGeom.PointBased):
+            return None, None
+        attr = UsdGeom.PointBased(self.prim).GetNormalsAttr()
+        if not attr.HasAuthoredValue():
+            return None, None
+        interpolation = UsdGeom.PointBased(self.prim).GetNormalsInterpolation()
+        allowed = NORMAL_INTERPOLATIONS + (
+            (UsdGeom.Tokens.faceVarying,) if self.prim.IsA(UsdGeom.Mesh) else ())
+        if interpolation not in allowed:
+            return None, None
+        normals = attr.Get(self.sample_times[0])
+        if normals is None:
+            return None, None
+        expected = num_face_vertices if interpolation == UsdGeom.Tokens.faceVarying else num_points
+        if len(normals) != expected:
+            raise self.error(f"{len(normals)} normals for {expected} {interpolation} elements")
+        return np.array(normals, dtype=np.float32), str(interpolation)
+
+    def _joint_parents(self) -> np.ndarray:
+        position = {name: i for i, name in enumerate(self.joint_names)}
+        parents = []
+        for name in self.joint_names:
+            parent = str(Sdf.Path(name).GetParentPath())
+            parents.append(position.get(parent, -1))
+        return np.array(parents, dtype=np.int32)
+
+    def _joint_bind_xforms(self) -> np.ndarray:
+        binds = self.skel_query.GetJointWorldBindTransforms()
+        if self.mapper is not None:
+            binds = self.mapper.RemapTransforms(binds, Vt.Matrix4dArray(len(self.joint_names)))
+        return _matrices(binds)
+
+
+
+class _BlendShapeDeformer:
+    """Blend shapes (with in-betweens) applied in rest space before skinning (usdskel.md §1).
+
+    Points use ``BlendShapeQuery.ComputeDeformedPoints``; normals replay what the C++
+    ``ComputeDeformedNormals`` does (not wrapped in Python): the same weighted offsets with the
+    shapes' normal offsets, then ``GfVec3f::Normalize``.
+    """
+
+    def __init__(self, query: UsdSkel.SkinningQuery, skel_query: UsdSkel.SkeletonQuery):
+        prim = query.GetPrim()
+        self.anim = skel_query.GetAnimQuery()
+        self.blend_query = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(prim))
+        self.mapper = query.GetBlendShapeMapper()
+        self.shape_count = len(query.GetBlendShapeOrder() or [])
+        self.point_indices = self.blend_query.ComputeBlendShapePointIndices()
+        self.point_offsets = self.blend_query.ComputeSubShapePointOffsets()
+        self.normal_offsets = self._sub_shape_normal_offsets()
+        self.has_normal_offsets = any(len(o) for o in self.normal_offsets)
+
+    @classmethod
+    def create(cls, query: UsdSkel.SkinningQuery, skel_query: UsdSkel.SkeletonQuery):
+        return cls(query, skel_query) if query.HasBlendShapes() else None
+
+    def _sub_shape_normal_offsets(self) -> list[Vt.Vec3fArray]:
+        query = self.blend_query
+        offsets = []
+        primary_seen: set[int] = set()
+        for sub in range(query.GetNumSubShapes()):
+            inbetween = query.GetInbetween(sub)
+            if inbetween:
+                offsets.append(inbetween.GetNormalOffsets() or Vt.Vec3fArray())
+                continue
+            shape_index = query.GetBlendShapeIndex(sub)
+            # Non-inbetween sub-shapes come as (null at weight 0, primary at weight 1).
+            if shape_index in primary_seen:
+                attr = query.GetBlendShape(shape_index).GetNormalOffsetsAttr()
+                offsets.append(attr.Get() or Vt.Vec3fArray())
+            else:
+                primary_seen.add(shape_index)
+                offsets.append(Vt.Vec3fArray())
+        return offsets
+
+    def _sub_weights(self, time: Usd.TimeCode):
+        weights = self.anim.ComputeBlendShapeWeights(time) if self.anim else None
+        if weights is None or len(weights) == 0:
+            return None
+        if self.mapper is not None:
+            weights = self.mapper.Remap(weights, Vt.FloatArray(self.shape_count))
+        return self.blend_query.ComputeSubShapeWeights(weights)
+
+    def points(self, points, time: Usd.TimeCode) -> np.ndarray:
+        deformed = Vt.Vec3fArray(points)
+        sub = self._sub_weights(time)
+        if sub is not None:
+            self.blend_query.ComputeDeformedPoints(*sub, self.point_indices,
+                                                   self.point_offsets, deformed)
+        return np.array(deformed, np.float32)
+
+    def normals(self, normals, time: Usd.TimeCode) -> np.ndarray:
+        deformed = Vt.Vec3fArray(normals)
+        sub = self._sub_weights(time)
+        if sub is None or not self.has_normal_offsets:
+            return np.array(deformed, np.float32)
+        self.blend_query.ComputeDeformedPoints(*sub, self.point_indices,
+                                               self.normal_offsets, deformed)
+        return _gf_normalize(np.array(deformed, np.float32))
+
+
+def _gf_normalize(vectors: np.ndarray) -> np.ndarray:
+    """``GfVec3f::Normalize``: float32 length, then a double reciprocal multiply."""
+    x, y, z = vectors[:, 0], vectors[:, 1], vectors[:, 2]
+    length = np.sqrt(x * x + y * y + z * z, dtype=np.float32)
+    length = np.where(length > np.float32(1e-10), length, np.float32(1e-10))
+    return (vectors.astype(np.float64) * (1.0 / length.astype(np.float64))[:, None]).astype(
+        np.float32)
