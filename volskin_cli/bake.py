@@ -60,7 +60,8 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
     scene = read_scene(source, options.read_options())
     report = BakeReport(source=str(source), target=str(target), method=options.method,
                         settings=asdict(options),
-                        rigid_prims=[r.prim_path for r in scene.rigid_prims])
+                        rigid_prims=[r.prim_path for r in scene.rigid_prims],
+                        warnings=list(scene.warnings))
     total = sum(len(m.times) for m in scene.meshes)
     counter = _Counter(progress, total)
     caches = []

@@ -98,6 +98,14 @@ def cli() -> None:
               help="Frames to bake: 1001-1100, 1-100x2, 1-10y3, 1,5,9 and comma-joined "
                    "combinations. Default: the times UsdSkel.BakeSkinning would bake (every "
                    "time sample that drives the skinning, plus the stage's frames between them).")
+@click.option("--animation", metavar="NAME|INDEX",
+              help="glTF: the animation to bake, by name or index (default: the first).")
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=24.0,
+              show_default=True, help="glTF: frames per second to sample the animation at.")
+@click.option("--weights", type=click.Choice(["normalize", "keep"]), default="normalize",
+              show_default=True,
+              help="glTF: renormalise skin weights that do not sum to 1 (with a warning), or "
+                   "keep them as stored.")
 @click.option("--progress", "progress_mode", type=click.Choice(["auto", "bar", "lines", "none"]),
               default="auto", show_default=True,
               help="auto: a bar on stderr in a terminal, otherwise 'ALF_PROGRESS nn%' lines on "
@@ -106,14 +114,18 @@ def cli() -> None:
               metavar="FILE.json", help="Write a machine-readable JSON report ('-' for stdout).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress and no summary; errors only.")
 @click.option("--debug", is_flag=True, help="Show tracebacks for internal errors.")
-def bake_command(source: Path, target: Path, method: str, frames, progress_mode: str,
-                 report_path: Path | None, quiet: bool, debug: bool) -> None:
-    """Bake SOURCE (USD) into a point cache TARGET (.usda, .usdc or .usd).
+def bake_command(source: Path, target: Path, method: str, frames, animation: str | None,
+                 fps: float, weights: str, progress_mode: str, report_path: Path | None,
+                 quiet: bool, debug: bool) -> None:
+    """Bake SOURCE (USD or glTF) into a point cache TARGET (.usda, .usdc, .usd, .glb, .gltf).
 
     The output is written to a temporary file beside TARGET and renamed into place only when
     the whole bake succeeded; SOURCE is never modified.
     """
-    options = BakeOptions(method=method, frames=frames)
+    if animation is not None and animation.isdigit():
+        animation = int(animation)
+    options = BakeOptions(method=method, frames=frames, animation=animation, fps=fps,
+                          weights=weights)
     progress = None if quiet or progress_mode == "none" or report_path == Path("-") \
         else Progress(progress_mode)
     report = _run(lambda: bake(source, target, options, progress=progress), debug)
@@ -124,6 +136,8 @@ def bake_command(source: Path, target: Path, method: str, frames, progress_mode:
         else:
             _run(lambda: _write_report(report_path, text), debug)
     if not quiet:
+        for warning in report.warnings:
+            click.echo(f"volskin: warning: {warning}", err=True)
         click.echo(report.summary_line(), err=True)
 
 

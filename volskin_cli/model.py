@@ -67,6 +67,8 @@ class SkinnedMesh:
       faceVarying); skinned by the inverse transpose of each transform's rotation part.
     - ``posed_rest_normals`` (T, N, 3) float32 or None: pre-skinning normals per frame when
       blend-shape normal offsets change them.
+    - ``source_ref``: a format-specific locator in the source file (e.g. glTF node and
+      primitive indices), for a writer that rewrites its own format's input.
     """
 
     prim_path: str
@@ -89,6 +91,7 @@ class SkinnedMesh:
     normals: np.ndarray | None = None
     normals_interpolation: str | None = None
     posed_rest_normals: np.ndarray | None = None
+    source_ref: tuple = ()
 
     def __post_init__(self) -> None:
         v = len(self.rest_points)
@@ -183,6 +186,7 @@ class Scene:
     meshes: tuple[SkinnedMesh, ...]
     rigid_prims: tuple[RigidPrim, ...] = ()
     stage: StageInfo = StageInfo()
+    warnings: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
