@@ -1,0 +1,137 @@
+"""Closed-mesh and capped-region volumes against closed forms and finite differences."""
+
+from __future__ import annotations
+
+import meshgen
+import numpy as np
+import pytest
+
+from volskin_cli.volume import CappedVolumes, compute_volume, compute_volume_gradient
+
+
+def triangles(mesh: meshgen.PolyMesh) -> np.ndarray:
+    return np.array([t[1:] for t in meshgen.fan_triangles(mesh)])
+
+
+def central_difference(points, tris, i, axis, h):
+    plus, minus = points.copy(), points.copy()
+    plus[i, axis] += h
+    minus[i, axis] -= h
+    return (compute_volume(plus, tris) - compute_volume(minus, tris)) / (2 * h)
+
+
+def test_box_volume_and_face_gradient():
+    size = (2.0, 3.0, 0.5)
+    mesh = meshgen.box(size, origin=(10.0, -4.0, 7.0))
+    tris = triangles(mesh)
+    assert compute_volume(mesh.points, tris) == pytest.approx(np.prod(size), rel=1e-13)
+    grad = compute_volume_gradient(mesh.points, tris)
+    # Pushing the whole +x face out by h adds h * sy * sz, whatever the triangulation.
+    plus_x = mesh.points[:, 0] > 11.0
+    np.testing.assert_allclose(grad[plus_x, 0].sum(), size[1] * size[2], rtol=1e-13)
+    np.testing.assert_allclose(grad[~plus_x, 0].sum(), -size[1] * size[2], rtol=1e-13)
+    np.testing.assert_allclose(grad.sum(axis=0), 0.0, atol=1e-12)
+
+
+def test_tetrahedron_gradient_is_a_third_of_the_opposite_face_area():
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(4, 3))
+    if np.linalg.det(pts[1:] - pts[0]) < 0:
+        pts[[1, 2]] = pts[[2, 1]]
+    mesh = meshgen.tetrahedron(pts)
+    tris = triangles(mesh)
+    assert compute_volume(pts, tris) == pytest.approx(np.linalg.det(pts[1:] - pts[0]) / 6)
+    grad = compute_volume_gradient(pts, tris)
+    for i in range(4):
+        a, b, c = pts[[j for j in range(4) if j != i]]
+        normal = np.cross(b - a, c - a)
+        to_vertex = pts[i] - a
+        inward = normal if normal @ to_vertex > 0 else -normal  # towards vertex i
+        area = np.linalg.norm(normal) / 2
+        np.testing.assert_allclose(grad[i], area / 3 * inward / np.linalg.norm(inward),
+                                   rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize(("n_lat", "n_lon"), [(3, 4), (8, 12), (64, 128)])
+def test_uv_sphere_volume_closed_form(n_lat, n_lon):
+    mesh = meshgen.uv_sphere(n_lat, n_lon, radius=1.7)
+    tris = triangles(mesh)
+    vol = compute_volume(mesh.points, tris)
+    assert vol == pytest.approx(meshgen.uv_sphere_volume(n_lat, n_lon, 1.7), rel=1e-12)
+    if n_lat >= 64:
+        assert vol == pytest.approx(4 / 3 * np.pi * 1.7**3, rel=2e-3)
+    # Euler's relation for a degree-3 homogeneous function: Σ p·∇V = 3V.
+    grad = compute_volume_gradient(mesh.points, tris)
+    assert np.einsum("ij,ij->", mesh.points, grad) == pytest.approx(3 * vol, rel=1e-12)
+
+
+@pytest.mark.parametrize("make", [lambda: meshgen.box((1, 2, 3)),
+                                  lambda: meshgen.uv_sphere(5, 7),
+                                  lambda: meshgen.cylinder(7, 5, jitter=0.3)])
+def test_gradient_matches_finite_differences_exactly(make):
+    """V is affine in each coordinate, so even a large central difference is exact."""
+    mesh = make()
+    rng = np.random.default_rng(2)
+    pts = mesh.points + rng.normal(scale=0.1, size=mesh.points.shape)
+    tris = triangles(mesh)
+    grad = compute_volume_gradient(pts, tris)
+    for i in range(len(pts)):
+        for axis in range(3):
+            fd = central_difference(pts, tris, i, axis, h=0.5)
+            assert fd == pytest.approx(grad[i, axis], rel=1e-9, abs=1e-12)
+    # Trilinearity over all x at once: V(x + u, y, z) = V + <∇x V, u>.
+    u = np.zeros_like(pts)
+    u[:, 0] = rng.normal(size=len(pts))
+    assert compute_volume(pts + u, tris) == pytest.approx(
+        compute_volume(pts, tris) + grad[:, 0] @ u[:, 0], rel=1e-12)
+
+
+def split_cylinder(n_regions=3):
+    mesh = meshgen.cylinder(9, 6, length=3.0, jitter=0.2)
+    tris = triangles(mesh)
+    face_centre_y = np.array([mesh.points[p, 1].mean() for p in mesh.polygons()])
+    face_regions = np.minimum((face_centre_y / 3.0 * n_regions).astype(int), n_regions - 1)
+    tri_face = np.array([t[0] for t in meshgen.fan_triangles(mesh)])
+    return mesh, tris, face_regions, tri_face
+
+
+def test_capped_region_volumes_match_reference_and_add_up():
+    mesh, tris, face_regions, tri_face = split_cylinder()
+    rng = np.random.default_rng(3)
+    pts = mesh.points + rng.normal(scale=0.05, size=mesh.points.shape)
+    caps = CappedVolumes.build(tris, face_regions[tri_face], 3, len(pts))
+    vols = caps.volumes(pts)
+    np.testing.assert_allclose(
+        vols, meshgen.reference_region_volumes(pts, mesh, face_regions, 3), rtol=1e-12)
+    assert vols.sum() == pytest.approx(compute_volume(pts, tris), rel=1e-12)
+    # Intrinsic: a far translation and a rotation change nothing.
+    rot = meshgen.rotation((1, 2, 3), 0.7)
+    np.testing.assert_allclose(caps.volumes(pts @ rot + 1e4), vols, rtol=1e-9)
+
+
+def test_capped_region_gradients_match_finite_differences():
+    mesh, tris, face_regions, tri_face = split_cylinder()
+    caps = CappedVolumes.build(tris, face_regions[tri_face], 3, len(mesh.points))
+    pts = mesh.points
+    vols, grads = caps.volumes_and_gradients(pts)
+    np.testing.assert_allclose(vols, caps.volumes(pts), rtol=1e-14)
+    for r in range(3):
+        dense = caps.dense_gradient(grads, r)
+        for i in range(0, len(pts), 3):
+            for axis in range(3):
+                plus, minus = pts.copy(), pts.copy()
+                plus[i, axis] += 0.3
+                minus[i, axis] -= 0.3
+                fd = (caps.volumes(plus)[r] - caps.volumes(minus)[r]) / 0.6
+                assert fd == pytest.approx(dense[i, axis], rel=1e-9, abs=1e-12)
+
+
+def test_holes_are_capped_and_empty_input_is_harmless():
+    mesh = meshgen.box((1.0, 2.0, 3.0))
+    tris = triangles(mesh)[2:]  # drop the x = 0 quad: a square hole, capped flat
+    caps = CappedVolumes.build(tris, np.zeros(len(tris), int), 1, 8)
+    assert caps.volumes(mesh.points)[0] == pytest.approx(6.0, rel=1e-13)
+    empty = CappedVolumes.build(np.zeros((0, 3), int), np.zeros(0, int), 2, 5)
+    vols, grads = empty.volumes_and_gradients(np.ones((5, 3)))
+    np.testing.assert_array_equal(vols, [0.0, 0.0])
+    assert grads.shape == (0, 3)

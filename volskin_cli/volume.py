@@ -1,0 +1,203 @@
+"""Volumes of closed and capped triangle meshes and their exact gradients (method.md §3, §4).
+
+For a closed, consistently oriented triangle mesh ``V = 1/6 Σ_t det[p1 p2 p3]``. V is trilinear
+in the x, y and z coordinates, so a step along one axis changes it affinely, and its gradient
+``∂V/∂p_i = 1/6 Σ_{t∋i} p_j × p_k`` is exact. An open patch (a body region, a mesh with holes)
+is closed by fanning every connected component of its boundary to the mean of that component's
+vertices: the mean is linear in the coordinates, so all of the above still holds, the capped
+volume moves with the patch, and adjacent patches sharing a boundary loop share its cap.
+
+Only numpy and scipy; no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two (N, 3) arrays (faster than ``np.cross`` for small rows)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def compute_volume(points: np.ndarray, triangles: np.ndarray) -> float:
+    """Signed volume of a closed triangle mesh (positive when the triangles face outwards).
+
+    Parameters
+    ----------
+    points : (V, 3) float64
+    triangles : (T, 3) int, counter-clockwise seen from outside
+    """
+    p = np.asarray(points, dtype=np.float64)
+    t = np.asarray(triangles)
+    a, b, c = p[t[:, 0]], p[t[:, 1]], p[t[:, 2]]
+    return float(np.einsum("ij,ij->", a, _cross(b, c)) / 6.0)
+
+
+def compute_volume_gradient(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(V, 3) float64: ``∂V/∂p_i = 1/6 Σ_{t∋i} p_j × p_k`` (method.md §3), exact for any step."""
+    p = np.asarray(points, dtype=np.float64)
+    t = np.asarray(triangles)
+    a, b, c = p[t[:, 0]], p[t[:, 1]], p[t[:, 2]]
+    grad = np.zeros_like(p)
+    for corner, contribution in zip(t.T, (_cross(b, c), _cross(c, a), _cross(a, b))):
+        np.add.at(grad, corner, contribution)
+    return grad / 6.0
+
+
+def _boundary_edges(triangles: np.ndarray, triangle_region: np.ndarray, num_points: int):
+    """Directed boundary edges ``(region, a, b)`` of every region's triangle patch.
+
+    An undirected edge is on a region's boundary when its directed uses inside that region do
+    not cancel (one side outside the region, a hole, or a non-manifold fin); the net count
+    gives the edge's direction and multiplicity, so the boundary is always a 1-cycle.
+    """
+    a = triangles.ravel()
+    b = triangles[:, [1, 2, 0]].ravel()
+    region = np.repeat(triangle_region.astype(np.int64), 3)
+    lo, hi = np.minimum(a, b).astype(np.int64), np.maximum(a, b).astype(np.int64)
+    key = (region * num_points + lo) * num_points + hi
+    unique, inverse = np.unique(key, return_inverse=True)
+    net = np.bincount(inverse, weights=np.where(a < b, 1.0, -1.0), minlength=len(unique))
+    net = np.rint(net).astype(np.int64)
+    keep = net != 0
+    unique, net = unique[keep], net[keep]
+    times = np.abs(net)
+    unique, net = np.repeat(unique, times), np.repeat(net, times)
+    edge_region = unique // (num_points * num_points)
+    lo = (unique // num_points) % num_points
+    hi = unique % num_points
+    start = np.where(net > 0, lo, hi)
+    end = np.where(net > 0, hi, lo)
+    return edge_region, start, end
+
+
+@dataclass(frozen=True, eq=False)
+class CappedVolumes:
+    """Capped volumes of R triangle patches of one mesh, and their gradients, as sparse operators.
+
+    Built once from topology (:meth:`build`); per frame it costs a few passes over the
+    triangles. Gradients are returned at *entries*, the (region, vertex) pairs where they can
+    be non-zero (``entry_region``, ``entry_vertex``), so R regions never cost R × V memory.
+
+    Attributes
+    ----------
+    num_regions, num_points : int
+    cap_centres : (C, V) sparse float64, each row the mean of one boundary component
+    triangles : (T, 3) int64, indices into ``[points; cap_centres @ points]``
+    triangle_region : (T,) int64
+    anchor : (R, V) sparse float64, the mean of each region's vertices (a local origin that
+        keeps the determinants well conditioned far from the world origin)
+    gradient_operator : (N, 3T) sparse float64, corner contributions to entries
+    entry_region, entry_vertex : (N,) int64
+    """
+
+    num_regions: int
+    num_points: int
+    cap_centres: sp.csr_matrix
+    triangles: np.ndarray
+    triangle_region: np.ndarray
+    anchor: sp.csr_matrix
+    gradient_operator: sp.csr_matrix
+    entry_region: np.ndarray
+    entry_vertex: np.ndarray
+
+    @classmethod
+    def build(cls, triangles: np.ndarray, triangle_region: np.ndarray, num_regions: int,
+              num_points: int) -> CappedVolumes:
+        """Cap every region's patch (method.md §4) and assemble the gradient operator.
+
+        Parameters
+        ----------
+        triangles : (T, 3) int, vertex indices in ``[0, num_points)``
+        triangle_region : (T,) int, region of each triangle in ``[0, num_regions)``; triangles
+            with a negative region are ignored
+        """
+        tris = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        tri_region = np.asarray(triangle_region, dtype=np.int64)
+        keep = tri_region >= 0
+        tris, tri_region = tris[keep], tri_region[keep]
+        edge_region, start, end = _boundary_edges(tris, tri_region, num_points)
+
+        # Connected components of each region's boundary graph, over (region, vertex) nodes.
+        node_key, node = np.unique(
+            np.concatenate([edge_region * num_points + start, edge_region * num_points + end]),
+            return_inverse=True)
+        n_edges = len(start)
+        graph = sp.csr_matrix((np.ones(n_edges), (node[:n_edges], node[n_edges:])),
+                              shape=(len(node_key), len(node_key)))
+        n_caps, component = connected_components(graph, directed=False)
+        size = np.bincount(component, minlength=n_caps).astype(np.float64)
+        cap_centres = sp.csr_matrix(
+            (1.0 / size[component], (component, node_key % num_points)),
+            shape=(n_caps, num_points))
+        cap_tris = np.stack([end, start, num_points + component[node[:n_edges]]], axis=1)
+        all_tris = np.concatenate([tris, cap_tris])
+        all_region = np.concatenate([tri_region, edge_region])
+
+        # Region anchors: the mean of each region's surface vertices.
+        rv = np.unique(np.repeat(tri_region, 3) * num_points + tris.ravel())
+        counts = np.bincount(rv // num_points, minlength=num_regions).astype(np.float64)
+        anchor = sp.csr_matrix((1.0 / counts[rv // num_points], (rv // num_points,
+                                rv % num_points)), shape=(num_regions, num_points))
+
+        # Corner contributions, stacked corner-major, scattered to (region, vertex) entries
+        # through the extension [I; cap_centres], so a cap centre passes its gradient on to
+        # the vertices it averages.
+        extension = sp.vstack([sp.identity(num_points, format="csr"), cap_centres]).tocsr()
+        ext_vertex = all_tris.T.ravel()
+        corner_region = np.tile(all_region, 3)
+        lengths = np.diff(extension.indptr)[ext_vertex]
+        corner = np.repeat(np.arange(len(ext_vertex)), lengths)
+        offset = np.arange(lengths.sum()) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+        position = np.repeat(extension.indptr[ext_vertex], lengths) + offset
+        vertex = extension.indices[position].astype(np.int64)
+        key = np.repeat(corner_region, lengths) * num_points + vertex
+        entry_key, entry = np.unique(key, return_inverse=True)
+        gradient_operator = sp.csr_matrix(
+            (extension.data[position] / 6.0, (entry, corner)),
+            shape=(len(entry_key), len(ext_vertex)))
+        return cls(num_regions, num_points, cap_centres, all_tris, all_region, anchor,
+                   gradient_operator, entry_key // num_points, entry_key % num_points)
+
+    def _corners(self, points: np.ndarray):
+        """The three corners of every (surface and cap) triangle, relative to its region anchor."""
+        p = np.asarray(points, dtype=np.float64)
+        local = np.concatenate([p, self.cap_centres @ p])
+        origin = (self.anchor @ p)[self.triangle_region]
+        t = self.triangles
+        return local[t[:, 0]] - origin, local[t[:, 1]] - origin, local[t[:, 2]] - origin
+
+    def volumes(self, points: np.ndarray) -> np.ndarray:
+        """(R,) float64: each region's capped volume at ``points`` (V, 3)."""
+        a, b, c = self._corners(points)
+        det = np.einsum("ij,ij->i", a, _cross(b, c))
+        return np.bincount(self.triangle_region, weights=det, minlength=self.num_regions) / 6.0
+
+    def volumes_and_gradients(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Volumes (R,) and gradients (N, 3) at the entries, both float64.
+
+        The anchor is held fixed when differentiating; that is exact because a closed surface's
+        volume does not depend on the origin.
+        """
+        a, b, c = self._corners(points)
+        bc = _cross(b, c)
+        det = np.einsum("ij,ij->i", a, bc)
+        vols = np.bincount(self.triangle_region, weights=det, minlength=self.num_regions) / 6.0
+        grads = self.gradient_operator @ np.concatenate([bc, _cross(c, a), _cross(a, b)])
+        return vols, grads
+
+    def dense_gradient(self, gradients: np.ndarray, region: int) -> np.ndarray:
+        """(V, 3) float64: one region's gradient scattered from entry form, for checks."""
+        out = np.zeros((self.num_points, 3))
+        rows = self.entry_region == region
+        out[self.entry_vertex[rows]] = gradients[rows]
+        return out
