@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "samples"))  # make_samples: the generator of bundled assets
 SHARED = REPO.parent / "shared"
 EXTERNAL = SHARED / "samples-external"
 OPENUSD = EXTERNAL / "usd" / "openusd"

@@ -52,7 +52,8 @@ def read_usd(path: Path, *, frames: Sequence[float] | None = None) -> Scene:
             skel_query = cache.GetSkelQuery(binding.GetSkeleton())
             _check_skeleton(path, skel_query)
             for skinning_query in binding.GetSkinningTargets():
-                reader = _PrimReader(path, stage, skel_query, skinning_query, frames)
+                reader = _PrimReader(path, stage, binding.GetSkeleton().GetPrim(), skel_query,
+                                     skinning_query, frames)
                 if skinning_query.HasJointInfluences() and skinning_query.IsRigidlyDeformed():
                     rigid.append(reader.read_rigid())
                 elif reader.is_point_based() and (skinning_query.HasJointInfluences()
@@ -109,10 +110,14 @@ def _matrices(array) -> np.ndarray:
 class _PrimReader:
     """Samples one skinned prim of one skeleton instance over the bake's time codes."""
 
-    def __init__(self, path: Path, stage: Usd.Stage, skel_query: UsdSkel.SkeletonQuery,
-                 skinning_query: UsdSkel.SkinningQuery, frames: Sequence[float] | None):
+    def __init__(self, path: Path, stage: Usd.Stage, skel_prim: Usd.Prim,
+                 skel_query: UsdSkel.SkeletonQuery, skinning_query: UsdSkel.SkinningQuery,
+                 frames: Sequence[float] | None):
         self.path = path
         self.stage = stage
+        # The bound skeleton as seen from this prim (an instance proxy inside instances; the
+        # query itself is shared by every instance and points at the prototype).
+        self.skel_prim = skel_prim
         self.skel_query = skel_query
         self.query = skinning_query
         self.prim = skinning_query.GetPrim()
@@ -126,6 +131,9 @@ class _PrimReader:
     def error(self, problem: str) -> InputError:
         return InputError(self.path, problem, prim=self.prim_path)
 
+    def _is_rigid(self) -> bool:
+        return self.query.HasJointInfluences() and self.query.IsRigidlyDeformed()
+
     def is_point_based(self) -> bool:
         return self.prim.IsA(UsdGeom.PointBased)
 
@@ -138,12 +146,19 @@ class _PrimReader:
             times.update(anim.GetJointTransformTimeSamples())
             times.update(anim.GetBlendShapeWeightTimeSamples())
         if self.query.HasJointInfluences():
-            times.update(self.query.GetTimeSamples())
+            for primvar in (self.query.GetJointIndicesPrimvar(),
+                            self.query.GetJointWeightsPrimvar()):
+                times.update(primvar.GetTimeSamples())
+            geom_bind = self.query.GetGeomBindTransformAttr()
+            if geom_bind:
+                times.update(geom_bind.GetTimeSamples())
         if self.prim.IsA(UsdGeom.PointBased):
             point_based = UsdGeom.PointBased(self.prim)
             times.update(point_based.GetPointsAttr().GetTimeSamples())
             times.update(point_based.GetNormalsAttr().GetTimeSamples())
-        for prim in (self.prim, self.skel_query.GetPrim()):
+        # Rigid prims follow their parent's world transform, deforming prims their own.
+        mover = self.prim.GetParent() if self._is_rigid() else self.prim
+        for prim in (mover, self.skel_prim):
             while prim and not prim.IsPseudoRoot():
                 if prim.IsA(UsdGeom.Xformable):
                     times.update(UsdGeom.Xformable(prim).GetTimeSamples())
@@ -154,8 +169,9 @@ class _PrimReader:
             end = self.stage.GetEndTimeCode()
             step = self.stage.GetTimeCodesPerSecond() / self.stage.GetFramesPerSecond()
             first, last = ordered[0], ordered[-1]
-            count = int(np.floor((end - start) / step + 1e-9)) + 1 if step > 0 else 0
-            playback = start + step * np.arange(count)
+            # Replays the bake's loop: i = 0 ..= int((end - start) / step + 1).
+            count = int((end - start) / step + 1) + 1 if step > 0 and end >= start else 0
+            playback = start + step * np.arange(count, dtype=np.float64)
             times.update(float(t) for t in playback if first <= t <= last)
             ordered = sorted(times)
         return ordered or [Usd.TimeCode.Default().GetValue()]
@@ -185,7 +201,7 @@ class _PrimReader:
             skinned = self.query.ComputeSkinnedTransform(xforms, time)
             if skinned is None:
                 raise self.error("rigid skinning failed (joint index out of range?)")
-            skel_world = self._world(xf_cache, self.skel_query.GetPrim())
+            skel_world = self._world(xf_cache, self.skel_prim)
             parent_world = xf_cache.GetParentToWorldTransform(self.prim)
             locals_.append(_matrix(skinned * skel_world * parent_world.GetInverse()))
         return RigidPrim(prim_path=self.prim_path, times=self.times,
@@ -216,7 +232,7 @@ class _PrimReader:
             xf_cache = UsdGeom.XformCache(time)
             if joint_indices.shape[1]:
                 binds.append(_matrix(self.query.GetGeomBindTransform(time)))
-                s2g = (self._world(xf_cache, self.skel_query.GetPrim())
+                s2g = (self._world(xf_cache, self.skel_prim)
                        * self._world(xf_cache, self.prim).GetInverse())
                 skel_to_mesh.append(_matrix(s2g))
             else:  # blend shapes only: the bake leaves the points in the prim's space

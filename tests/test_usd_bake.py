@@ -1,0 +1,157 @@
+"""USD bake with --method none: golden parity with Pixar's baselines and UsdSkel.BakeSkinning."""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+
+import numpy as np
+import pytest
+from conftest import OPENUSD, SAMPLES, USD_WG
+from make_samples import Character, write_character
+from pxr import Sdf, Usd, UsdGeom, UsdSkel
+from usdcompare import compare_stages
+
+BASELINES = ["lbs", "dqs", "blendshapesWithNormals"]
+
+
+def bake_reference(source, tmp_path):
+    """``UsdSkel.BakeSkinning`` on a copy of ``source``: the independent reference."""
+    copy = tmp_path / f"reference_{source.name}"
+    shutil.copy(source, copy)
+    stage = Usd.Stage.Open(str(copy))
+    assert UsdSkel.BakeSkinning(stage.Traverse())
+    return stage
+
+
+@pytest.mark.parametrize("name", BASELINES)
+def test_matches_pixar_baseline_bit_for_bit(name, tmp_path, cli):
+    out = tmp_path / f"{name}.usda"
+    result = cli("bake", OPENUSD / "bakeSkinning" / f"{name}.usda", out, "--method", "none",
+                 "--quiet")
+    assert result.returncode == 0, result.stderr
+    ours = Usd.Stage.Open(str(out))
+    baseline = Usd.Stage.Open(str(OPENUSD / "bakeSkinning" / "baseline" / f"{name}.baked.usda"))
+    compared = compare_stages(ours, baseline, atol=1e-6,
+                              bitwise=("points", "normals", "extent", "xformOp:transform"))
+    assert compared >= 17
+    for prim in baseline.Traverse():
+        assert ours.GetPrimAtPath(prim.GetPath()).GetTypeName() == prim.GetTypeName()
+
+
+def test_baseline_metadata_and_self_contained(tmp_path, cli):
+    source = OPENUSD / "bakeSkinning" / "lbs.usda"
+    out = tmp_path / "sub" / "lbs.usdc"
+    out.parent.mkdir()
+    assert cli("bake", source, out, "-q").returncode == 0
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    assert layer.GetFileFormat().formatId == "usdc"
+    assert not layer.GetCompositionAssetDependencies()
+    stage = Usd.Stage.Open(layer)
+    src = Usd.Stage.Open(str(source))
+    assert stage.GetStartTimeCode() == src.GetStartTimeCode() == 1
+    assert stage.GetEndTimeCode() == src.GetEndTimeCode() == 30
+    assert stage.GetTimeCodesPerSecond() == src.GetTimeCodesPerSecond()
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.GetStageUpAxis(src)
+    assert stage.GetPrimAtPath("/Root").GetTypeName() == "Xform"
+
+
+@pytest.mark.parametrize("suffix,magic", [(".usda", b"#usda 1.0"), (".usdc", b"PXR-USDC"),
+                                          (".usd", b"PXR-USDC")])
+def test_format_follows_extension(suffix, magic, tmp_path, cli):
+    out = tmp_path / f"elbow{suffix}"
+    assert cli("bake", SAMPLES / "elbow.usda", out, "-q").returncode == 0
+    assert out.read_bytes().startswith(magic)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]
+
+
+GENERATED = {
+    "several_meshes_and_rigid": Character(extra_meshes=2, rigid_prim=True),
+    "mesh_xform_and_geom_bind": Character(
+        mesh_xform=np.array([[0, 1, 0, 0], [-1, 0, 0, 0], [0, 0, 1, 0], [0.5, 2, -1, 1.0]]),
+        geom_bind=np.array([[1.5, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0.1, 0.2, 0.3, 1.0]])),
+    "dual_quaternion_twist": Character(skinning_method="dualQuaternion", twist_degrees=150.0,
+                                       bones=3, influences=3, root_motion=(1.0, 0.5, 0.0)),
+    "hard_skin": Character(blend=0.0, influences=1, bones=4),
+}
+
+
+@pytest.mark.parametrize("name", sorted(GENERATED))
+def test_generated_assets_match_bake_skinning(name, tmp_path, cli):
+    source = write_character(tmp_path / f"{name}.usda", GENERATED[name])
+    out = tmp_path / "out" / f"{name}.usdc"
+    out.parent.mkdir()
+    result = cli("bake", source, out, "--method", "none", "-q")
+    assert result.returncode == 0, result.stderr
+    reference = bake_reference(source, tmp_path)
+    compared = compare_stages(Usd.Stage.Open(str(out)), reference,
+                              bitwise=("points", "extent", "xformOp:transform"))
+    assert compared >= 24
+
+
+@pytest.mark.parametrize("sample", ["elbow.usda", "candy_wrapper.usda"])
+def test_bundled_samples_match_bake_skinning(sample, tmp_path, cli):
+    out = tmp_path / sample
+    assert cli("bake", SAMPLES / sample, out, "--method", "none", "-q").returncode == 0
+    reference = bake_reference(SAMPLES / sample, tmp_path)
+    assert compare_stages(Usd.Stage.Open(str(out)), reference, bitwise=("points",)) == 48
+
+
+def test_instanced_and_inherited_bindings(tmp_path, cli):
+    """A skinned character referenced twice as instances bakes each instance."""
+    asset = write_character(tmp_path / "asset.usda", Character())
+    shot = tmp_path / "shot.usda"
+    stage = Usd.Stage.CreateNew(str(shot))
+    for k in range(2):
+        prim = stage.DefinePrim(f"/Crowd/Char{k}")
+        prim.GetReferences().AddReference(asset.name)
+        prim.SetInstanceable(True)
+        UsdGeom.XformCommonAPI(prim).SetTranslate((3.0 * k, 0, 0))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(24)
+    stage.GetRootLayer().Save()
+    out = tmp_path / "shot_baked.usda"
+    result = cli("bake", shot, out, "--method", "none", "-q")
+    assert result.returncode == 0, result.stderr
+    baked = Usd.Stage.Open(str(out))
+    expected = Usd.Stage.Open(str(asset))
+    UsdSkel.BakeSkinning(expected.Traverse())
+    want = np.array(UsdGeom.Mesh.Get(expected, "/Character/Arm").GetPointsAttr().Get(24))
+    for k in range(2):
+        got = np.array(UsdGeom.Mesh.Get(baked, f"/Crowd/Char{k}/Arm").GetPointsAttr().Get(24))
+        np.testing.assert_array_equal(got, want)
+
+
+def test_frames_option_selects_exact_frames(tmp_path, cli):
+    out = tmp_path / "lbs.usda"
+    assert cli("bake", OPENUSD / "bakeSkinning" / "lbs.usda", out, "--frames", "1-9x4,30",
+               "-q").returncode == 0
+    stage = Usd.Stage.Open(str(out))
+    assert stage.GetAttributeAtPath("/Root/Mesh.points").GetTimeSamples() == [1, 5, 9, 30]
+    baseline = Usd.Stage.Open(str(OPENUSD / "bakeSkinning" / "baseline" / "lbs.baked.usda"))
+    for t in (1, 5, 9, 30):
+        np.testing.assert_array_equal(
+            np.array(stage.GetAttributeAtPath("/Root/Mesh.points").Get(t)),
+            np.array(baseline.GetAttributeAtPath("/Root/Mesh.points").Get(t)))
+
+
+def test_real_usdz_input(tmp_path, cli):
+    out = tmp_path / "rigged.usdc"
+    result = cli("bake", USD_WG / "RiggedSimple.usdz", out, "-q")
+    assert result.returncode == 0, result.stderr
+    reference = bake_reference(USD_WG / "RiggedSimple.usdz", tmp_path)
+    assert compare_stages(Usd.Stage.Open(str(out)), reference, bitwise=("points",)) > 0
+
+
+def test_input_is_never_modified(tmp_path, cli):
+    source = tmp_path / "elbow.usdc"
+    Usd.Stage.Open(str(SAMPLES / "elbow.usda")).Export(str(source))
+    digest = hashlib.sha256(source.read_bytes()).hexdigest()
+    assert cli("bake", source, tmp_path / "out.usdc", "-q").returncode == 0
+    assert hashlib.sha256(source.read_bytes()).hexdigest() == digest
+
+
+def test_repeated_bakes_are_byte_identical(tmp_path, cli):
+    for name in ("a.usdc", "b.usdc"):
+        assert cli("bake", SAMPLES / "candy_wrapper.usda", tmp_path / name, "-q").returncode == 0
+    assert (tmp_path / "a.usdc").read_bytes() == (tmp_path / "b.usdc").read_bytes()
