@@ -115,8 +115,9 @@ def _rotation(axis: Gf.Vec3d, degrees: float) -> Gf.Quatf:
     return Gf.Quatf(Gf.Rotation(axis, degrees).GetQuat())
 
 
-def write_character(path: Path, spec: Character = Character()) -> Path:
-    """Write a skinned character to ``path`` and return it."""
+def write_character(path: Path, spec: Character | None = None) -> Path:
+    """Write a skinned character to ``path`` (default: a plain bending elbow); return it."""
+    spec = spec or Character()
     stage = Usd.Stage.CreateNew(str(path))
     stage.SetStartTimeCode(1)
     stage.SetEndTimeCode(spec.frames)

@@ -50,7 +50,7 @@ def read_usd(path: Path, *, frames: Sequence[float] | None = None) -> Scene:
         cache.Populate(root, PREDICATE)
         for binding in cache.ComputeSkelBindings(root, PREDICATE):
             skel_query = cache.GetSkelQuery(binding.GetSkeleton())
-            _check_skeleton(path, skel_query)
+            _check_skeleton(path, binding.GetSkeleton(), skel_query)
             for skinning_query in binding.GetSkinningTargets():
                 reader = _PrimReader(path, stage, binding.GetSkeleton().GetPrim(), skel_query,
                                      skinning_query, frames)
@@ -79,8 +79,8 @@ def _stage_info(stage: Usd.Stage) -> StageInfo:
     )
 
 
-def _check_skeleton(path: Path, skel_query: UsdSkel.SkeletonQuery) -> None:
-    skeleton = skel_query.GetSkeleton()
+def _check_skeleton(path: Path, skeleton: UsdSkel.Skeleton,
+                    skel_query: UsdSkel.SkeletonQuery) -> None:
     joints = skeleton.GetJointsAttr().Get() or []
     valid, reason = UsdSkel.Topology(joints).Validate()
     if not valid:

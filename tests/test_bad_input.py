@@ -1,0 +1,148 @@
+"""Bad input through the real CLI: one line naming the file, a documented exit code, no output."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import SAMPLES
+from make_samples import write_character
+from pxr import Usd, UsdGeom, UsdSkel, Vt
+
+
+def assert_clean_failure(result, out, code: int, *needles: str) -> None:
+    assert result.returncode == code, result.stderr
+    assert "Traceback" not in result.stderr
+    errors = [line for line in result.stderr.splitlines() if line.startswith("volskin: error:")]
+    assert len(errors) == 1, result.stderr
+    for needle in needles:
+        assert needle in errors[0], errors[0]
+    assert not out.exists()
+    assert not [p for p in out.parent.iterdir() if ".tmp-" in p.name], "temporary file left"
+
+
+def edited_character(tmp_path, edit):
+    """A generated elbow with one defect authored by ``edit(stage)``."""
+    path = write_character(tmp_path / "broken.usda")
+    stage = Usd.Stage.Open(str(path))
+    edit(stage)
+    stage.GetRootLayer().Save()
+    return path
+
+
+def _arm(stage):
+    return UsdSkel.BindingAPI(stage.GetPrimAtPath("/Character/Arm"))
+
+
+def _set_weight(stage, value):
+    weights = _arm(stage).GetJointWeightsPrimvar()
+    values = list(weights.Get())
+    values[7] = value
+    weights.Set(Vt.FloatArray(values))
+
+
+def _set_first_point(stage, value):
+    points = UsdGeom.Mesh.Get(stage, "/Character/Arm").GetPointsAttr()
+    points.Set(Vt.Vec3fArray([value] + list(points.Get())[1:]))
+
+
+DEFECTS = {
+    "joint index out of range": (
+        lambda st: _arm(st).GetJointIndicesPrimvar().Set(
+            Vt.IntArray([7] + list(_arm(st).GetJointIndicesPrimvar().Get())[1:])),
+        ("/Character/Arm", "joint index 7 out of range")),
+    "non-finite weight": (lambda st: _set_weight(st, float("nan")),
+                          ("/Character/Arm", "joint weights are not finite")),
+    "non-finite point": (lambda st: _set_first_point(st, (float("inf"), 0, 0)),
+                         ("/Character/Arm", "points are not finite")),
+    "invalid skeleton topology": (
+        lambda st: UsdSkel.Skeleton.Get(st, "/Character/Skeleton").GetJointsAttr().Set(
+            Vt.TokenArray(["j0/j1", "j0"])),
+        ("/Character/Skeleton", "invalid skeleton topology")),
+}
+
+
+@pytest.mark.parametrize("defect", sorted(DEFECTS))
+def test_malformed_skin_is_refused(defect, tmp_path, cli):
+    edit, needles = DEFECTS[defect]
+    source = edited_character(tmp_path, edit)
+    out = tmp_path / "out.usda"
+    assert_clean_failure(cli("bake", source, out), out, 65, str(source), *needles)
+
+
+def test_missing_file(tmp_path, cli):
+    out = tmp_path / "out.usda"
+    missing = tmp_path / "missing.usda"
+    assert_clean_failure(cli("bake", missing, out), out, 66, str(missing), "no such file")
+
+
+def test_not_a_usd_file(tmp_path, cli):
+    source = tmp_path / "garbage.usda"
+    source.write_text("this is not USD at all {{{\n")
+    out = tmp_path / "out.usda"
+    assert_clean_failure(cli("bake", source, out), out, 65, str(source), "not a readable USD")
+
+
+def test_truncated_crate_file(tmp_path, cli):
+    good = tmp_path / "good.usdc"
+    Usd.Stage.Open(str(SAMPLES / "elbow.usda")).Export(str(good))
+    source = tmp_path / "truncated.usdc"
+    source.write_bytes(good.read_bytes()[:200])
+    out = tmp_path / "out.usdc"
+    assert_clean_failure(cli("bake", source, out), out, 65, str(source), "not a readable USD")
+
+
+def test_nothing_to_bake(tmp_path, cli):
+    source = tmp_path / "static.usda"
+    stage = Usd.Stage.CreateNew(str(source))
+    UsdGeom.Cube.Define(stage, "/World/Cube")
+    stage.GetRootLayer().Save()
+    out = tmp_path / "out.usda"
+    assert_clean_failure(cli("bake", source, out), out, 65, str(source), "nothing to bake")
+
+
+def test_skinned_mesh_without_skel_root_is_nothing_to_bake(tmp_path, cli):
+    def drop_root(stage):
+        stage.GetPrimAtPath("/Character").SetTypeName("Xform")
+
+    source = edited_character(tmp_path, drop_root)
+    out = tmp_path / "out.usda"
+    assert_clean_failure(cli("bake", source, out), out, 65, "nothing to bake")
+
+
+def test_output_equal_to_input_is_refused(tmp_path, cli):
+    source = write_character(tmp_path / "elbow.usda")
+    before = source.read_bytes()
+    result = cli("bake", source, tmp_path / "." / "elbow.usda")
+    assert result.returncode == 73
+    assert "overwrite the input" in result.stderr
+    assert source.read_bytes() == before
+
+
+def test_missing_output_folder(tmp_path, cli):
+    out = tmp_path / "nowhere" / "out.usda"
+    result = cli("bake", SAMPLES / "elbow.usda", out)
+    assert result.returncode == 73
+    assert "output folder does not exist" in result.stderr
+    assert not out.parent.exists()
+
+
+def test_unsupported_output_suffix(tmp_path, cli):
+    out = tmp_path / "out.obj"
+    assert_clean_failure(cli("bake", SAMPLES / "elbow.usda", out), out, 73,
+                         "unsupported output type")
+
+
+@pytest.mark.parametrize("spec", ["", "1-", "a-b", "10-1", "1-10x0", "1-10x-2"])
+def test_bad_frame_spec_is_a_usage_error(spec, tmp_path, cli):
+    out = tmp_path / "out.usda"
+    result = cli("bake", SAMPLES / "elbow.usda", out, "--frames", spec)
+    assert result.returncode == 2
+    assert "--frames" in result.stderr
+    assert not out.exists()
+
+
+def test_failed_bake_keeps_previous_output(tmp_path, cli):
+    out = tmp_path / "out.usda"
+    out.write_text("previous")
+    source = edited_character(tmp_path, DEFECTS["non-finite weight"][0])
+    assert cli("bake", source, out).returncode == 65
+    assert out.read_text() == "previous"
