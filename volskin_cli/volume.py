@@ -19,7 +19,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of two (N, 3) arrays (faster than ``np.cross`` for small rows)."""
     out = np.empty_like(a)
     out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
@@ -39,7 +39,7 @@ def compute_volume(points: np.ndarray, triangles: np.ndarray) -> float:
     p = np.asarray(points, dtype=np.float64)
     t = np.asarray(triangles)
     a, b, c = p[t[:, 0]], p[t[:, 1]], p[t[:, 2]]
-    return float(np.einsum("ij,ij->", a, _cross(b, c)) / 6.0)
+    return float(np.einsum("ij,ij->", a, cross_rows(b, c)) / 6.0)
 
 
 def compute_volume_gradient(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -48,7 +48,7 @@ def compute_volume_gradient(points: np.ndarray, triangles: np.ndarray) -> np.nda
     t = np.asarray(triangles)
     a, b, c = p[t[:, 0]], p[t[:, 1]], p[t[:, 2]]
     grad = np.zeros_like(p)
-    for corner, contribution in zip(t.T, (_cross(b, c), _cross(c, a), _cross(a, b))):
+    for corner, contribution in zip(t.T, (cross_rows(b, c), cross_rows(c, a), cross_rows(a, b))):
         np.add.at(grad, corner, contribution)
     return grad / 6.0
 
@@ -179,7 +179,7 @@ class CappedVolumes:
     def volumes(self, points: np.ndarray) -> np.ndarray:
         """(R,) float64: each region's capped volume at ``points`` (V, 3)."""
         a, b, c = self._corners(points)
-        det = np.einsum("ij,ij->i", a, _cross(b, c))
+        det = np.einsum("ij,ij->i", a, cross_rows(b, c))
         return np.bincount(self.triangle_region, weights=det, minlength=self.num_regions) / 6.0
 
     def volumes_and_gradients(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -189,10 +189,10 @@ class CappedVolumes:
         volume does not depend on the origin.
         """
         a, b, c = self._corners(points)
-        bc = _cross(b, c)
+        bc = cross_rows(b, c)
         det = np.einsum("ij,ij->i", a, bc)
         vols = np.bincount(self.triangle_region, weights=det, minlength=self.num_regions) / 6.0
-        grads = self.gradient_operator @ np.concatenate([bc, _cross(c, a), _cross(a, b)])
+        grads = self.gradient_operator @ np.concatenate([bc, cross_rows(c, a), cross_rows(a, b)])
         return vols, grads
 
     def dense_gradient(self, gradients: np.ndarray, region: int) -> np.ndarray:

@@ -1,0 +1,513 @@
+"""Once-per-mesh precompute for the volume correction (method.md §4, §5): pure numpy/scipy.
+
+:func:`prepare_mesh` turns rest data into a :class:`Precomputed` that every frame reuses and that
+farm tasks can save and load (:meth:`Precomputed.to_bytes` / :meth:`Precomputed.from_bytes`).
+The rules below are part of the contract (reports and tests rely on them):
+
+Welding
+    Rest points closer than ``weld_tolerance × bbox diagonal`` are one vertex (transitively).
+    All geometry runs on welded vertices; a welded vertex's skinned position is the mean of its
+    duplicates' and every duplicate receives the same displacement, so seams never open.
+Segmentation
+    A vertex's joint is the one with its largest normalised weight; a polygon's joint is the one
+    most of its corners share. Ties go to the **lowest joint index** among the tied, a rule that
+    depends only on the rig, never on vertex or face order.
+Merging
+    While some region has fewer than ``min_region_faces`` faces, the smallest (ties: lowest joint
+    index) merges into the neighbour it shares the most edges with (ties: lowest joint index).
+    A small region with no neighbour (a separate shell) is kept.
+Overrides (keyed by exact joint name)
+    ``merge_into`` relabels the joint's vertices before segmentation (chains are followed);
+    ``exclude`` takes the joint's faces out of every region: no constraint, and its vertices get
+    γ = 0; ``pin`` sets γ = 0 on the joint's vertices, and a region whose own joint is pinned is
+    reported, not solved; ``mix`` changes the µ weights for the joint's vertices.
+γ (method.md §5)
+    ``γ = µ_uniform·uniform + µ_joint·joint + µ_bulge·bulge`` with µ normalised to sum 1, where
+    ``joint = 1 − max w`` rescaled to peak at 1 in each region, ``bulge = (4t(1−t))²`` with ``t``
+    the position along the region's bone (joint → mean of its children; for a leaf, the region's
+    extent along parent → joint), and ``uniform = 1``.
+Hard-skinned rigs
+    With one influence per point the joint field is zero everywhere. The default mix keeps a
+    bulge and a uniform share, so γ > 0 on every region; and whatever the mix, a region whose γ
+    comes out all zero falls back to its bulge field (or uniform where that is zero too), so a
+    region never stays uncorrected merely because its weights are rigid (``region_fallback``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from volskin_cli.volume import CappedVolumes
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class GammaMix:
+    """µ weights of the γ basis fields (method.md §5); only their ratios matter."""
+
+    uniform: float
+    joint: float
+    bulge: float
+
+    def __post_init__(self) -> None:
+        values = np.array([self.uniform, self.joint, self.bulge], dtype=np.float64)
+        if not np.all(np.isfinite(values)) or np.any(values < 0) or values.sum() <= 0:
+            raise ValueError(f"GammaMix needs non-negative weights with a positive sum: {self}")
+
+    def normalised(self) -> np.ndarray:
+        """(3,) float64: (uniform, joint, bulge) summing to 1."""
+        values = np.array([self.uniform, self.joint, self.bulge], dtype=np.float64)
+        return values / values.sum()
+
+
+DEFAULT_MIX = GammaMix(uniform=0.1, joint=0.6, bulge=0.3)
+
+
+@dataclass(frozen=True)
+class JointOverride:
+    """Per-joint settings; see the module docstring for what each one does."""
+
+    mix: GammaMix | None = None
+    pin: bool = False
+    exclude: bool = False
+    merge_into: str | None = None
+
+
+@dataclass(frozen=True)
+class RegionOptions:
+    """How the mesh is segmented and where volume may go back."""
+
+    mix: GammaMix = DEFAULT_MIX
+    min_region_faces: int = 8
+    weld_tolerance: float = 1e-6
+    overrides: Mapping[str, JointOverride] = field(default_factory=dict)
+
+    def describe(self) -> dict:
+        """A canonical JSON-able form (sorted overrides), used by the fingerprint."""
+        return {"mix": asdict(self.mix), "min_region_faces": int(self.min_region_faces),
+                "weld_tolerance": float(self.weld_tolerance),
+                "overrides": {k: asdict(v) for k, v in sorted(self.overrides.items())}}
+
+
+def _readonly(array: np.ndarray) -> np.ndarray:
+    array = np.ascontiguousarray(array)
+    array.flags.writeable = False
+    return array
+
+
+_STORED = ("weld_map", "welded_points", "triangles", "triangle_face", "face_regions",
+           "region_pinned", "region_fallback", "welded_gamma", "vertex_area", "edge_length")
+
+
+@dataclass(frozen=True, eq=False)
+class Precomputed:
+    """Everything the per-frame correction needs about one mesh, computed once from rest data.
+
+    Stored fields (saved by :meth:`to_bytes`); V input points, W welded vertices, F polygons,
+    T triangles, R regions:
+
+    - ``weld_map`` (V,) int64: welded vertex of each input point; ``welded_points`` (W, 3)
+      float64 their rest positions.
+    - ``triangles`` (T,) × 3 int64 welded indices; ``triangle_face`` (T,) int64 its polygon.
+    - ``face_regions`` (F,) int32: region of each input polygon, -1 for none.
+    - ``region_joints``: joint name of each region; ``region_pinned`` (R,) bool;
+      ``region_fallback`` (R,) bool: γ came from the hard-skinning fallback.
+    - ``scale``: bind bounding-box diagonal.
+    - ``welded_gamma`` (W,), ``vertex_area`` (W,) lumped rest area, ``edge_length`` (W,) mean
+      incident rest edge length, all float64.
+
+    Derived on construction (not saved): ``gamma`` (V,); ``rest_volumes`` (R,) float64, the
+    capped region volumes, and ``total_rest_volume``, the whole mesh's (holes capped); the
+    sparse operators of both scopes.
+    """
+
+    num_points: int
+    weld_map: np.ndarray
+    welded_points: np.ndarray
+    triangles: np.ndarray
+    triangle_face: np.ndarray
+    face_regions: np.ndarray
+    region_joints: tuple[str, ...]
+    region_pinned: np.ndarray
+    region_fallback: np.ndarray
+    scale: float
+    welded_gamma: np.ndarray
+    vertex_area: np.ndarray
+    edge_length: np.ndarray
+    fingerprint: str
+    gamma: np.ndarray = field(init=False, repr=False)
+    rest_volumes: np.ndarray = field(init=False, repr=False)
+    total_rest_volume: float = field(init=False, repr=False)
+    weld_average: sp.csr_matrix = field(init=False, repr=False)
+    local_volumes: CappedVolumes = field(init=False, repr=False)
+    global_volumes: CappedVolumes = field(init=False, repr=False)
+    vertex_triangles: sp.csr_matrix = field(init=False, repr=False)
+    neighbour_average: sp.csr_matrix = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        fix = object.__setattr__
+        for name in _STORED:
+            fix(self, name, _readonly(getattr(self, name)))
+        welded = len(self.welded_gamma)
+        counts = np.bincount(self.weld_map, minlength=welded).astype(np.float64)
+        fix(self, "gamma", _readonly(self.welded_gamma[self.weld_map]))
+        fix(self, "weld_average", sp.csr_matrix(
+            (1.0 / counts[self.weld_map], (self.weld_map, np.arange(self.num_points))),
+            shape=(welded, self.num_points)))
+        tri_region = self.face_regions[self.triangle_face].astype(np.int64)
+        fix(self, "local_volumes", CappedVolumes.build(
+            self.triangles, tri_region, len(self.region_joints), welded))
+        fix(self, "global_volumes", CappedVolumes.build(
+            self.triangles, np.zeros(len(self.triangles), np.int64), 1, welded))
+        fix(self, "rest_volumes", _readonly(self.local_volumes.volumes(self.welded_points)))
+        fix(self, "total_rest_volume", float(self.global_volumes.volumes(self.welded_points)[0]))
+        n_tri = len(self.triangles)
+        fix(self, "vertex_triangles", sp.csr_matrix(
+            (np.ones(3 * n_tri), (self.triangles.ravel(), np.repeat(np.arange(n_tri), 3))),
+            shape=(welded, n_tri)))
+        edges = self.triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        adjacency = sp.csr_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])),
+                                  shape=(welded, welded))
+        adjacency = ((adjacency + adjacency.T) > 0).astype(np.float64)
+        degree = np.asarray(adjacency.sum(axis=1)).ravel()
+        fix(self, "neighbour_average", sp.diags(
+            np.divide(1.0, degree, out=np.zeros(welded), where=degree > 0)) @ adjacency)
+
+    @property
+    def num_regions(self) -> int:
+        return len(self.region_joints)
+
+    @property
+    def num_welded(self) -> int:
+        return len(self.welded_gamma)
+
+    def to_bytes(self) -> bytes:
+        """An ``.npz`` image (no pickles) with a format version; see :meth:`from_bytes`."""
+        meta = {"format_version": FORMAT_VERSION, "num_points": self.num_points,
+                "region_joints": list(self.region_joints), "scale": self.scale,
+                "fingerprint": self.fingerprint}
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
+                            **{name: getattr(self, name) for name in _STORED})
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Precomputed:
+        """Load :meth:`to_bytes` output; a different format version raises ``ValueError``."""
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            meta = json.loads(npz["meta"].tobytes().decode())
+            if meta.get("format_version") != FORMAT_VERSION:
+                raise ValueError(f"precompute format version {meta.get('format_version')!r}, "
+                                 f"expected {FORMAT_VERSION}")
+            arrays = {name: npz[name] for name in _STORED}
+        return cls(num_points=int(meta["num_points"]),
+                   region_joints=tuple(meta["region_joints"]),
+                   scale=float(meta["scale"]), fingerprint=meta["fingerprint"], **arrays)
+
+
+def compute_fingerprint(bind_points, face_vertex_counts, face_vertex_indices, joint_indices,
+                        joint_weights, *, joint_names: Sequence[str], joint_bind_xforms,
+                        joint_parents, options: RegionOptions = RegionOptions()) -> str:
+    """SHA-256 of everything :func:`prepare_mesh` depends on (dtype-normalised), plus the format.
+
+    Equal inputs give equal fingerprints, so a saved precompute can be checked against a rig
+    without recomputing it.
+    """
+    digest = hashlib.sha256(f"volskin-regions/{FORMAT_VERSION}".encode())
+    for array, dtype in ((bind_points, np.float64), (face_vertex_counts, np.int64),
+                         (face_vertex_indices, np.int64), (joint_indices, np.int64),
+                         (joint_weights, np.float64), (joint_bind_xforms, np.float64),
+                         (joint_parents, np.int64)):
+        a = np.ascontiguousarray(array, dtype=dtype)
+        digest.update(repr(a.shape).encode())
+        digest.update(a.tobytes())
+    digest.update(json.dumps([list(joint_names), options.describe()]).encode())
+    return digest.hexdigest()
+
+
+def _weld(points: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Welded index of each point (transitive closure of close pairs) and the welded means."""
+    n = len(points)
+    pairs = cKDTree(points).query_pairs(tolerance, output_type="ndarray") if n else \
+        np.zeros((0, 2), np.int64)
+    graph = sp.csr_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    count, labels = connected_components(graph, directed=False)
+    members = np.bincount(labels, minlength=count).astype(np.float64)
+    welded = np.stack([np.bincount(labels, weights=points[:, k], minlength=count)
+                       for k in range(3)], axis=1) / members[:, None]
+    return labels.astype(np.int64), welded
+
+
+def _triangulate(counts: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fan triangles ``(first, i, i + 1)`` of every polygon, and each triangle's polygon."""
+    offsets = np.cumsum(counts) - counts
+    per_face = np.maximum(counts - 2, 0)
+    face = np.repeat(np.arange(len(counts)), per_face)
+    local = np.arange(per_face.sum()) - np.repeat(np.cumsum(per_face) - per_face, per_face)
+    base = offsets[face]
+    tris = np.stack([indices[base], indices[base + local + 1], indices[base + local + 2]], 1)
+    return tris.reshape(-1, 3), face
+
+
+def _majority(group: np.ndarray, label: np.ndarray, num_groups: int) -> np.ndarray:
+    """Most frequent non-negative label per group, ties to the lowest label, -1 if none."""
+    keep = label >= 0
+    group, label = group[keep].astype(np.int64), label[keep].astype(np.int64)
+    out = np.full(num_groups, -1, np.int64)
+    if len(label) == 0:
+        return out
+    base = int(label.max()) + 1
+    pairs, count = np.unique(group * base + label, return_counts=True)
+    g, lab = pairs // base, pairs % base
+    order = np.lexsort((lab, -count, g))
+    g, lab = g[order], lab[order]
+    first = np.r_[True, g[1:] != g[:-1]]
+    out[g[first]] = lab[first]
+    return out
+
+
+def _dominant_joints(joint_indices, joint_weights, weld_map, num_welded, num_joints):
+    """Dominant joint (-1 if unweighted) and its normalised weight for every welded vertex."""
+    idx = np.asarray(joint_indices, dtype=np.int64)
+    w = np.asarray(joint_weights, dtype=np.float64)
+    total = w.sum(axis=1, keepdims=True)
+    w = np.divide(w, total, out=np.zeros_like(w), where=total > 0)
+    used = w > 0
+    if np.any(used & ((idx < 0) | (idx >= num_joints))):
+        raise ValueError("joint_indices: a weighted influence refers to a missing joint")
+    members = np.bincount(weld_map, minlength=num_welded).astype(np.float64)
+    rows = np.repeat(weld_map, idx.shape[1])[used.ravel()]
+    matrix = sp.csr_matrix((w.ravel()[used.ravel()] / members[rows], (rows, idx.ravel()[
+        used.ravel()])), shape=(num_welded, num_joints))
+    matrix.sum_duplicates()
+    matrix.sort_indices()
+    best = np.asarray(matrix.max(axis=1).todense()).ravel() if num_joints else \
+        np.zeros(num_welded)
+    dominant = np.asarray(matrix.argmax(axis=1)).ravel() if num_joints else \
+        np.zeros(num_welded, np.int64)
+    return np.where(best > 0, dominant, -1).astype(np.int64), best
+
+
+def _joint_table(names: Sequence[str], options: RegionOptions):
+    """Per-joint arrays from the overrides: merge target, exclude, pin, µ mix (J, 3)."""
+    position = {name: j for j, name in enumerate(names)}
+    n = len(names)
+    target = np.arange(n)
+    exclude = np.zeros(n, bool)
+    pin = np.zeros(n, bool)
+    mix = np.tile(options.mix.normalised(), (n + 1, 1))  # row n: unweighted vertices
+    for name, override in options.overrides.items():
+        if name not in position:
+            raise ValueError(f"override for unknown joint {name!r}")
+        j = position[name]
+        if override.merge_into is not None:
+            if override.merge_into not in position:
+                raise ValueError(f"{name!r} merges into unknown joint {override.merge_into!r}")
+            target[j] = position[override.merge_into]
+        exclude[j], pin[j] = override.exclude, override.pin
+        if override.mix is not None:
+            mix[j] = override.mix.normalised()
+    root = target.copy()
+    for _ in range(n):
+        root = target[root]
+    if np.any(target[root] != root):
+        raise ValueError("merge_into overrides form a cycle")
+    return root, exclude, pin, mix
+
+
+def _region_adjacency(triangles, triangle_label, num_labels, num_welded) -> np.ndarray:
+    """(L, L) int64: how many mesh edges each pair of labels shares."""
+    edges = triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    label = np.repeat(triangle_label, 3)
+    keep = label >= 0
+    edges, label = np.sort(edges[keep], axis=1), label[keep]
+    order = np.lexsort((label, edges[:, 1], edges[:, 0]))
+    key = edges[order, 0] * num_welded + edges[order, 1]
+    label = label[order]
+    same_edge = key[1:] == key[:-1]
+    a, b = label[:-1][same_edge], label[1:][same_edge]
+    different = a != b
+    adjacency = np.zeros((num_labels, num_labels), np.int64)
+    np.add.at(adjacency, (a[different], b[different]), 1)
+    return adjacency + adjacency.T
+
+
+def _merge_small(face_joint, adjacency, min_faces: int) -> np.ndarray:
+    """Joint → surviving joint after merging small regions (module docstring, Merging)."""
+    n = len(adjacency)
+    size = np.bincount(face_joint[face_joint >= 0], minlength=n)
+    alive = size > 0
+    survivor = np.arange(n)
+    adjacency = adjacency.copy()
+    while True:
+        candidates = np.flatnonzero(alive & (size < min_faces) & (adjacency.sum(axis=1) > 0))
+        if len(candidates) == 0:
+            return survivor
+        small = candidates[np.argmin(size[candidates])]  # argmin: lowest index among ties
+        into = int(np.argmax(adjacency[small]))
+        size[into] += size[small]
+        adjacency[into] += adjacency[small]
+        adjacency[:, into] += adjacency[:, small]
+        adjacency[into, into] = 0
+        adjacency[small] = 0
+        adjacency[:, small] = 0
+        alive[small] = False
+        survivor[survivor == small] = into
+
+
+def _bulge(points, region_vertices, joint, positions, parents, scale) -> np.ndarray:
+    """``(4t(1−t))²`` along the region's bone (module docstring), 0 outside it."""
+    p = points[region_vertices]
+    children = np.flatnonzero(parents == joint)
+    start = positions[joint]
+    if len(children):
+        end = positions[children].mean(axis=0)
+        axis = end - start
+        if np.linalg.norm(axis) > 1e-9 * scale:
+            t = (p - start) @ axis / (axis @ axis)
+            return np.where((t > 0) & (t < 1), (4 * t * (1 - t)) ** 2, 0.0)
+    parent = parents[joint]
+    axis = start - positions[parent] if parent >= 0 else np.zeros(3)
+    if np.linalg.norm(axis) <= 1e-9 * scale:
+        centred = p - p.mean(axis=0)
+        axis = np.linalg.svd(centred, full_matrices=False)[2][0] if len(p) > 1 else axis
+    along = p @ axis
+    lo, hi = along.min(), along.max()
+    if hi - lo <= 0:
+        return np.zeros(len(p))
+    t = (along - lo) / (hi - lo)
+    return (4 * t * (1 - t)) ** 2
+
+
+def _lumped_area_and_edge_length(points, triangles, counts, indices, weld_map):
+    """Rest lumped vertex area (a third of incident triangle areas) and mean incident edge."""
+    n = len(points)
+    a, b, c = (points[triangles[:, k]] for k in range(3))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    lumped = np.bincount(triangles.ravel(), weights=np.repeat(area / 3, 3), minlength=n)
+    offsets = np.cumsum(counts) - counts
+    face = np.repeat(np.arange(len(counts)), counts)
+    corner = np.arange(len(indices))
+    following = np.where(corner + 1 == offsets[face] + counts[face], offsets[face], corner + 1)
+    edges = np.sort(np.stack([weld_map[indices], weld_map[indices[following]]], 1), axis=1)
+    edges = np.unique(edges[edges[:, 0] != edges[:, 1]], axis=0)
+    length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
+    total = np.bincount(edges.ravel(), weights=np.repeat(length, 2), minlength=n)
+    count = np.bincount(edges.ravel(), minlength=n)
+    return lumped, np.divide(total, count, out=np.zeros(n), where=count > 0)
+
+
+def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
+                 face_vertex_indices: np.ndarray, joint_indices: np.ndarray,
+                 joint_weights: np.ndarray, *, joint_names: Sequence[str],
+                 joint_bind_xforms: np.ndarray, joint_parents: np.ndarray,
+                 options: RegionOptions = RegionOptions()) -> Precomputed:
+    """Weld, triangulate, segment, cap and build γ for one mesh (rules: module docstring).
+
+    Parameters
+    ----------
+    bind_points : (V, 3) float64, the rest shape in skeleton space (the volume reference)
+    face_vertex_counts, face_vertex_indices : polygons in USD layout, any n-gons
+    joint_indices, joint_weights : (V, K) influences, weights need not be normalised
+    joint_names : J names, the order ``joint_indices`` refers to
+    joint_bind_xforms : (J, 4, 4) float64, row-vector convention; translations are joint positions
+    joint_parents : (J,) int, -1 for roots
+    """
+    points = np.asarray(bind_points, dtype=np.float64)
+    counts = np.asarray(face_vertex_counts, dtype=np.int64)
+    indices = np.asarray(face_vertex_indices, dtype=np.int64)
+    names = tuple(joint_names)
+    positions = np.asarray(joint_bind_xforms, dtype=np.float64).reshape(-1, 4, 4)[:, 3, :3]
+    parents = np.asarray(joint_parents, dtype=np.int64)
+    n_points = len(points)
+    if points.shape != (n_points, 3):
+        raise ValueError(f"bind_points: expected (V, 3), got {points.shape}")
+    if counts.sum() != len(indices) or np.any(counts < 0):
+        raise ValueError("face_vertex_counts do not add up to len(face_vertex_indices)")
+    if len(indices) and (indices.min() < 0 or indices.max() >= n_points):
+        raise ValueError("face_vertex_indices refer to missing points")
+    if np.shape(joint_indices) != np.shape(joint_weights) or len(joint_indices) != n_points:
+        raise ValueError("joint_indices and joint_weights must both be (V, K)")
+    if len(positions) != len(names) or len(parents) != len(names):
+        raise ValueError("joint_bind_xforms and joint_parents must have one entry per joint")
+
+    scale = float(np.linalg.norm(np.ptp(points, axis=0))) if n_points else 0.0
+    weld_map, welded = _weld(points, options.weld_tolerance * scale)
+    n_welded = len(welded)
+    corner_tris, tri_face = _triangulate(counts, indices)
+    tris = weld_map[corner_tris]
+    good = (tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 2] != tris[:, 0])
+    tris, tri_face = tris[good], tri_face[good]
+
+    n_joints = len(names)
+    target, exclude, pin, mix = _joint_table(names, options)
+    dominant, best = _dominant_joints(joint_indices, joint_weights, weld_map, n_welded, n_joints)
+    merged = np.where(dominant >= 0, target[np.maximum(dominant, 0)], -1)
+
+    corner_face = np.repeat(np.arange(len(counts)), counts)
+    face_joint = _majority(corner_face, merged[weld_map[indices]], len(counts))
+    face_joint[counts < 3] = -1
+    face_joint[(face_joint >= 0) & exclude[np.maximum(face_joint, 0)]] = -1
+    adjacency = _region_adjacency(tris, face_joint[tri_face], n_joints, n_welded)
+    survivor = _merge_small(face_joint, adjacency, options.min_region_faces)
+    face_joint = np.where(face_joint >= 0, survivor[np.maximum(face_joint, 0)], -1)
+
+    region_joint = np.unique(face_joint[face_joint >= 0])
+    region_of_joint = np.full(n_joints + 1, -1, np.int64)  # slot n_joints: no joint
+    region_of_joint[region_joint] = np.arange(len(region_joint))
+    face_regions = region_of_joint[face_joint].astype(np.int32)
+    n_regions = len(region_joint)
+
+    tri_region = face_regions[tri_face].astype(np.int64)
+    vertex_region = region_of_joint[np.where(merged >= 0, survivor[np.maximum(merged, 0)], -1)]
+    incident = _majority(tris.ravel(), np.repeat(tri_region, 3), n_welded)
+    vertex_region = np.where(vertex_region >= 0, vertex_region, incident)
+    vertex_region[(merged >= 0) & exclude[np.maximum(merged, 0)]] = -1
+    vertex_region[np.bincount(tris.ravel(), minlength=n_welded) == 0] = -1
+
+    in_region = vertex_region >= 0
+    joint_field = np.where(dominant >= 0, 1.0 - best, 0.0)
+    peak = np.zeros(n_regions)
+    np.maximum.at(peak, vertex_region[in_region], joint_field[in_region])
+    region_peak = np.r_[peak, 0.0][vertex_region]
+    joint_field = np.divide(joint_field, region_peak, out=np.zeros(n_welded),
+                            where=region_peak > 0)
+    bulge = np.zeros(n_welded)
+    for r, joint in enumerate(region_joint):
+        members = np.flatnonzero(vertex_region == r)
+        bulge[members] = _bulge(welded, members, joint, positions, parents, scale)
+    mu = mix[np.where(dominant >= 0, dominant, n_joints)]
+    gamma = mu[:, 0] * in_region + mu[:, 1] * joint_field + mu[:, 2] * bulge
+    pinned = (dominant >= 0) & pin[np.maximum(dominant, 0)]
+    gamma = np.where(in_region & ~pinned, np.clip(gamma, 0.0, 1.0), 0.0)
+
+    free = in_region & ~pinned
+    region_max = np.zeros(n_regions)
+    np.maximum.at(region_max, vertex_region[in_region], gamma[in_region])
+    has_free = np.bincount(vertex_region[free], minlength=n_regions) > 0
+    fallback = has_free & (region_max <= 0)
+    bulge_max = np.zeros(n_regions)
+    np.maximum.at(bulge_max, vertex_region[free], bulge[free])
+    use = free & np.r_[fallback, False][vertex_region]
+    gamma[use] = np.where(bulge_max[vertex_region[use]] > 0, bulge[use], 1.0)
+
+    area, edge_length = _lumped_area_and_edge_length(welded, tris, counts, indices, weld_map)
+    return Precomputed(
+        num_points=n_points, weld_map=weld_map, welded_points=welded, triangles=tris,
+        triangle_face=tri_face, face_regions=face_regions,
+        region_joints=tuple(names[j] for j in region_joint), region_pinned=pin[region_joint],
+        region_fallback=fallback, scale=scale, welded_gamma=gamma, vertex_area=area,
+        edge_length=edge_length,
+        fingerprint=compute_fingerprint(
+            points, counts, indices, joint_indices, joint_weights, joint_names=names,
+            joint_bind_xforms=joint_bind_xforms, joint_parents=parents, options=options))
