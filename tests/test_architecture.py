@@ -1,0 +1,57 @@
+"""The layering the code promises: readers and writers meet only at the model; the solver
+layer is pure numpy; only the CLI prints or exits."""
+
+from __future__ import annotations
+
+import ast
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "volskin_cli"
+PURE = {"volume.py", "regions.py", "solver.py", "model.py", "frames.py", "report.py",
+        "errors.py"}
+PXR_ALLOWED = {"skinning.py"}
+
+
+def imported_modules(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def test_pure_modules_import_only_numpy_and_the_standard_library():
+    for name in sorted(PURE):
+        path = PACKAGE / name
+        if path.exists():
+            third_party = imported_modules(path) - set(sys.stdlib_module_names)
+            assert third_party <= {"numpy", "scipy", "volskin_cli"}, f"{name} imports {third_party}"
+
+
+def test_only_formats_and_skinning_touch_pxr_or_pygltflib():
+    for path in PACKAGE.rglob("*.py"):
+        relative = path.relative_to(PACKAGE)
+        if relative.parts[0] == "formats" or relative.name in PXR_ALLOWED:
+            continue
+        assert not imported_modules(path) & {"pxr", "pygltflib"}, relative
+
+
+def test_only_the_cli_imports_click_or_exits():
+    for path in PACKAGE.rglob("*.py"):
+        if path.name in ("cli.py", "__main__.py"):
+            continue
+        source = path.read_text()
+        assert "click" not in imported_modules(path), path.name
+        assert not re.search(r"\bsys\.exit\b|(?<![\w.])print\(", source), path.name
+
+
+def test_ruff_clean():
+    result = subprocess.run([sys.executable, "-m", "ruff", "check", str(PACKAGE),
+                             str(PACKAGE.parent / "tests")], capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
