@@ -89,3 +89,18 @@ def _write_usd(baked: BakedScene, path: Path) -> None:
 
 register(Format("usd", (".usd", ".usda", ".usdc", ".usdz"), (".usd", ".usda", ".usdc"),
                 _read_usd, _write_usd))
+
+
+def _read_gltf(path: Path, options: ReadOptions) -> Scene:
+    from .gltf_read import read_gltf
+
+    return read_gltf(path, options)
+
+
+def _write_gltf(baked: BakedScene, path: Path) -> None:
+    from .gltf_write import write_gltf
+
+    write_gltf(baked, path)
+
+
+register(Format("gltf", (".gltf", ".glb"), (), _read_gltf, _write_gltf))

@@ -1,0 +1,193 @@
+"""glTF animation sampling and node transforms over a list of times (gltf.md §3, §8).
+
+Samplers are evaluated for all frames at once: STEP, LINEAR (shortest-path slerp for rotations,
+exact, not nlerp) and CUBICSPLINE (Hermite, tangents scaled by the key interval, rotations
+renormalised); values are clamped outside the key range. Node transforms are composed in Gf's
+row-vector form, local = S · R · T, global = local · parent (model.py conventions).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .gltf_accessors import AccessorReader
+from .gltf_file import GltfFile
+
+TRS_PATHS = {"translation": 3, "rotation": 4, "scale": 3}
+INTERPOLATIONS = ("LINEAR", "STEP", "CUBICSPLINE")
+
+
+def quaternion_matrices(quats: np.ndarray) -> np.ndarray:
+    """(..., 4) unit quaternions ``[x, y, z, w]`` to (..., 3, 3) row-vector rotation matrices."""
+    q = quats / np.maximum(np.linalg.norm(quats, axis=-1, keepdims=True), 1e-300)
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    column = np.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    ], axis=-1).reshape(*q.shape[:-1], 3, 3)
+    return np.swapaxes(column, -1, -2)
+
+
+def trs_matrices(translation: np.ndarray, rotation: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) Gf-form ``S · R · T`` from (T, 3), (T, 4), (T, 3) arrays."""
+    out = np.zeros((len(translation), 4, 4))
+    out[:, :3, :3] = scale[:, :, None] * quaternion_matrices(rotation)
+    out[:, 3, :3] = translation
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Shortest-path slerp per row; falls back to lerp where the angle is tiny."""
+    dot = np.sum(q0 * q1, axis=1)
+    q1 = np.where(dot[:, None] < 0, -q1, q1)
+    angle = np.arccos(np.clip(np.abs(dot), -1.0, 1.0))
+    sin = np.sin(angle)
+    small = sin < 1e-9
+    safe = np.where(small, 1.0, sin)
+    a = np.where(small, 1.0 - u, np.sin((1.0 - u) * angle) / safe)
+    b = np.where(small, u, np.sin(u * angle) / safe)
+    result = a[:, None] * q0 + b[:, None] * q1
+    return result / np.linalg.norm(result, axis=1, keepdims=True)
+
+
+def sample(keys: np.ndarray, values: np.ndarray, interpolation: str, times: np.ndarray, *,
+           rotation: bool = False) -> np.ndarray:
+    """(T, C) values at ``times`` (seconds) from (K,) keys and (K, C) or (K, 3, C) values."""
+    k = len(keys)
+    if interpolation == "STEP" or k == 1:
+        key_values = values[:, 1] if interpolation == "CUBICSPLINE" else values
+        index = np.clip(np.searchsorted(keys, times, side="right") - 1, 0, k - 1)
+        return key_values[index]
+    i = np.clip(np.searchsorted(keys, times, side="right") - 1, 0, k - 2)
+    span = keys[i + 1] - keys[i]
+    u = np.clip((times - keys[i]) / np.where(span > 0, span, 1.0), 0.0, 1.0)
+    if interpolation == "LINEAR":
+        if rotation:
+            return _slerp(values[i], values[i + 1], u)
+        return values[i] + u[:, None] * (values[i + 1] - values[i])
+    u2, u3 = u * u, u * u * u
+    td = span[:, None]
+    result = ((2 * u3 - 3 * u2 + 1)[:, None] * values[i, 1]
+              + td * (u3 - 2 * u2 + u)[:, None] * values[i, 2]
+              + (-2 * u3 + 3 * u2)[:, None] * values[i + 1, 1]
+              + td * (u3 - u2)[:, None] * values[i + 1, 0])
+    if rotation:
+        result /= np.linalg.norm(result, axis=1, keepdims=True)
+    return result
+
+
+class AnimationSampler:
+    """One animation's channels, decoded once and sampled at any list of times."""
+
+    def __init__(self, gltf: GltfFile, accessors: AccessorReader, index: int | None):
+        self.gltf = gltf
+        self.accessors = accessors
+        self.channels: dict[tuple[int, str], tuple[np.ndarray, np.ndarray, str]] = {}
+        if index is not None:
+            self._decode(index)
+
+    def _decode(self, index: int) -> None:
+        animation = self.gltf.item("animations", index, "animation")
+        samplers = animation.get("samplers") or []
+        for c, channel in enumerate(animation.get("channels") or []):
+            target = channel.get("target") or {}
+            node, path = target.get("node"), target.get("path")
+            if node is None or path not in (*TRS_PATHS, "weights"):
+                continue  # no node, or an extension-defined target: ignored (gltf.md §3)
+            what = f"animation {index} channel {c}"
+            self.gltf.item("nodes", node, f"{what}: node")
+            sampler_index = channel.get("sampler")
+            if not isinstance(sampler_index, int) or not 0 <= sampler_index < len(samplers):
+                raise self.gltf.error(f"{what}: sampler {sampler_index!r} out of range")
+            sampler = samplers[sampler_index]
+            interpolation = sampler.get("interpolation", "LINEAR")
+            if interpolation not in INTERPOLATIONS:
+                raise self.gltf.error(f"{what}: unknown interpolation {interpolation!r}")
+            keys = self.accessors.read(sampler.get("input"))[:, 0].astype(np.float64)
+            if not np.isfinite(keys).all() or (np.diff(keys) < 0).any():
+                raise self.gltf.error(f"{what}: key times are not finite and increasing")
+            output = self.accessors.read(sampler.get("output")).astype(np.float64)
+            per_key = 3 if interpolation == "CUBICSPLINE" else 1
+            width = TRS_PATHS.get(path) or output.size // max(len(keys) * per_key, 1)
+            if output.size != len(keys) * per_key * width or width < 1:
+                raise self.gltf.error(f"{what}: {output.size} output values do not match "
+                                      f"{len(keys)} keys")
+            shape = (len(keys), 3, width) if per_key == 3 else (len(keys), width)
+            output = output.reshape(shape)
+            if path == "rotation" and per_key == 1:  # slerp is defined on unit quaternions
+                norms = np.linalg.norm(output, axis=-1, keepdims=True)
+                if not (norms > 0).all():
+                    raise self.gltf.error(f"{what}: a rotation key is the zero quaternion")
+                output = output / norms
+            self.channels[(node, path)] = (keys, output, interpolation)
+
+    @property
+    def end_time(self) -> float:
+        """The last key time of any channel (0 for no channels)."""
+        return max((float(keys[-1]) for keys, _, _ in self.channels.values()), default=0.0)
+
+    def value(self, node: int, path: str, times: np.ndarray) -> np.ndarray | None:
+        """(T, C) sampled values of one channel, or None when the node/path is not animated."""
+        if (node, path) not in self.channels:
+            return None
+        keys, values, interpolation = self.channels[(node, path)]
+        return sample(keys, values, interpolation, times, rotation=path == "rotation")
+
+    def local_xforms(self, node_index: int, times: np.ndarray) -> np.ndarray:
+        """(T, 4, 4) node local transforms (static ``matrix`` or animated TRS)."""
+        node = self.gltf.item("nodes", node_index, "node")
+        count = len(times)
+        if "matrix" in node:
+            matrix = np.asarray(node["matrix"], np.float64)
+            if matrix.shape != (16,):
+                raise self.gltf.error(f"node {node_index}: matrix does not have 16 numbers")
+            return np.broadcast_to(matrix.reshape(4, 4), (count, 4, 4)).copy()
+        defaults = {"translation": [0, 0, 0], "rotation": [0, 0, 0, 1], "scale": [1, 1, 1]}
+        parts = {}
+        for path, default in defaults.items():
+            sampled = self.value(node_index, path, times)
+            if sampled is None:
+                value = np.asarray(node.get(path, default), np.float64)
+                if value.shape != (len(default),):
+                    raise self.gltf.error(f"node {node_index}: bad {path}")
+                sampled = np.broadcast_to(value, (count, len(default)))
+            parts[path] = sampled
+        return trs_matrices(parts["translation"], parts["rotation"], parts["scale"])
+
+
+def node_parents(gltf: GltfFile) -> np.ndarray:
+    """(N,) parent node index per node (-1 for roots); shared children and cycles are errors."""
+    nodes = gltf.items("nodes")
+    parents = np.full(len(nodes), -1, np.int64)
+    for index, node in enumerate(nodes):
+        for child in node.get("children") or []:
+            gltf.item("nodes", child, f"node {index}: child")
+            if parents[child] != -1 or child == index:
+                raise gltf.error(f"node {child} has more than one parent")
+            parents[child] = index
+    for index in range(len(nodes)):  # a chain longer than the node count is a cycle
+        seen, current = 0, index
+        while current != -1:
+            current, seen = parents[current], seen + 1
+            if seen > len(nodes):
+                raise gltf.error(f"node hierarchy has a cycle through node {index}")
+    return parents
+
+
+def global_xforms(sampler: AnimationSampler, parents: np.ndarray, wanted: list[int],
+                  times: np.ndarray) -> dict[int, np.ndarray]:
+    """(T, 4, 4) global transforms of ``wanted`` nodes and their ancestors, keyed by node."""
+    result: dict[int, np.ndarray] = {}
+
+    def compute(node: int) -> np.ndarray:
+        if node not in result:
+            local = sampler.local_xforms(node, times)
+            parent = parents[node]
+            result[node] = local if parent == -1 else local @ compute(int(parent))
+        return result[node]
+
+    for node in wanted:
+        compute(node)
+    return result

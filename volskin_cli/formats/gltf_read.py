@@ -1,0 +1,328 @@
+"""Read skinned glTF 2.0 (.gltf, .glb) into the neutral model (gltf.md §1, §4).
+
+One ``SkinnedMesh`` per (node with mesh and skin, primitive). Skinning transforms are
+``IBM_j · global_j(t)`` in Gf form (the spec's ``global_j · IBM_j`` in column form), the mesh
+node's own transform is ignored, and the output space is the scene's, so ``geom_bind`` and
+``skel_to_mesh`` are identity. Morph targets are applied before skinning into
+``posed_rest_points``. Points and lines primitives enclose no volume and are skipped with a
+warning.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..model import LINEAR, MESH, Scene, SkinnedMesh, StageInfo
+from . import ReadOptions
+from .gltf_accessors import AccessorReader
+from .gltf_animation import AnimationSampler, global_xforms, node_parents
+from .gltf_file import GltfFile, load_gltf
+
+WEIGHT_SUM_TOLERANCE = 1e-4  # |Σw − 1| beyond this is an authoring problem, not float noise
+FRAME_TOLERANCE = 1e-3  # of a frame: float32 key times just short of a frame keep that frame
+TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
+
+
+def read_gltf(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
+    """Read every skinned mesh of ``path``, sampled at ``options.frames`` or the animation's."""
+    gltf = load_gltf(Path(path))
+    skinned = [i for i, node in enumerate(gltf.items("nodes"))
+               if isinstance(node, dict) and "mesh" in node and "skin" in node]
+    if not skinned:
+        raise gltf.error("nothing to bake: no skinned mesh (no node has both a mesh and a skin)")
+    accessors = AccessorReader(gltf)
+    sampler = AnimationSampler(gltf, accessors, _animation_index(gltf, options.animation))
+    frames = _frames(sampler, options)
+    reader = _SceneReader(gltf, accessors, sampler, frames, options)
+    meshes = [mesh for node in skinned for mesh in reader.read_node(node)]
+    if not meshes:
+        raise gltf.error("nothing to bake: skinned meshes have no triangle primitives")
+    stage = StageInfo(time_codes_per_second=options.fps, frames_per_second=options.fps,
+                      start_time_code=float(frames[0]), end_time_code=float(frames[-1]),
+                      up_axis="Y", meters_per_unit=1.0)
+    return Scene(source=Path(path), format="gltf", meshes=tuple(meshes), stage=stage,
+                 warnings=tuple(reader.warnings))
+
+
+def _animation_index(gltf: GltfFile, wanted: str | int | None) -> int | None:
+    animations = gltf.items("animations")
+    if wanted is None:
+        return 0 if animations else None
+    if isinstance(wanted, int):
+        if not 0 <= wanted < len(animations):
+            raise gltf.error(f"no animation {wanted} (the file has {len(animations)})")
+        return wanted
+    names = [a.get("name") for a in animations]
+    if wanted not in names:
+        listed = ", ".join(repr(n) for n in names if n) or "none named"
+        raise gltf.error(f"no animation named {wanted!r} (available: {listed})")
+    return names.index(wanted)
+
+
+def _frames(sampler: AnimationSampler, options: ReadOptions) -> np.ndarray:
+    """Frame numbers to bake: the requested ones, else 0 … last key at ``fps`` (§8)."""
+    if options.frames is not None:
+        return np.array(sorted(set(options.frames)), np.float64)
+    last = int(np.floor(sampler.end_time * options.fps + FRAME_TOLERANCE))
+    return np.arange(last + 1, dtype=np.float64)
+
+
+def unique_names(labels: list[str], indices: list[int]) -> list[str]:
+    """Labels made unique by suffixing the glTF index on every clash."""
+    counts: dict[str, int] = {}
+    for label in labels:
+        counts[label] = counts.get(label, 0) + 1
+    return [f"{label}_{index}" if counts[label] > 1 else label
+            for label, index in zip(labels, indices)]
+
+
+def _label(item: dict, fallback: str) -> str:
+    name = item.get("name")
+    return re.sub(r"[\s/]+", "_", name) if isinstance(name, str) and name.strip() else fallback
+
+
+@dataclass(frozen=True)
+class _Skin:
+    joints: list[int]
+    names: tuple[str, ...]
+    parents: np.ndarray
+    inverse_binds: np.ndarray  # (J, 4, 4) Gf form
+    skinning: np.ndarray  # (T, J, 4, 4)
+    root: int
+
+
+class _SceneReader:
+    """Builds the model's meshes node by node; skins and globals are computed once."""
+
+    def __init__(self, gltf: GltfFile, accessors: AccessorReader, sampler: AnimationSampler,
+                 frames: np.ndarray, options: ReadOptions):
+        self.gltf, self.accessors, self.sampler = gltf, accessors, sampler
+        self.frames, self.options = frames, options
+        self.seconds = frames / options.fps
+        self.parents = node_parents(gltf)
+        self.skins: dict[int, _Skin] = {}
+        self.warnings: list[str] = []
+        nodes = gltf.items("nodes")
+        node_ids = list(range(len(nodes)))
+        self.node_labels = unique_names([_label(n, f"node{i}") for i, n in enumerate(nodes)],
+                                        node_ids)
+        scenes = gltf.items("scenes")
+        default = gltf.doc.get("scene", 0)
+        scene = scenes[default] if isinstance(default, int) and 0 <= default < len(scenes) \
+            else {}
+        self.root_label = _label(scene if isinstance(scene, dict) else {}, "scene")
+
+    def skin(self, index: int) -> _Skin:
+        if index not in self.skins:
+            self.skins[index] = self._read_skin(index)
+        return self.skins[index]
+
+    def _read_skin(self, index: int) -> _Skin:
+        skin = self.gltf.item("skins", index, "skin")
+        joints = skin.get("joints")
+        if not isinstance(joints, list) or not joints:
+            raise self.gltf.error(f"skin {index} has no joints")
+        for joint in joints:
+            self.gltf.item("nodes", joint, f"skin {index}: joint node")
+        if len(set(joints)) != len(joints):
+            raise self.gltf.error(f"skin {index} lists a joint node twice")
+        if "inverseBindMatrices" in skin:
+            ibm = self.accessors.read(skin["inverseBindMatrices"])
+            if ibm.shape[1] != 16 or len(ibm) < len(joints):
+                raise self.gltf.error(f"skin {index}: inverseBindMatrices is not {len(joints)} "
+                                      "MAT4")
+            inverse_binds = ibm[: len(joints)].reshape(-1, 4, 4).astype(np.float64)
+        else:
+            inverse_binds = np.broadcast_to(np.eye(4), (len(joints), 4, 4)).copy()
+        if not np.isfinite(inverse_binds).all():
+            raise self.gltf.error(f"skin {index}: inverseBindMatrices are not finite")
+        globals_ = global_xforms(self.sampler, self.parents, joints, self.seconds)
+        joint_globals = np.stack([globals_[j] for j in joints], axis=1)  # (T, J, 4, 4)
+        position = {node: j for j, node in enumerate(joints)}
+        parents = []
+        for node in joints:
+            ancestor = int(self.parents[node])
+            while ancestor != -1 and ancestor not in position:
+                ancestor = int(self.parents[ancestor])
+            parents.append(position.get(ancestor, -1))
+        parents = np.array(parents, np.int32)
+        root = next(j for j, node in enumerate(joints) if int(self.parents[node]) not in position)
+        return _Skin(joints=joints, names=tuple(unique_names(
+            [self.node_labels[j] for j in joints], joints)), parents=parents,
+            inverse_binds=inverse_binds, skinning=inverse_binds[None] @ joint_globals, root=root)
+
+    # -- meshes -----------------------------------------------------------------------------
+    def read_node(self, node_index: int) -> list[SkinnedMesh]:
+        node = self.gltf.items("nodes")[node_index]
+        mesh_index = node["mesh"]
+        mesh = self.gltf.item("meshes", mesh_index, f"node {node_index}: mesh")
+        skin = self.skin(node["skin"])
+        primitives = mesh.get("primitives")
+        if not isinstance(primitives, list) or not primitives:
+            raise self.gltf.error(f"mesh {mesh_index} has no primitives")
+        result = []
+        for k, primitive in enumerate(primitives):
+            prim_path = (f"/{self.root_label}/{self.node_labels[node_index]}/"
+                         f"{_label(mesh, f'mesh{mesh_index}')}_p{k}")
+            mode = primitive.get("mode", TRIANGLES)
+            if mode not in (TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN):
+                self.warnings.append(f"{prim_path}: skipped: primitive mode {mode} (points or "
+                                     "lines) encloses no volume")
+                continue
+            result.append(self._read_primitive(prim_path, node_index, mesh_index, k, primitive,
+                                               skin))
+        return result
+
+    def _attribute(self, attributes: dict, name: str, what: str, count: int | None,
+                   width: int) -> np.ndarray:
+        array = self.accessors.read(attributes[name])
+        if array.shape[1] != width or (count is not None and len(array) != count):
+            raise self.gltf.error(f"{what}: {name} has {len(array)}×{array.shape[1]} values, "
+                                  f"expected {count or 'any'}×{width}")
+        return array
+
+    def _read_primitive(self, prim_path: str, node_index: int, mesh_index: int, k: int,
+                        primitive: dict, skin: _Skin) -> SkinnedMesh:
+        what = f"mesh {mesh_index} primitive {k}"
+        attributes = primitive.get("attributes") or {}
+        if "POSITION" not in attributes:
+            raise self.gltf.error(f"{what} has no POSITION")
+        points = self._attribute(attributes, "POSITION", what, None, 3)
+        if not np.isfinite(points).all():
+            raise self.gltf.error(f"{what}: POSITION has non-finite values")
+        count = len(points)
+        faces = self._faces(primitive, count, what)
+        indices, weights = self._influences(attributes, count, len(skin.joints), what)
+        weights = self._check_weight_sums(prim_path, weights)
+        normals = (self._attribute(attributes, "NORMAL", what, count, 3)
+                   if "NORMAL" in attributes else None)
+        posed, posed_normals = self._morph(primitive, node_index, mesh_index, points, normals,
+                                           what)
+        frames = len(self.frames)
+        identity = np.broadcast_to(np.eye(4), (frames, 4, 4))
+        return SkinnedMesh(
+            prim_path=prim_path, kind=MESH, rest_points=points,
+            face_vertex_counts=np.full(len(faces) // 3, 3, np.int32), face_vertex_indices=faces,
+            joint_names=skin.names, joint_parents=skin.parents, joint_indices=indices,
+            joint_weights=weights, joint_bind_xforms=np.linalg.inv(skin.inverse_binds),
+            skinning_method=LINEAR, times=self.frames, skinning_xforms=skin.skinning,
+            geom_bind=identity, skel_to_mesh=identity,
+            root_motion=skin.skinning[:, skin.root], posed_rest_points=posed,
+            normals=normals, normals_interpolation=None if normals is None else "vertex",
+            posed_rest_normals=posed_normals, source_ref=(node_index, mesh_index, k))
+
+    def _faces(self, primitive: dict, count: int, what: str) -> np.ndarray:
+        """Flat triangle corner indices; strips and fans triangulated (gltf.md §2)."""
+        if "indices" in primitive:
+            order = self.accessors.read_indices(primitive["indices"], f"{what} indices")
+            if (order >= count).any():
+                raise self.gltf.error(f"{what}: index {int(order.max())} out of range for "
+                                      f"{count} vertices")
+        else:
+            order = np.arange(count)
+        mode = primitive.get("mode", TRIANGLES)
+        if mode == TRIANGLES:
+            if len(order) % 3:
+                raise self.gltf.error(f"{what}: {len(order)} indices is not a multiple of 3")
+            return order.astype(np.int32)
+        n = max(len(order) - 2, 0)
+        i = np.arange(n)
+        if mode == TRIANGLE_STRIP:  # odd triangles swap their first two corners (SPEC §3.7.2)
+            odd = i % 2 == 1
+            tris = np.stack([np.where(odd, i + 1, i), np.where(odd, i, i + 1), i + 2], axis=1)
+        else:
+            tris = np.stack([i + 1, i + 2, np.zeros(n, np.int64)], axis=1)
+        return order[tris].ravel().astype(np.int32)
+
+    def _influences(self, attributes: dict, count: int, joints: int,
+                    what: str) -> tuple[np.ndarray, np.ndarray]:
+        """(V, 4n) joint indices and weights from every JOINTS_n/WEIGHTS_n set."""
+        sets = 0
+        while f"JOINTS_{sets}" in attributes and f"WEIGHTS_{sets}" in attributes:
+            sets += 1
+        if sets == 0:
+            raise self.gltf.error(f"{what} is skinned but has no JOINTS_0/WEIGHTS_0")
+        index_sets, weight_sets = [], []
+        for n in range(sets):
+            accessor = attributes[f"JOINTS_{n}"]
+            if self.accessors.component_type(accessor) not in (5121, 5123):
+                raise self.gltf.error(f"{what}: JOINTS_{n} is not unsigned byte or short")
+            index_sets.append(self._attribute(attributes, f"JOINTS_{n}", what, count, 4))
+            weight_sets.append(self._attribute(attributes, f"WEIGHTS_{n}", what, count, 4))
+        indices = np.concatenate(index_sets, axis=1)
+        weights = np.concatenate(weight_sets, axis=1).astype(np.float64)
+        if not np.isfinite(weights).all() or (weights < 0).any():
+            raise self.gltf.error(f"{what}: skin weights are negative or not finite")
+        bad = (weights != 0) & (indices >= joints)
+        if bad.any():
+            raise self.gltf.error(f"{what}: joint index {int(indices[bad].max())} out of range "
+                                  f"for {joints} joints ({int(bad.any(axis=1).sum())} vertices)")
+        return np.where(weights != 0, indices, 0), weights
+
+    def _check_weight_sums(self, prim_path: str, weights: np.ndarray) -> np.ndarray:
+        """Renormalise weights whose sum is off by more than float noise, and say so."""
+        sums = weights.sum(axis=1)
+        off = np.abs(sums - 1.0) > WEIGHT_SUM_TOLERANCE
+        if not off.any():
+            return weights
+        fixable = off & (sums > 0)
+        keep = self.options.weights == "keep"
+        action = "used as stored (--weights keep)" if keep else \
+            "renormalised (--weights keep to use them as stored)"
+        empty = int((sums <= 0).sum())
+        self.warnings.append(
+            f"{prim_path}: skin weights of {int(off.sum())} of {len(weights)} vertices do not "
+            f"sum to 1 (sums {sums[off].min():.4g} to {sums[off].max():.4g}, max deviation "
+            f"{np.abs(sums[off] - 1).max():.4g}); {action}"
+            + (f"; {empty} vertices have no weight at all" if empty else ""))
+        if keep:
+            return weights
+        return np.where(fixable[:, None], weights / np.where(fixable, sums, 1.0)[:, None],
+                        weights)
+
+    def _morph(self, primitive: dict, node_index: int, mesh_index: int, points: np.ndarray,
+               normals: np.ndarray | None, what: str):
+        """(T, V, 3) morphed points and normals before skinning, or None without targets."""
+        targets = primitive.get("targets") or []
+        if not targets:
+            return None, None
+        weights = self._morph_weights(node_index, mesh_index, len(targets))
+        if not weights.any():
+            return None, None
+        count = len(points)
+
+        def blend(base: np.ndarray, name: str) -> np.ndarray:
+            deltas = np.stack([self._attribute(t, name, f"{what} target {m}", count, 3)
+                               if name in t else np.zeros((count, 3))
+                               for m, t in enumerate(targets)])
+            return base[None] + np.einsum("tm,mvc->tvc", weights, deltas)
+
+        posed = blend(points, "POSITION")
+        posed_normals = None
+        if normals is not None and any("NORMAL" in t for t in targets):
+            posed_normals = blend(normals, "NORMAL")
+            posed_normals /= np.maximum(np.linalg.norm(posed_normals, axis=2, keepdims=True),
+                                        1e-12)
+        return posed, posed_normals
+
+    def _morph_weights(self, node_index: int, mesh_index: int, targets: int) -> np.ndarray:
+        """(T, M) morph weights: the animation, else node.weights, else mesh.weights, else 0."""
+        sampled = self.sampler.value(node_index, "weights", self.seconds)
+        if sampled is not None:
+            if sampled.shape[1] != targets:
+                raise self.gltf.error(f"node {node_index}: weights animation has "
+                                      f"{sampled.shape[1]} values for {targets} targets")
+            return sampled
+        node = self.gltf.items("nodes")[node_index]
+        default = node.get("weights", self.gltf.items("meshes")[mesh_index].get("weights"))
+        if default is None:
+            return np.zeros((len(self.frames), targets))
+        default = np.asarray(default, np.float64)
+        if default.shape != (targets,):
+            raise self.gltf.error(f"node {node_index}: {default.size} default weights for "
+                                  f"{targets} morph targets")
+        return np.broadcast_to(default, (len(self.frames), targets))
