@@ -8,7 +8,7 @@ The transforms to the mesh's space replay Gf's operation order so the result mat
 from __future__ import annotations
 
 import numpy as np
-from pxr import Gf, UsdSkel, Vt
+from pxr import Gf, UsdGeom, UsdSkel, Vt
 
 from .model import DUAL_QUATERNION, SkinnedMesh
 
@@ -18,14 +18,31 @@ _METHOD_TOKENS = {
 }
 
 
+IDENTITY = np.eye(4)
+
+
 def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     """(V, 3) points through a row-vector (4, 4) matrix, summed in Gf's order, as float64."""
     p = points.astype(np.float64, copy=False)
     m = matrix
-    out = p[:, 0:1] * m[0, :3] + p[:, 1:2] * m[1, :3]
-    out += p[:, 2:3] * m[2, :3]
+    out = np.multiply(p[:, 0:1], m[0, :3])
+    term = np.empty_like(out)
+    for row in (1, 2):
+        np.multiply(p[:, row:row + 1], m[row, :3], out=term)
+        out += term
     out += m[3, :3]
     return out
+
+
+def transform_points_f32(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """``float32(GfMatrix4d::Transform(p))`` for float32 points, bit for bit.
+
+    For the identity Gf computes ``((x·1 + y·0) + z·0) + 0``, which is exactly ``x + 0``
+    for finite points (it only turns -0 into +0), so that common case skips the products.
+    """
+    if np.array_equal(matrix, IDENTITY):
+        return points + np.float32(0.0)
+    return transform_points(points, matrix).astype(np.float32)
 
 
 def transform_directions(vectors: np.ndarray, matrix3: np.ndarray) -> np.ndarray:
@@ -37,10 +54,11 @@ def transform_directions(vectors: np.ndarray, matrix3: np.ndarray) -> np.ndarray
 
 
 def compute_extent(points: np.ndarray) -> np.ndarray:
-    """(2, 3) float32 bounding box, as ``UsdGeom.PointBased.ComputeExtent`` gives for a mesh."""
+    """(2, 3) float32 bounding box, by ``UsdGeom.PointBased.ComputeExtent`` itself."""
     if len(points) == 0:
         return np.zeros((2, 3), np.float32)
-    return np.stack([points.min(axis=0), points.max(axis=0)]).astype(np.float32)
+    return np.array(UsdGeom.PointBased.ComputeExtent(Vt.Vec3fArray.FromNumpy(points)),
+                    dtype=np.float32)
 
 
 class NativeSkinner:
@@ -84,7 +102,7 @@ class NativeSkinner:
         """(V, 3) float32 points in the mesh's own space (the bake's ``skelToGprim``)."""
         if not self.deforms:
             return skel_points.astype(np.float32)
-        return transform_points(skel_points, self.mesh.skel_to_mesh[frame]).astype(np.float32)
+        return transform_points_f32(skel_points, self.mesh.skel_to_mesh[frame])
 
     def skin_normals(self, frame: int) -> np.ndarray | None:
         """(N, 3) float32 normals in the mesh's own space, as the bake skins them, or None."""
