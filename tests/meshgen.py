@@ -92,19 +92,21 @@ def smoothstep(t):
 
 
 def cylinder(n_seg: int, n_rings: int, *, radius: float = 1.0, length: float = 4.0,
-             n_joints: int = 2, blend: float = 0.5, seam: bool = False,
+             n_joints: int = 2, blend: float = 0.5, seam: bool = False, grade: float = 0.0,
              jitter: float = 0.0, rng: np.random.Generator | None = None) -> PolyMesh:
     """A capped tube along +y from 0 to ``length``, skinned to a chain of joints along its axis.
 
     Joint j sits at ``y = j * length / n_joints`` and dominates ``[j, j + 1) * length / n_joints``;
     weights blend with a smoothstep over ``blend`` around each inner joint (``blend = 0``: hard
     skinning, one influence per point). ``seam`` duplicates the first column of points (a UV
-    seam). ``jitter`` perturbs ring radii randomly (still closed).
+    seam). ``jitter`` perturbs ring radii randomly (still closed). ``grade`` in [0, 1) spaces
+    the rings unevenly (denser near the ends, sparser in the middle; the middle ring stays).
     """
     rng = rng or np.random.default_rng(0)
     cols = n_seg + 1 if seam else n_seg
     phi = 2 * np.pi * np.arange(cols) / n_seg
-    y = length * np.arange(n_rings + 1) / n_rings
+    u = np.arange(n_rings + 1) / n_rings
+    y = length * (u - grade * np.sin(2 * np.pi * u) / (2 * np.pi))
     r = radius * (1 + jitter * rng.uniform(-1, 1, size=(n_rings + 1, n_seg)))
     if seam:
         r = np.concatenate([r, r[:, :1]], axis=1)

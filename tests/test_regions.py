@@ -151,8 +151,9 @@ def test_joint_field_is_one_minus_max_weight_peaking_at_one_per_region():
     field = 1 - mesh.joint_weights.max(axis=1)
     dominant = mesh.joint_indices[np.arange(len(field)), np.argmax(mesh.joint_weights, axis=1)]
     for j in range(3):
-        np.testing.assert_allclose(pre.gamma[dominant == j],
-                                   field[dominant == j] / field[dominant == j].max())
+        faces = [p for p, r in zip(mesh.polygons(), pre.face_regions) if r == j]
+        peak = field[sorted({i for p in faces for i in p})].max()  # border included
+        np.testing.assert_allclose(pre.gamma[dominant == j], field[dominant == j] / peak)
     assert not pre.region_fallback.any()
 
 

@@ -7,11 +7,14 @@ The rules below are part of the contract (reports and tests rely on them):
 Welding
     Rest points closer than ``weld_tolerance × bbox diagonal`` are one vertex (transitively).
     All geometry runs on welded vertices; a welded vertex's skinned position is the mean of its
-    duplicates' and every duplicate receives the same displacement, so seams never open.
+    duplicates' and every duplicate receives its corrected position, so seams never open.
 Segmentation
-    A vertex's joint is the one with its largest normalised weight; a polygon's joint is the one
-    most of its corners share. Ties go to the **lowest joint index** among the tied, a rule that
-    depends only on the rig, never on vertex or face order.
+    A vertex's joint is the one with its largest normalised weight (ties: lowest joint index); a
+    polygon's joint is the one most of its corners share. A polygon tie goes to the joint whose
+    corners hold more weight (sum of their dominant weights), so a quad straddling a joint
+    lands on the side the weights favour and region borders do not drift with resolution; an
+    exact tie goes to the **lowest joint index**. The rules depend only on the rig, never on
+    vertex or face order.
 Merging
     While some region has fewer than ``min_region_faces`` faces, the smallest (ties: lowest joint
     index) merges into the neighbour it shares the most edges with (ties: lowest joint index).
@@ -23,9 +26,11 @@ Overrides (keyed by exact joint name)
     reported, not solved; ``mix`` changes the µ weights for the joint's vertices.
 γ (method.md §5)
     ``γ = µ_uniform·uniform + µ_joint·joint + µ_bulge·bulge`` with µ normalised to sum 1, where
-    ``joint = 1 − max w`` rescaled to peak at 1 in each region, ``bulge = (4t(1−t))²`` with ``t``
-    the position along the region's bone (joint → mean of its children; for a leaf, the region's
-    extent along parent → joint), and ``uniform = 1``.
+    ``joint = 1 − max w`` rescaled to peak at 1 over each region's faces, ``bulge = (4t(1−t))²``
+    with ``t`` the position along the region's bone (joint → mean of its children; for a leaf,
+    the extent of the region's faces along parent → joint), and ``uniform = 1``. Peaks and
+    extents are taken over all vertices of a region's faces, border included, so they converge
+    with mesh resolution.
 Hard-skinned rigs
     With one influence per point the joint field is zero everywhere. The default mix keeps a
     bulge and a uniform share, so γ > 0 on every region; and whatever the mix, a region whose γ
@@ -259,17 +264,24 @@ def _triangulate(counts: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, n
     return tris.reshape(-1, 3), face
 
 
-def _majority(group: np.ndarray, label: np.ndarray, num_groups: int) -> np.ndarray:
-    """Most frequent non-negative label per group, ties to the lowest label, -1 if none."""
+def _majority(group: np.ndarray, label: np.ndarray, num_groups: int,
+              score: np.ndarray | None = None) -> np.ndarray:
+    """Most frequent non-negative label per group, -1 if none.
+
+    Ties go to the label with the larger summed ``score``, then to the lowest label.
+    """
     keep = label >= 0
     group, label = group[keep].astype(np.int64), label[keep].astype(np.int64)
+    score = np.zeros(len(label)) if score is None else np.asarray(score, np.float64)[keep]
     out = np.full(num_groups, -1, np.int64)
     if len(label) == 0:
         return out
     base = int(label.max()) + 1
-    pairs, count = np.unique(group * base + label, return_counts=True)
+    pairs, inverse, count = np.unique(group * base + label, return_inverse=True,
+                                      return_counts=True)
+    total = np.bincount(inverse, weights=score, minlength=len(pairs))
     g, lab = pairs // base, pairs % base
-    order = np.lexsort((lab, -count, g))
+    order = np.lexsort((lab, -total, -count, g))
     g, lab = g[order], lab[order]
     first = np.r_[True, g[1:] != g[:-1]]
     out[g[first]] = lab[first]
@@ -365,9 +377,13 @@ def _merge_small(face_joint, adjacency, min_faces: int) -> np.ndarray:
         survivor[survivor == small] = into
 
 
-def _bulge(points, region_vertices, joint, positions, parents, scale) -> np.ndarray:
-    """``(4t(1−t))²`` along the region's bone (module docstring), 0 outside it."""
-    p = points[region_vertices]
+def _bulge(points, members, closure, joint, positions, parents, scale) -> np.ndarray:
+    """``(4t(1−t))²`` at ``members`` along the region's bone (module docstring), 0 outside it.
+
+    A leaf's extent comes from ``closure``, every vertex of the region's faces, which converges
+    with resolution (the region's own vertices stop one ring short of its border).
+    """
+    p = points[members]
     children = np.flatnonzero(parents == joint)
     start = positions[joint]
     if len(children):
@@ -378,15 +394,15 @@ def _bulge(points, region_vertices, joint, positions, parents, scale) -> np.ndar
             return np.where((t > 0) & (t < 1), (4 * t * (1 - t)) ** 2, 0.0)
     parent = parents[joint]
     axis = start - positions[parent] if parent >= 0 else np.zeros(3)
+    extent = points[closure]
     if np.linalg.norm(axis) <= 1e-9 * scale:
-        centred = p - p.mean(axis=0)
-        axis = np.linalg.svd(centred, full_matrices=False)[2][0] if len(p) > 1 else axis
-    along = p @ axis
-    lo, hi = along.min(), along.max()
+        centred = extent - extent.mean(axis=0)
+        axis = np.linalg.svd(centred, full_matrices=False)[2][0] if len(extent) > 1 else axis
+    lo, hi = (extent @ axis).min(), (extent @ axis).max()
     if hi - lo <= 0:
         return np.zeros(len(p))
-    t = (along - lo) / (hi - lo)
-    return (4 * t * (1 - t)) ** 2
+    t = (p @ axis - lo) / (hi - lo)
+    return np.where((t > 0) & (t < 1), (4 * t * (1 - t)) ** 2, 0.0)
 
 
 def _lumped_area_and_edge_length(points, triangles, counts, indices, weld_map):
@@ -455,7 +471,8 @@ def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
     merged = np.where(dominant >= 0, target[np.maximum(dominant, 0)], -1)
 
     corner_face = np.repeat(np.arange(len(counts)), counts)
-    face_joint = _majority(corner_face, merged[weld_map[indices]], len(counts))
+    corner_vertex = weld_map[indices]
+    face_joint = _majority(corner_face, merged[corner_vertex], len(counts), best[corner_vertex])
     face_joint[counts < 3] = -1
     face_joint[(face_joint >= 0) & exclude[np.maximum(face_joint, 0)]] = -1
     adjacency = _region_adjacency(tris, face_joint[tri_face], n_joints, n_welded)
@@ -476,16 +493,20 @@ def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
     vertex_region[np.bincount(tris.ravel(), minlength=n_welded) == 0] = -1
 
     in_region = vertex_region >= 0
+    closure = np.unique(np.repeat(tri_region, 3) * n_welded + tris.ravel())
+    closure = closure[closure >= 0]
+    closure_region, closure_vertex = closure // n_welded, closure % n_welded
     joint_field = np.where(dominant >= 0, 1.0 - best, 0.0)
     peak = np.zeros(n_regions)
-    np.maximum.at(peak, vertex_region[in_region], joint_field[in_region])
+    np.maximum.at(peak, closure_region, joint_field[closure_vertex])
     region_peak = np.r_[peak, 0.0][vertex_region]
     joint_field = np.divide(joint_field, region_peak, out=np.zeros(n_welded),
                             where=region_peak > 0)
     bulge = np.zeros(n_welded)
     for r, joint in enumerate(region_joint):
         members = np.flatnonzero(vertex_region == r)
-        bulge[members] = _bulge(welded, members, joint, positions, parents, scale)
+        bulge[members] = _bulge(welded, members, closure_vertex[closure_region == r], joint,
+                                positions, parents, scale)
     mu = mix[np.where(dominant >= 0, dominant, n_joints)]
     gamma = mu[:, 0] * in_region + mu[:, 1] * joint_field + mu[:, 2] * bulge
     pinned = (dominant >= 0) & pin[np.maximum(dominant, 0)]

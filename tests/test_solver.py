@@ -1,0 +1,309 @@
+"""Per-frame correction: exactness, invariances (hypothesis), diagnostics, resolution."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import meshgen
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from volskin_cli.regions import GammaMix, JointOverride, RegionOptions, prepare_mesh
+from volskin_cli.solver import SolveOptions, correct_frame
+
+PROPERTY = settings(max_examples=25, deadline=None)
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    mesh: meshgen.PolyMesh
+    skinned: np.ndarray
+    root: np.ndarray  # (4, 4) the root joint's world transform
+
+    def prepare(self, **options):
+        return prepare_mesh(**self.mesh.prepare_args(), options=RegionOptions(**options))
+
+
+@st.composite
+def cases(draw, seam=False, blend_min=0.0):
+    """A jittered capped tube with random blend weights, bent by random joint rotations."""
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    blend = draw(st.floats(blend_min, 1.0))
+    mesh = meshgen.cylinder(
+        draw(st.integers(6, 12)), draw(st.integers(6, 12)), n_joints=draw(st.integers(2, 4)),
+        blend=blend if blend > 0.05 else 0.0, jitter=draw(st.floats(0.0, 0.15)), seam=seam,
+        rng=rng)
+    w = mesh.joint_weights * rng.uniform(0.7, 1.3, size=mesh.joint_weights.shape)
+    mesh = dataclasses.replace(mesh, joint_weights=w)  # random, not normalised
+    n = len(mesh.joint_names)
+    angles = rng.uniform(-1.0, 1.0, size=n)
+    rots = [meshgen.rotation(rng.normal(size=3), a) for a in angles]
+    root = meshgen.xform(meshgen.rotation(rng.normal(size=3), rng.uniform(0, 3)),
+                         rng.normal(scale=5.0, size=3))
+    xforms = meshgen.chain_skinning_xforms(mesh.bind_xforms, mesh.parents, rots, root)
+    total = w.sum(axis=1, keepdims=True)
+    skinned = meshgen.skin(mesh.points, mesh.joint_indices, w / total, xforms)
+    return Case(mesh, skinned, root)
+
+
+def size(mesh):
+    return float(np.linalg.norm(np.ptp(mesh.points, axis=0)))
+
+
+@PROPERTY
+@given(cases())
+def test_every_region_volume_is_restored(case):
+    pre = case.prepare()
+    for options in (SolveOptions(), SolveOptions(metric="uniform", smoothing=2)):
+        out, diag = correct_frame(pre, case.skinned, options=options)
+        volumes = meshgen.reference_region_volumes(out, case.mesh, pre.face_regions,
+                                                   pre.num_regions)
+        np.testing.assert_allclose(volumes, pre.rest_volumes, rtol=1e-9)
+        assert diag.converged and not diag.uncorrected
+        assert diag.iterations <= 10
+
+
+@PROPERTY
+@given(cases(), st.sampled_from(["normal", "axes"]))
+def test_rest_pose_and_rigid_motion_do_not_move_anything(case, direction):
+    pre = case.prepare()
+    options = SolveOptions(direction=direction)
+    out, diag = correct_frame(pre, case.mesh.points, options=options)
+    np.testing.assert_allclose(out, case.mesh.points, rtol=0, atol=1e-9 * size(case.mesh))
+    rigid = case.mesh.points @ case.root[:3, :3] + case.root[3, :3]
+    out, diag = correct_frame(pre, rigid, options=options, root_rotation=case.root[:3, :3])
+    np.testing.assert_allclose(out, rigid, rtol=0, atol=1e-9 * size(case.mesh))
+    assert diag.iterations == 0
+
+
+@PROPERTY
+@given(cases(), st.sampled_from(["normal", "axes"]), st.sampled_from(["local", "global"]))
+def test_rotating_and_translating_the_input_commutes(case, direction, scope):
+    pre = case.prepare()
+    options = SolveOptions(direction=direction, scope=scope)
+    rot = meshgen.rotation((0.3, -1.0, 2.0), 2.1)
+    shift = np.array([40.0, -7.0, 3.0])
+    root = case.root[:3, :3]
+    out, _ = correct_frame(pre, case.skinned, options=options, root_rotation=root)
+    moved, _ = correct_frame(pre, case.skinned @ rot + shift, options=options,
+                             root_rotation=root @ rot)
+    np.testing.assert_allclose(moved, out @ rot + shift, rtol=0, atol=1e-9 * size(case.mesh))
+
+
+@PROPERTY
+@given(cases(), st.integers(0, 2**32 - 1))
+def test_permuting_vertices_and_faces_permutes_the_output(case, seed):
+    rng = np.random.default_rng(seed)
+    mesh = case.mesh
+    perm = rng.permutation(len(mesh.points))
+    inverse = np.argsort(perm)
+    polys = mesh.polygons()
+    order = rng.permutation(len(polys))
+    polys = [[int(inverse[i]) for i in polys[f]] for f in order]
+    shuffled = dataclasses.replace(
+        mesh, points=mesh.points[perm], counts=np.array([len(p) for p in polys]),
+        indices=np.array([i for p in polys for i in p]),
+        joint_indices=mesh.joint_indices[perm], joint_weights=mesh.joint_weights[perm])
+    pre = case.prepare()
+    pre_shuffled = prepare_mesh(**shuffled.prepare_args())
+    np.testing.assert_array_equal(pre_shuffled.face_regions, pre.face_regions[order])
+    np.testing.assert_array_equal(pre_shuffled.gamma, pre.gamma[perm])
+    out, diag = correct_frame(pre, case.skinned)
+    out_shuffled, diag_shuffled = correct_frame(pre_shuffled, case.skinned[perm])
+    np.testing.assert_allclose(out_shuffled, out[perm], rtol=0, atol=1e-9 * size(mesh))
+    assert diag_shuffled.flipped_faces == diag.flipped_faces
+
+
+@PROPERTY
+@given(cases(), st.sampled_from(["normal", "axes"]))
+def test_correcting_a_corrected_frame_is_a_no_op(case, direction):
+    pre = case.prepare()
+    options = SolveOptions(direction=direction)
+    once, _ = correct_frame(pre, case.skinned, options=options)
+    twice, diag = correct_frame(pre, once, options=options)
+    np.testing.assert_array_equal(twice, once)
+    assert diag.iterations == 0
+
+
+@PROPERTY
+@given(cases(blend_min=0.3))
+def test_vertices_with_zero_gamma_never_move(case):
+    pre = case.prepare(mix=GammaMix(0, 1, 0), overrides={"j0": JointOverride(pin=True)})
+    assert (pre.gamma == 0).any() and (pre.gamma > 0).any()
+    for options in (SolveOptions(), SolveOptions(direction="axes", smoothing=3)):
+        out, _ = correct_frame(pre, case.skinned, options=options)
+        still = pre.gamma == 0
+        np.testing.assert_array_equal(out[still], case.skinned[still])
+
+
+@PROPERTY
+@given(cases(seam=True))
+def test_welded_duplicates_stay_coincident(case):
+    pre = case.prepare()
+    assert pre.num_welded < pre.num_points
+    out, diag = correct_frame(pre, case.skinned)
+    first = np.zeros(pre.num_welded, int)
+    first[pre.weld_map[::-1]] = np.arange(pre.num_points)[::-1]
+    np.testing.assert_array_equal(out, out[first[pre.weld_map]])
+    assert diag.converged
+
+
+def bent(n_seg, n_rings, angle=1.2, blend=1.0, n_joints=2, grade=0.0):
+    mesh = meshgen.cylinder(n_seg, n_rings, length=4.0, n_joints=n_joints, blend=blend,
+                            grade=grade)
+    rots = [meshgen.rotation((0, 0, 1), a) for a in [0.0] + [angle] * (n_joints - 1)]
+    xforms = meshgen.chain_skinning_xforms(mesh.bind_xforms, mesh.parents, rots)
+    return Case(mesh, meshgen.skin(mesh.points, mesh.joint_indices, mesh.joint_weights, xforms),
+                np.eye(4))
+
+
+def test_axes_solve_is_exact_after_one_pass_in_the_root_frame():
+    case = bent(12, 16, n_joints=3)
+    pre = case.prepare()
+    root = meshgen.rotation((1, 1, 0), 0.8)
+    out, diag = correct_frame(pre, case.skinned, options=SolveOptions(direction="axes"),
+                              root_rotation=root)
+    assert diag.iterations == 3
+    volumes = meshgen.reference_region_volumes(out, case.mesh, pre.face_regions, 3)
+    np.testing.assert_allclose(volumes, pre.rest_volumes, rtol=1e-12)
+    # Each step moves points along one root axis only: the total displacement is a sum of
+    # three fields, and none is along the world axes when the root is rotated.
+    assert np.abs((out - case.skinned) @ root.T).max() > 0
+
+
+def test_hard_skinned_rig_is_corrected_by_the_defaults():
+    case = bent(12, 16, blend=0.0, n_joints=3)
+    assert case.mesh.joint_weights[:, 1].max() == 0  # one influence per point
+    for mix in (RegionOptions().mix, GammaMix(0, 1, 0)):
+        pre = case.prepare(mix=mix)
+        out, diag = correct_frame(pre, case.skinned)
+        before = np.array([abs(r.rel_error_before) for r in diag.regions])
+        assert before.max() > 1e-3
+        volumes = meshgen.reference_region_volumes(out, case.mesh, pre.face_regions, 3)
+        np.testing.assert_allclose(volumes, pre.rest_volumes, rtol=1e-9)
+        assert not diag.uncorrected
+
+
+def test_diagnostics_match_an_independent_recomputation():
+    case = bent(10, 12, angle=1.5, n_joints=3)
+    pre = case.prepare()
+    out, diag = correct_frame(pre, case.skinned)
+    volumes = meshgen.reference_region_volumes(case.skinned, case.mesh, pre.face_regions, 3)
+    for r, region in enumerate(diag.regions):
+        assert region.joint == pre.region_joints[r]
+        assert region.volume_before == pytest.approx(volumes[r], rel=1e-12)
+        assert region.rel_error_before == pytest.approx(volumes[r] / pre.rest_volumes[r] - 1)
+        assert abs(region.rel_error_after) < 1e-12 and region.corrected
+    lengths: dict[int, list[float]] = {}
+    for poly in case.mesh.polygons():
+        for a, b in zip(poly, poly[1:] + poly[:1]):
+            for v in (a, b):
+                lengths.setdefault(v, []).append(np.linalg.norm(case.mesh.points[a]
+                                                                - case.mesh.points[b]))
+    moved = np.linalg.norm(out - case.skinned, axis=1)
+    # Every polygon edge is seen twice (once per side), so the mean is unchanged.
+    ratio = max(moved[v] / np.mean(ls) for v, ls in lengths.items())
+    assert diag.max_displacement_ratio == pytest.approx(ratio, rel=1e-12)
+    assert 0 < diag.max_displacement_ratio < 1
+    flips = 0
+    for _, a, b, c in meshgen.fan_triangles(case.mesh):
+        n0 = np.cross(case.skinned[b] - case.skinned[a], case.skinned[c] - case.skinned[a])
+        n1 = np.cross(out[b] - out[a], out[c] - out[a])
+        flips += n0 @ n1 < 0
+    assert diag.flipped_faces == flips
+    json.dumps(diag.to_dict())
+    assert diag.to_dict()["regions"][0]["joint"] == "j0"
+
+
+def test_crushing_a_region_flips_faces_and_reports_them():
+    case = bent(10, 12, n_joints=2)
+    pre = case.prepare(mix=GammaMix(1, 0, 0))
+    squashed = case.skinned.copy()
+    squashed[:, 0] *= 0.05  # nearly flat: restoring the volume moves points a lot
+    out, diag = correct_frame(pre, squashed)
+    flips = sum(
+        np.cross(squashed[b] - squashed[a], squashed[c] - squashed[a])
+        @ np.cross(out[b] - out[a], out[c] - out[a]) < 0
+        for _, a, b, c in meshgen.fan_triangles(case.mesh))
+    assert diag.flipped_faces == flips
+    assert diag.max_displacement_ratio > 1
+
+
+def test_unsolvable_regions_are_left_as_skinned_with_a_reason():
+    case = bent(8, 8, n_joints=3)
+    pinned = case.prepare(overrides={"j2": JointOverride(pin=True)})
+    out, diag = correct_frame(pinned, case.skinned)
+    assert diag.uncorrected == {"j2": "pinned"}
+    assert diag.regions[2].rel_error_after != 0
+    assert all(abs(r.rel_error_after) < 1e-12 for r in diag.regions[:2])
+
+    # j0 dominates nothing but receives j1, which is pinned: region j0 has no free vertex.
+    mesh = case.mesh
+    hard = dataclasses.replace(mesh, joint_indices=np.ones((len(mesh.points), 1), int),
+                               joint_weights=np.ones((len(mesh.points), 1)))
+    captive = prepare_mesh(**hard.prepare_args(), options=RegionOptions(
+        overrides={"j1": JointOverride(pin=True, merge_into="j0")}))
+    assert captive.region_joints == ("j0",) and not captive.region_pinned.any()
+    out, diag = correct_frame(captive, mesh.points * 0.9)
+    assert "γ = 0" in diag.uncorrected["j0"]
+    np.testing.assert_array_equal(out, mesh.points * 0.9)
+
+    flat = meshgen.PolyMesh(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.0]]),
+                            np.array([4]), np.arange(4), np.zeros((4, 1), int), np.ones((4, 1)),
+                            ("root",), np.eye(4)[None], np.array([-1]))
+    pre = prepare_mesh(**flat.prepare_args())
+    for scope in ("local", "global"):
+        out, diag = correct_frame(pre, flat.points + [0, 0, 0.1] * flat.points[:, :1],
+                                  options=SolveOptions(scope=scope))
+        assert list(diag.uncorrected.values()) == ["zero rest volume"]
+        assert diag.to_dict()["regions"][0]["rel_error_after"] is None
+
+    empty = prepare_mesh(np.zeros((2, 3)), np.zeros(0, int), np.zeros(0, int),
+                         np.zeros((2, 1), int), np.ones((2, 1)), joint_names=("a",),
+                         joint_bind_xforms=np.eye(4)[None], joint_parents=[-1])
+    out, diag = correct_frame(empty, np.ones((2, 3)))
+    np.testing.assert_array_equal(out, np.ones((2, 3)))
+    assert diag.regions == () and diag.converged
+
+
+def test_inputs_are_not_mutated_and_shapes_are_checked():
+    case = bent(8, 8)
+    pre = case.prepare()
+    skinned = case.skinned.copy()
+    skinned.flags.writeable = False
+    out, _ = correct_frame(pre, skinned)
+    np.testing.assert_array_equal(skinned, case.skinned)
+    assert out.dtype == np.float64 and out.flags.writeable
+    with pytest.raises(ValueError, match="skinned_points"):
+        correct_frame(pre, skinned[:-1])
+    with pytest.raises(ValueError, match="not one of"):
+        SolveOptions(direction="sideways")
+
+
+def ring_profile(case, options):
+    """Rest height of every side ring of the tube and its mean displacement magnitude."""
+    pre = case.prepare()
+    out, diag = correct_frame(pre, case.skinned, options=options)
+    assert diag.converged
+    moved = np.linalg.norm(out - case.skinned, axis=1)
+    y = case.mesh.points[:, 1]
+    side = np.abs(np.hypot(case.mesh.points[:, 0], case.mesh.points[:, 2]) - 1) < 1e-9
+    heights = np.unique(np.round(y[side], 12))
+    return heights, np.array([moved[side & (np.abs(y - h) < 1e-9)].mean() for h in heights])
+
+
+@pytest.mark.parametrize(("metric", "grade", "agrees"),
+                         [("area", 0.0, True), ("area", 0.5, True), ("uniform", 0.5, False)])
+def test_area_metric_makes_the_displacement_resolution_independent(metric, grade, agrees):
+    """Default γ; the fine tube has 4× the points, optionally with unevenly spaced rings."""
+    coarse, fine = bent(24, 40, angle=1.3), bent(48, 80, angle=1.3, grade=grade)
+    assert len(fine.mesh.points) / len(coarse.mesh.points) == pytest.approx(4, rel=0.05)
+    options = SolveOptions(metric=metric)
+    heights, reference = ring_profile(coarse, options)
+    fine_heights, profile = ring_profile(fine, options)
+    gap = np.abs(np.interp(heights, fine_heights, profile) - reference).max() / reference.max()
+    assert (gap < 0.05) == agrees, gap
