@@ -36,7 +36,7 @@ def test_quiet_prints_nothing(tmp_path, cli):
 def test_report_json(tmp_path, cli):
     report_path = tmp_path / "report.json"
     result = cli("bake", OPENUSD / "bakeSkinning" / "lbs.usda", tmp_path / "out.usdc",
-                 "--report", report_path, "-q")
+                 "--method", "none", "--report", report_path, "-q")
     assert result.returncode == 0
     report = json.loads(report_path.read_text())
     assert report["method"] == "none"

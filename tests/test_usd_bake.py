@@ -125,7 +125,7 @@ def test_instanced_and_inherited_bindings(tmp_path, cli):
 def test_frames_option_selects_exact_frames(tmp_path, cli):
     out = tmp_path / "lbs.usda"
     assert cli("bake", OPENUSD / "bakeSkinning" / "lbs.usda", out, "--frames", "1-9x4,30",
-               "-q").returncode == 0
+               "--method", "none", "-q").returncode == 0
     stage = Usd.Stage.Open(str(out))
     assert stage.GetAttributeAtPath("/Root/Mesh.points").GetTimeSamples() == [1, 5, 9, 30]
     baseline = Usd.Stage.Open(str(OPENUSD / "bakeSkinning" / "baseline" / "lbs.baked.usda"))
@@ -137,7 +137,7 @@ def test_frames_option_selects_exact_frames(tmp_path, cli):
 
 def test_real_usdz_input(tmp_path, cli):
     out = tmp_path / "rigged.usdc"
-    result = cli("bake", USD_WG / "RiggedSimple.usdz", out, "-q")
+    result = cli("bake", USD_WG / "RiggedSimple.usdz", out, "--method", "none", "-q")
     assert result.returncode == 0, result.stderr
     reference = bake_reference(USD_WG / "RiggedSimple.usdz", tmp_path)
     assert compare_stages(Usd.Stage.Open(str(out)), reference, bitwise=("points",)) > 0

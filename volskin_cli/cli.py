@@ -6,12 +6,14 @@ import logging
 import os
 import signal
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import click
 
 from . import __version__
-from .bake import METHODS, BakeOptions, bake
+from .bake import DEBUG_COLORS, BakeOptions, bake, prepare
+from .config import DIRECTIONS, METHODS, METRICS, load_settings, preset_names
 from .errors import VolskinError
 from .frames import FrameSpecError, parse_frames
 
@@ -88,24 +90,65 @@ def cli() -> None:
     """
 
 
+def settings_options(command):
+    """Options shared by ``bake`` and ``prepare``: presets, configs and their overrides."""
+    options = [
+        click.option("--preset", metavar="NAME",
+                     help=f"Named preset from configs/: {', '.join(preset_names())} "
+                          "(default: default)."),
+        click.option("--config", "config_path", type=click.Path(path_type=Path, dir_okay=False),
+                     metavar="FILE.toml", help="TOML config; it can set every option, and "
+                                               "command-line flags override it."),
+        click.option("--method", type=click.Choice(METHODS),
+                     help="Volume correction: local (per body region, the default), global "
+                          "(whole mesh) or none (plain skinning, identical to "
+                          "UsdSkel.BakeSkinning)."),
+        click.option("--direction", type=click.Choice(DIRECTIONS),
+                     help="Where points move: along skinned normals (default, Newton to "
+                          "machine precision) or along the root frame's axes (exact 3-step)."),
+        click.option("--metric", type=click.Choice(METRICS),
+                     help="area (default: resolution-independent) or uniform (plain norm)."),
+        click.option("--smoothing", type=click.IntRange(min=0), metavar="N",
+                     help="Laplacian passes on the direction fields (the result stays exact)."),
+        click.option("--animation", metavar="NAME|INDEX",
+                     help="glTF: the animation to bake, by name or index (default: the first)."),
+        click.option("--fps", type=click.FloatRange(min=0, min_open=True),
+                     help="glTF: frames per second to sample the animation at (default 24)."),
+        click.option("--weights", type=click.Choice(["normalize", "keep"]),
+                     help="glTF: renormalise skin weights that do not sum to 1 (default, with a "
+                          "warning), or keep them as stored."),
+        click.option("--frames", callback=_frames, metavar="SPEC",
+                     help="Frames to bake: 1001-1100, 1-100x2, 1-10y3, 1,5,9 and comma-joined "
+                          "combinations. Default: the times UsdSkel.BakeSkinning would bake "
+                          "(every time sample that drives the skinning, plus the stage's frames "
+                          "between them); for glTF, the animation's range at --fps."),
+        click.option("--debug", is_flag=True, help="Show tracebacks for internal errors."),
+    ]
+    for option in reversed(options):
+        command = option(command)
+    return command
+
+
+def _options(preset, config_path, method, direction, metric, smoothing, animation, fps,
+             weights, frames, **extra) -> BakeOptions:
+    settings = load_settings(preset=preset, config=config_path)
+    flags = {"method": method, "direction": direction, "metric": metric,
+             "smoothing": smoothing, "fps": fps, "weights": weights}
+    settings = replace(settings, **{k: v for k, v in flags.items() if v is not None})
+    if animation is not None and animation.isdigit():
+        animation = int(animation)
+    return BakeOptions(settings=settings, frames=frames, animation=animation, **extra)
+
+
 @cli.command(epilog=EXIT_CODES_HELP)
 @click.argument("source", type=click.Path(path_type=Path, dir_okay=False))
 @click.argument("target", type=click.Path(path_type=Path, dir_okay=False))
-@click.option("--method", type=click.Choice(METHODS), default="none", show_default=True,
-              help="Volume correction: 'none' is plain skinning, identical to "
-                   "UsdSkel.BakeSkinning.")
-@click.option("--frames", callback=_frames, metavar="SPEC",
-              help="Frames to bake: 1001-1100, 1-100x2, 1-10y3, 1,5,9 and comma-joined "
-                   "combinations. Default: the times UsdSkel.BakeSkinning would bake (every "
-                   "time sample that drives the skinning, plus the stage's frames between them).")
-@click.option("--animation", metavar="NAME|INDEX",
-              help="glTF: the animation to bake, by name or index (default: the first).")
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=24.0,
-              show_default=True, help="glTF: frames per second to sample the animation at.")
-@click.option("--weights", type=click.Choice(["normalize", "keep"]), default="normalize",
-              show_default=True,
-              help="glTF: renormalise skin weights that do not sum to 1 (with a warning), or "
-                   "keep them as stored.")
+@settings_options
+@click.option("--rig", "rig_path", type=click.Path(path_type=Path, dir_okay=False),
+              metavar="RIG", help="Use the precompute written by 'volskin prepare' (refused if "
+                                  "it does not match SOURCE).")
+@click.option("--debug-colors", type=click.Choice(DEBUG_COLORS),
+              help="Also write primvars:displayColor: region colours or a γ heat map.")
 @click.option("--progress", "progress_mode", type=click.Choice(["auto", "bar", "lines", "none"]),
               default="auto", show_default=True,
               help="auto: a bar on stderr in a terminal, otherwise 'ALF_PROGRESS nn%' lines on "
@@ -113,19 +156,15 @@ def cli() -> None:
 @click.option("--report", "report_path", type=click.Path(path_type=Path, dir_okay=False),
               metavar="FILE.json", help="Write a machine-readable JSON report ('-' for stdout).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress and no summary; errors only.")
-@click.option("--debug", is_flag=True, help="Show tracebacks for internal errors.")
-def bake_command(source: Path, target: Path, method: str, frames, animation: str | None,
-                 fps: float, weights: str, progress_mode: str, report_path: Path | None,
-                 quiet: bool, debug: bool) -> None:
+def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mode: str,
+                 report_path: Path | None, quiet: bool, debug: bool, **settings) -> None:
     """Bake SOURCE (USD or glTF) into a point cache TARGET (.usda, .usdc, .usd, .glb, .gltf).
 
-    The output is written to a temporary file beside TARGET and renamed into place only when
-    the whole bake succeeded; SOURCE is never modified.
+    Every frame is skinned with the native UsdSkel kernel, then corrected so that every body
+    region keeps its rest volume. The output is written to a temporary file beside TARGET and
+    renamed into place only when the whole bake succeeded; SOURCE is never modified.
     """
-    if animation is not None and animation.isdigit():
-        animation = int(animation)
-    options = BakeOptions(method=method, frames=frames, animation=animation, fps=fps,
-                          weights=weights)
+    options = _run(lambda: _options(**settings, rig=rig_path, debug_colors=debug_colors), debug)
     progress = None if quiet or progress_mode == "none" or report_path == Path("-") \
         else Progress(progress_mode)
     report = _run(lambda: bake(source, target, options, progress=progress), debug)
@@ -141,7 +180,24 @@ def bake_command(source: Path, target: Path, method: str, frames, animation: str
         click.echo(report.summary_line(), err=True)
 
 
+@cli.command(epilog=EXIT_CODES_HELP)
+@click.argument("source", type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("rig", type=click.Path(path_type=Path, dir_okay=False))
+@settings_options
+@click.option("-q", "--quiet", is_flag=True, help="No summary; errors only.")
+def prepare_command(source: Path, rig: Path, quiet: bool, debug: bool, **settings) -> None:
+    """Precompute SOURCE's segmentation, γ maps and rest volumes into RIG, once for a farm.
+
+    'volskin bake --rig RIG' then skips the precompute and refuses a RIG that does not match.
+    """
+    options = _run(lambda: _options(**settings), debug)
+    fingerprints = _run(lambda: prepare(source, rig, options), debug)
+    if not quiet:
+        click.echo(f"volskin: prepared {len(fingerprints)} mesh(es) -> {rig}", err=True)
+
+
 cli.add_command(bake_command, name="bake")
+cli.add_command(prepare_command, name="prepare")
 
 
 def _write_report(path: Path, text: str) -> None:

@@ -36,20 +36,31 @@ class BakeReport:
         return sum(m.frames for m in self.meshes)
 
     def summary(self) -> dict:
-        """Worst cases over all meshes, regions and frames."""
-        worst_before = worst_after = 0.0
-        uncorrected = 0
+        """Worst cases over all meshes, regions and frames, and where they happened."""
+        worst_before = {"rel_error": 0.0}
+        worst_after = {"rel_error": 0.0}
+        uncorrected: list[dict] = []
         flipped = 0
         for mesh in self.meshes:
             for frame in mesh.per_frame:
-                worst_before = max(worst_before, frame.get("max_rel_error_before", 0.0))
-                worst_after = max(worst_after, frame.get("max_rel_error_after", 0.0))
-                uncorrected += len(frame.get("uncorrected", []))
                 flipped += frame.get("flipped_faces", 0)
+                for region in frame.get("regions", []):
+                    where = {"prim_path": mesh.prim_path, "time": frame["time"],
+                             "joint": region["joint"]}
+                    if not region["corrected"]:
+                        uncorrected.append({**where, "reason": region["reason"]})
+                        continue
+                    before = abs(region["rel_error_before"] or 0.0)
+                    after = abs(region["rel_error_after"] or 0.0)
+                    if before >= worst_before["rel_error"]:
+                        worst_before = {**where, "rel_error": before}
+                    if after >= worst_after["rel_error"]:
+                        worst_after = {**where, "rel_error": after}
         return {
             "meshes": len(self.meshes), "rigid_prims": len(self.rigid_prims),
-            "frames": self.frames, "max_rel_volume_error_before": worst_before,
-            "max_rel_volume_error_after": worst_after, "uncorrected_region_frames": uncorrected,
+            "frames": self.frames, "worst_volume_error_before": worst_before,
+            "worst_volume_error_after": worst_after,
+            "uncorrected_region_frames": len(uncorrected), "uncorrected": uncorrected[:20],
             "flipped_faces": flipped, "seconds": round(self.seconds, 3),
         }
 
@@ -58,8 +69,11 @@ class BakeReport:
         line = (f"volskin: baked {s['meshes']} mesh(es), {s['rigid_prims']} rigid prim(s), "
                 f"{s['frames']} mesh-frames in {s['seconds']:.2f} s -> {self.target}")
         if self.method != "none":
-            line += (f"; worst region volume error {s['max_rel_volume_error_before']:.2%} before, "
-                     f"{s['max_rel_volume_error_after']:.1e} after")
+            line += (f"; worst region volume error "
+                     f"{s['worst_volume_error_before']['rel_error']:.2%} before, "
+                     f"{s['worst_volume_error_after']['rel_error']:.1e} after")
+            if s["uncorrected_region_frames"]:
+                line += f"; {s['uncorrected_region_frames']} region-frames left uncorrected"
         return line
 
     def to_dict(self) -> dict:

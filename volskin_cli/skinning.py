@@ -35,13 +35,13 @@ def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
 
 
 def transform_points_f32(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    """``float32(GfMatrix4d::Transform(p))`` for float32 points, bit for bit.
+    """``float32(GfMatrix4d::Transform(p))``, bit for bit (points float32 or float64).
 
     For the identity Gf computes ``((x·1 + y·0) + z·0) + 0``, which is exactly ``x + 0``
     for finite points (it only turns -0 into +0), so that common case skips the products.
     """
     if np.array_equal(matrix, IDENTITY):
-        return points + np.float32(0.0)
+        return (points + points.dtype.type(0.0)).astype(np.float32, copy=False)
     return transform_points(points, matrix).astype(np.float32)
 
 
@@ -99,7 +99,11 @@ class NativeSkinner:
         return np.array(points, dtype=np.float32)
 
     def to_mesh_space(self, skel_points: np.ndarray, frame: int) -> np.ndarray:
-        """(V, 3) float32 points in the mesh's own space (the bake's ``skelToGprim``)."""
+        """(V, 3) float32 points in the mesh's own space (the bake's ``skelToGprim``).
+
+        ``skel_points`` may be float64 (corrected points): they are transformed in double and
+        rounded once, as Gf does for float input.
+        """
         if not self.deforms:
             return skel_points.astype(np.float32)
         return transform_points_f32(skel_points, self.mesh.skel_to_mesh[frame])

@@ -75,6 +75,19 @@ def write_scene(baked: BakedScene, path: Path, *, suffix_of: Path | None = None)
     format_of(suffix_of or path, for_writing=True).write(baked, path)
 
 
+def read_rig(path: Path):
+    """Load a rig file written by :func:`write_rig` (``volskin prepare``)."""
+    from .rig import read_rig as read
+
+    return read(path)
+
+
+def write_rig(path: Path, entries) -> None:
+    from .rig import write_rig as write
+
+    write(path, entries)
+
+
 def _read_usd(path: Path, options: ReadOptions) -> Scene:
     from .usd_read import read_usd
 
