@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import base64
 import json
+import os
+import shutil
 import struct
+import subprocess
 from pathlib import Path
 from urllib.parse import unquote
 
@@ -170,3 +173,29 @@ def glb_chunks(path: Path) -> tuple[dict, bytes]:
     doc = json.loads(data[20:20 + json_length])
     bin_length = struct.unpack_from("<I", data, 20 + json_length)[0]
     return doc, data[28 + json_length: 28 + json_length + bin_length]
+
+
+VALIDATOR_SCRIPT = Path(__file__).with_name("gltf_validate.mjs")
+VALIDATOR_MODULES = Path(__file__).resolve().parents[1] / ".ci" / "node" / "node_modules"
+
+
+def validator_report(path: Path) -> dict:
+    """The Khronos glTF validator's report for ``path`` (skips only where Node.js is absent)."""
+    import pytest
+
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("Node.js is not installed: the Khronos glTF validator cannot run")
+    assert (VALIDATOR_MODULES / "gltf-validator").is_dir(), (
+        "gltf-validator missing: npm install --prefix .ci/node gltf-validator")
+    result = subprocess.run([node, str(VALIDATOR_SCRIPT), str(path)], capture_output=True,
+                            text=True, env={**os.environ, "NODE_PATH": str(VALIDATOR_MODULES)},
+                            timeout=120, check=True)
+    return json.loads(result.stdout)
+
+
+def validator_errors(path: Path) -> list[str]:
+    """Error messages only (severity 0), as 'CODE pointer: message'."""
+    report = validator_report(path)
+    return [f"{m['code']} {m.get('pointer', '')}: {m['message']}"
+            for m in report["issues"]["messages"] if m["severity"] == 0]

@@ -18,6 +18,7 @@ from ._atomic import atomic_outputs
 from .config import Settings
 from .errors import InputMissingError, OutputError, RigError
 from .formats import ReadOptions, format_of, read_rig, read_scene, write_rig, write_scene
+from .formats.gltf_write import companion_files
 from .model import MESH, BakedScene, MeshCache, Scene, SkinnedMesh
 from .regions import Precomputed, compute_fingerprint, prepare_mesh
 from .report import BakeReport, MeshReport
@@ -148,9 +149,12 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
 
 
 def write_baked(baked: BakedScene, target: Path) -> None:
-    """Publish ``baked`` at ``target`` atomically (the writer sees a temporary path)."""
-    with atomic_outputs([target]) as (temporary,):
-        write_scene(baked, temporary, suffix_of=target)
+    """Publish ``baked`` at ``target`` atomically (the writer sees a temporary path).
+
+    Companion files (a ``.gltf``'s ``.bin``) are published with it, before it.
+    """
+    with atomic_outputs([*companion_files(target), target]) as temporaries:
+        write_scene(baked, temporaries[-1], suffix_of=target)
 
 
 class _Counter:

@@ -116,4 +116,4 @@ def _write_gltf(baked: BakedScene, path: Path) -> None:
     write_gltf(baked, path)
 
 
-register(Format("gltf", (".gltf", ".glb"), (), _read_gltf, _write_gltf))
+register(Format("gltf", (".gltf", ".glb"), (".gltf", ".glb"), _read_gltf, _write_gltf))

@@ -1,0 +1,139 @@
+"""glTF writer: the morph-target point cache, read back independently and validated by Khronos."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+from conftest import KHRONOS, OPENUSD, run_cli
+from gltf_reference import Reference, validator_errors
+from pxr import Usd, UsdGeom
+from test_gltf_read import FPS, SAMPLES, expected_prim_path
+
+
+def bake(source, target, *args):
+    run_cli("bake", source, target, "--method", "none", "--progress", "none", "-q", *args,
+            check=True)
+    return Reference(target)
+
+
+def cache_meshes(out: Reference) -> dict[str, tuple[int, object]]:
+    """{sanitised source prim path: (mesh index, mesh)} for every volskin cache mesh."""
+    return {re.sub(r"[^\w/]", "_", m.extras["volskin"]["source"]): (i, m)
+            for i, m in enumerate(out.gltf.meshes) if "volskin" in (m.extras or {})}
+
+
+def cache_positions(out: Reference, mesh) -> np.ndarray:
+    """(T, V, 3): POSITION plus each frame's morph target."""
+    prim = mesh.primitives[0]
+    base = out.accessor(prim.attributes.POSITION)
+    return np.array([base + out.accessor(target["POSITION"]) for target in prim.targets])
+
+
+def check_animation(out: Reference, frames: list[float], fps: float) -> None:
+    """The ``volskin`` animation: STEP keys at the frame times, one-hot sparse weights."""
+    (animation,) = [a for a in out.gltf.animations if a.name == "volskin"]
+    count = len(frames)
+    for channel in animation.channels:
+        sampler = animation.samplers[channel.sampler]
+        assert sampler.interpolation == "STEP" and channel.target.path == "weights"
+        np.testing.assert_allclose(out.accessor(sampler.input)[:, 0],
+                                   (np.array(frames) - frames[0]) / fps, atol=1e-6)
+        output = out.gltf.accessors[sampler.output]
+        assert output.bufferView is None and output.sparse.count == count
+        np.testing.assert_array_equal(out.accessor(sampler.output).reshape(count, count),
+                                      np.eye(count))
+        node = out.gltf.nodes[channel.target.node]
+        assert node.skin is None and node.matrix in (None, [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0,
+                                                            0, 0, 0, 1])
+        assert not (node.translation or node.rotation or node.scale)
+        assert channel.target.node in out.gltf.scenes[out.gltf.scene or 0].nodes
+
+
+@pytest.mark.parametrize("sample", SAMPLES, ids=lambda p: p.stem)
+def test_glb_cache_matches_spec_formula_and_validates(sample, tmp_path):
+    target = tmp_path / "out.glb"
+    out = bake(sample, target, "--weights", "keep")
+    assert validator_errors(target) == []
+    ref = Reference(sample)
+    caches = cache_meshes(out)
+    worst = 0.0
+    for node_index in ref.skinned_nodes():
+        for k in range(len(ref.gltf.meshes[ref.gltf.nodes[node_index].mesh].primitives)):
+            _, mesh = caches[expected_prim_path(ref, node_index, k)]
+            record = mesh.extras["volskin"]
+            assert mesh.extras["targetNames"] == [f"frame {f:g}" for f in record["frames"]]
+            assert record["settings"] and record["fps"] == FPS
+            for frame, points in zip(record["frames"], cache_positions(out, mesh), strict=True):
+                expected = ref.skin_positions(node_index, k, frame / FPS)
+                diagonal = np.linalg.norm(expected.max(axis=0) - expected.min(axis=0))
+                worst = max(worst, np.abs(points - expected).max() / diagonal)
+            check_animation(out, record["frames"], FPS)
+    assert worst < 1e-5
+    # The input's content survives; its skinned nodes no longer carry a mesh or a skin.
+    for key in ("materials", "textures", "images", "skins", "scenes"):
+        assert len(getattr(out.gltf, key)) == len(getattr(ref.gltf, key)), key
+    assert len(out.gltf.nodes) == len(ref.gltf.nodes) + len(caches)
+    assert len(out.gltf.meshes) == len(ref.gltf.meshes) + len(caches)
+    for node_index in ref.skinned_nodes():
+        assert out.gltf.nodes[node_index].mesh is None and out.gltf.nodes[node_index].skin is None
+
+
+def test_gltf_output_publishes_its_bin_under_the_final_name(tmp_path):
+    target = tmp_path / "cesium man.gltf"
+    out = bake(KHRONOS / "CesiumMan.gltf", target)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cesium man.bin", "cesium man.gltf"]
+    assert out.gltf.buffers[0].uri == "cesium%20man.bin"
+    assert validator_errors(target) == []
+    glb = bake(KHRONOS / "CesiumMan.gltf", tmp_path / "same.glb")
+    (_, a), = cache_meshes(out).values()
+    (_, b), = cache_meshes(glb).values()
+    np.testing.assert_array_equal(cache_positions(out, a), cache_positions(glb, b))
+    assert len(out.gltf.images) == 1 and out.gltf.images[0].bufferView is not None
+
+
+def fan_triangles(counts, indices) -> np.ndarray:
+    """Reference triangulation, one polygon at a time."""
+    triangles, start = [], 0
+    for count in counts:
+        face = indices[start:start + count]
+        triangles += [(face[0], face[i], face[i + 1]) for i in range(1, count - 1)]
+        start += count
+    return np.array(triangles).ravel()
+
+
+@pytest.mark.parametrize("name", ["bakeSkinning/lbs.usda", "skinnedArm.usda"])
+def test_usd_to_glb_keeps_counts_topology_and_positions(name, tmp_path):
+    """Against the USD bake of the same file (lbs.usda's is Pixar's own baseline)."""
+    source = OPENUSD / name
+    target = tmp_path / "out.glb"
+    out = bake(source, target)
+    assert validator_errors(target) == []
+    usd_target = tmp_path / "out.usda"
+    run_cli("bake", source, usd_target, "--method", "none", "--progress", "none", check=True)
+    stage = Usd.Stage.Open(str(usd_target))
+    caches = cache_meshes(out)
+    assert caches
+    for prim_path, (_, mesh) in caches.items():
+        prim = stage.GetPrimAtPath(prim_path)
+        points_attr = UsdGeom.PointBased(prim).GetPointsAttr()
+        times = points_attr.GetTimeSamples()
+        assert mesh.extras["volskin"]["frames"] == times
+        baked = cache_positions(out, mesh)
+        expected = np.array([points_attr.Get(t) for t in times], np.float64)
+        assert baked.shape == expected.shape
+        np.testing.assert_allclose(baked, expected, atol=2e-6 * np.abs(expected).max())
+        primitive = mesh.primitives[0]
+        if prim.IsA(UsdGeom.Mesh):
+            usd_mesh = UsdGeom.Mesh(prim)
+            np.testing.assert_array_equal(
+                out.accessor(primitive.indices)[:, 0],
+                fan_triangles(usd_mesh.GetFaceVertexCountsAttr().Get(),
+                              usd_mesh.GetFaceVertexIndicesAttr().Get()))
+        else:
+            assert primitive.mode == 0  # curves and points are written as points
+    root = out.gltf.nodes[out.gltf.scenes[0].nodes[0]]
+    meters = UsdGeom.GetStageMetersPerUnit(Usd.Stage.Open(str(source)))
+    expected_root = np.diag([meters, meters, meters, 1.0]).ravel().tolist()
+    assert (root.matrix or np.eye(4).ravel().tolist()) == pytest.approx(expected_root)

@@ -1,0 +1,93 @@
+"""Binary buffer and accessor construction for the glTF writer, valid as the validator wants.
+
+Every bufferView starts 4-byte aligned, vertex data gets ``target`` 34962 and index data 34963,
+and ``min``/``max`` are the exact float32 values stored (SPEC §Accessors), so readers and the
+Khronos validator agree with what is written.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
+_COMPONENTS = {np.dtype(np.float32): 5126, np.dtype(np.uint32): 5125,
+               np.dtype(np.uint16): 5123, np.dtype(np.uint8): 5121}
+_TYPES = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4", 16: "MAT4"}
+
+
+class BufferBuilder:
+    """Accumulates one binary buffer (buffer 0) and the JSON bufferViews/accessors into it."""
+
+    def __init__(self):
+        self._chunks: list[bytes] = []
+        self._size = 0
+        self.doc: dict = {}
+
+    def bind(self, doc: dict) -> None:
+        """Append views and accessors to ``doc`` (the document being written)."""
+        self.doc = doc
+
+    def data(self) -> bytes:
+        return b"".join(self._chunks)
+
+    def append_raw(self, data: bytes) -> int:
+        """Append ``data`` at the next 8-byte boundary; return its offset."""
+        self._chunks.append(b"\0" * (-self._size % 8))
+        self._size += -self._size % 8
+        offset = self._size
+        self._chunks.append(bytes(data))
+        self._size += len(data)
+        return offset
+
+    def add_view(self, data: bytes, target: int | None = None) -> int:
+        view = {"buffer": 0, "byteOffset": self.append_raw(data), "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        views = self.doc.setdefault("bufferViews", [])
+        views.append(view)
+        return len(views) - 1
+
+    def _accessor(self, accessor: dict) -> int:
+        accessors = self.doc.setdefault("accessors", [])
+        accessors.append(accessor)
+        return len(accessors) - 1
+
+    def add_accessor(self, array: np.ndarray, *, target: str | None = None,
+                     bounds: bool = False) -> int:
+        """An accessor over a (N,) or (N, C) float32/uint array; ``bounds`` adds min/max."""
+        array = np.ascontiguousarray(array)
+        width = 1 if array.ndim == 1 else array.shape[1]
+        view_target = {"vertex": ARRAY_BUFFER, "index": ELEMENT_ARRAY_BUFFER}.get(target)
+        accessor = {"bufferView": self.add_view(array.astype(array.dtype.newbyteorder("<"))
+                                                .tobytes(), view_target),
+                    "componentType": _COMPONENTS[array.dtype], "count": len(array),
+                    "type": _TYPES[width]}
+        if bounds:
+            flat = array.reshape(len(array), width)
+            accessor["min"] = [float(v) for v in flat.min(axis=0)]
+            accessor["max"] = [float(v) for v in flat.max(axis=0)]
+        return self._accessor(accessor)
+
+    def add_sparse_ones(self, count: int, where: np.ndarray) -> int:
+        """A float SCALAR accessor of ``count`` zeros with ones at ``where`` (sparse, no view)."""
+        index_type = np.uint8 if count <= 256 else np.uint16 if count <= 65536 else np.uint32
+        indices = self.add_view(np.asarray(where, index_type).tobytes())
+        values = self.add_view(np.ones(len(where), np.float32).tobytes())
+        return self._accessor({
+            "componentType": 5126, "count": count, "type": "SCALAR",
+            "sparse": {"count": len(where),
+                       "indices": {"bufferView": indices,
+                                   "componentType": _COMPONENTS[np.dtype(index_type)]},
+                       "values": {"bufferView": values}}})
+
+
+def triangulate(counts: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """(F', 3) triangles fanning each polygon from its first corner; faces under 3 dropped."""
+    counts = np.asarray(counts, np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    fans = np.maximum(counts - 2, 0)
+    face = np.repeat(np.arange(len(counts)), fans)
+    corner = np.arange(fans.sum()) - np.repeat(np.cumsum(fans) - fans, fans) + 1
+    first = starts[face]
+    return np.asarray(indices, np.int64)[
+        np.stack([first, first + corner, first + corner + 1], axis=1)]
