@@ -154,6 +154,7 @@ class Precomputed:
     rest_volumes: np.ndarray = field(init=False, repr=False)
     total_rest_volume: float = field(init=False, repr=False)
     weld_average: sp.csr_matrix = field(init=False, repr=False)
+    weld_is_identity: bool = field(init=False, repr=False)
     local_volumes: CappedVolumes = field(init=False, repr=False)
     global_volumes: CappedVolumes = field(init=False, repr=False)
     vertex_triangles: sp.csr_matrix = field(init=False, repr=False)
@@ -169,6 +170,7 @@ class Precomputed:
         fix(self, "weld_average", sp.csr_matrix(
             (1.0 / counts[self.weld_map], (self.weld_map, np.arange(self.num_points))),
             shape=(welded, self.num_points)))
+        fix(self, "weld_is_identity", bool(np.array_equal(self.weld_map, np.arange(welded))))
         tri_region = self.face_regions[self.triangle_face].astype(np.int64)
         fix(self, "local_volumes", CappedVolumes.build(
             self.triangles, tri_region, len(self.region_joints), welded))

@@ -29,7 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from volskin_cli.regions import Precomputed
-from volskin_cli.volume import CappedVolumes, cross_rows
+from volskin_cli.volume import CappedVolumes
 
 DIRECTIONS = ("normal", "axes")
 SCOPES = ("local", "global")
@@ -106,23 +106,21 @@ class FrameDiagnostics:
         return out
 
 
-def _vertex_normals(points: np.ndarray, pre: Precomputed) -> tuple[np.ndarray, np.ndarray]:
-    """Unit area-weighted vertex normals (W, 3) (zero where undefined) and triangle normals."""
-    t = pre.triangles
-    a = points[t[:, 0]]
-    tri_normals = cross_rows(points[t[:, 1]] - a, points[t[:, 2]] - a)
-    normals = pre.vertex_triangles @ tri_normals
+def _vertex_normals(tri_normals: np.ndarray, pre: Precomputed) -> np.ndarray:
+    """(W, 3) unit area-weighted vertex normals, zero where undefined."""
+    normals = np.stack([pre.vertex_triangles @ n for n in tri_normals], axis=1)
     length = np.linalg.norm(normals, axis=1, keepdims=True)
-    return np.divide(normals, length, out=np.zeros_like(normals), where=length > 0), tri_normals
+    return np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
 
 
 @dataclass(frozen=True, eq=False)
 class _Fields:
-    """The direction fields of one solve: ``D_s = c[:, s] * u`` and the Jacobian against them."""
+    """The direction fields of one solve, ``D_s = c[:, s] * u``, and Jacobians against them."""
 
     volumes: CappedVolumes
     u: np.ndarray  # (W, 3)
-    c: sp.csc_matrix  # (W, R)
+    c: sp.csr_matrix  # (W, R)
+    region_start: np.ndarray  # (R + 1,) where each region's entries start (region-major)
 
     @classmethod
     def build(cls, volumes: CappedVolumes, gradients: np.ndarray, u: np.ndarray,
@@ -132,13 +130,19 @@ class _Fields:
         c = sp.csr_matrix((along, (volumes.entry_vertex, volumes.entry_region)), shape=shape)
         for _ in range(smoothing):
             c = 0.5 * c + 0.5 * (neighbour_average @ c)
-        return cls(volumes, u, (sp.diags(weight) @ c).tocsc())
+        start = np.searchsorted(volumes.entry_region, np.arange(volumes.num_regions + 1))
+        return cls(volumes, u, (sp.diags(weight) @ c).tocsr(), start)
+
+    def movable(self) -> np.ndarray:
+        """(R,) bool: regions whose field is not identically zero."""
+        return np.bincount(self.c.indices[self.c.data != 0],
+                           minlength=self.volumes.num_regions) > 0
 
     def jacobian(self, gradients: np.ndarray) -> np.ndarray:
         """(R, R) float64: ``∂V_r/∂α_s`` at the point where ``gradients`` were taken."""
         v = self.volumes
         along = np.einsum("ij,ij->i", gradients, self.u[v.entry_vertex])
-        s = sp.csr_matrix((along, (v.entry_region, v.entry_vertex)),
+        s = sp.csr_matrix((along, v.entry_vertex, self.region_start),
                           shape=(v.num_regions, self.c.shape[0]))
         return (s @ self.c).toarray()
 
@@ -156,8 +160,9 @@ def _worst(volumes: np.ndarray, target: np.ndarray, active: np.ndarray) -> float
     return float(errors.max()) if len(errors) else 0.0
 
 
-def _solve_normal(points, fields, target, active, vols, grads, options):
-    """Newton with backtracking; returns points, volumes, iterations."""
+def _solve_normal(points, fields, target, active, vols, normals, grads, options):
+    """Newton with backtracking; returns points, volumes, triangle normals, iterations."""
+    caps = fields.volumes
     alpha = np.zeros(len(target))
     x = points
     error = _worst(vols, target, active)
@@ -169,31 +174,34 @@ def _solve_normal(points, fields, target, active, vols, grads, options):
             trial = alpha.copy()
             trial[active] += step * 0.5**halving
             x_trial = fields.displace(points, trial)
-            vols_trial = fields.volumes.volumes(x_trial)
+            vols_trial, normals_trial = caps.volumes_and_normals(x_trial)
             error_trial = _worst(vols_trial, target, active)
             if error_trial < error:
                 break
         if not error_trial < error:
             break  # at the rounding floor: no step improves any more
-        alpha, x, vols, error = trial, x_trial, vols_trial, error_trial
-        grads = fields.volumes.volumes_and_gradients(x)[1]
+        alpha, x, vols, normals, error = trial, x_trial, vols_trial, normals_trial, error_trial
         iterations += 1
-    return x, vols, iterations
+        if error > options.tolerance:
+            grads = caps.gradients(normals)
+    return x, vols, normals, iterations
 
 
 def _solve_axes(points, caps, target, active, vols, grads, axes, weight, pre, options):
-    """Three exact linear sub-steps along the rows of ``axes``; returns points and volumes."""
+    """Three exact linear sub-steps along the rows of ``axes``; returns points, volumes, normals."""
     x = points
     for k in range(3):
         u = np.broadcast_to(axes[k], x.shape)
         fields = _Fields.build(caps, grads, u, weight, pre.neighbour_average, options.smoothing)
-        moving = active & (np.abs(fields.c).sum(axis=0).A1 > 0)
+        moving = active & fields.movable()
         alpha = np.zeros(len(target))
         alpha[moving] = np.linalg.solve(fields.jacobian(grads)[np.ix_(moving, moving)],
                                         (target - vols)[moving] / (3 - k))
         x = fields.displace(x, alpha)
-        vols, grads = caps.volumes_and_gradients(x)
-    return x, vols
+        vols, normals = caps.volumes_and_normals(x)
+        if k < 2:
+            grads = caps.gradients(normals)
+    return x, vols, normals
 
 
 def _root_axes(root_rotation: np.ndarray | None) -> np.ndarray:
@@ -226,7 +234,7 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
     skinned = np.asarray(skinned_points, dtype=np.float64)
     if skinned.shape != (pre.num_points, 3):
         raise ValueError(f"skinned_points: expected ({pre.num_points}, 3), got {skinned.shape}")
-    points = pre.weld_average @ skinned
+    points = skinned if pre.weld_is_identity else pre.weld_average @ skinned
     if options.scope == "local":
         caps, target, names = pre.local_volumes, pre.rest_volumes, pre.region_joints
         pinned = pre.region_pinned
@@ -240,8 +248,9 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
         inverse_mass = np.ones(pre.num_welded)
     weight = pre.welded_gamma * inverse_mass
 
-    normals, tri_normals = _vertex_normals(points, pre)
-    vols_before, grads = caps.volumes_and_gradients(points)
+    vols_before, normals_before = caps.volumes_and_normals(points)
+    grads = caps.gradients(normals_before)
+    n_tri = len(pre.triangles)
     reasons: list[str | None] = [None] * len(target)
     tiny = 1e-12 * pre.scale**3
     for r in range(len(target)):
@@ -253,30 +262,29 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
             reasons[r] = "non-finite skinned volume"
     active = np.array([reason is None for reason in reasons], dtype=bool)
 
-    x, vols_after, iterations = points, vols_before, 0
+    x, vols_after, normals_after, iterations = points, vols_before, normals_before, 0
     if _worst(vols_before, target, active) > options.tolerance:
         if options.direction == "normal":
-            fields = _Fields.build(caps, grads, normals, weight, pre.neighbour_average,
-                                   options.smoothing)
-            frozen = active & ~(np.abs(fields.c).sum(axis=0).A1 > 0)
+            fields = _Fields.build(caps, grads, _vertex_normals(normals_before[:, :n_tri], pre),
+                                   weight, pre.neighbour_average, options.smoothing)
+            frozen = active & ~fields.movable()
             for r in np.flatnonzero(frozen):
                 reasons[r] = "no free vertex can change its volume (γ = 0)"
             active &= ~frozen
             if active.any():
-                x, vols_after, iterations = _solve_normal(points, fields, target, active,
-                                                          vols_before, grads, options)
+                x, vols_after, normals_after, iterations = _solve_normal(
+                    points, fields, target, active, vols_before, normals_before, grads, options)
         elif active.any():
-            x, vols_after = _solve_axes(points, caps, target, active, vols_before, grads,
-                                        _root_axes(root_rotation), weight, pre, options)
+            x, vols_after, normals_after = _solve_axes(
+                points, caps, target, active, vols_before, grads, _root_axes(root_rotation),
+                weight, pre, options)
             iterations = 3
 
     displacement = x - points
     out = skinned.copy()
     moved = np.any(displacement != 0, axis=1)[pre.weld_map]
     out[moved] = x[pre.weld_map[moved]]
-    a = x[pre.triangles[:, 0]]
-    after_normals = cross_rows(x[pre.triangles[:, 1]] - a, x[pre.triangles[:, 2]] - a)
-    flipped = np.einsum("ij,ij->i", tri_normals, after_normals) < 0
+    flipped = np.einsum("ij,ij->j", normals_before[:, :n_tri], normals_after[:, :n_tri]) < 0
     flipped_faces = int(np.count_nonzero(np.bincount(
         pre.triangle_face[flipped], minlength=len(pre.face_regions))))
     has_edge = pre.edge_length > 0

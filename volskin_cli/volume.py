@@ -28,6 +28,22 @@ def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def cross_columns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Column-wise cross product of two (3, N) arrays (contiguous rows: the fast layout)."""
+    out = np.empty_like(a)
+    scratch = np.empty_like(a[0])
+    for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+        np.multiply(a[i], b[j], out=out[k])
+        np.multiply(a[j], b[i], out=scratch)
+        out[k] -= scratch
+    return out
+
+
+def gather_columns(points_t: np.ndarray, triangles_t: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The three corners (3, T) of every triangle from (3, V) points and (3, T) indices."""
+    return tuple(np.take(points_t, corner, axis=1) for corner in triangles_t)
+
+
 def compute_volume(points: np.ndarray, triangles: np.ndarray) -> float:
     """Signed volume of a closed triangle mesh (positive when the triangles face outwards).
 
@@ -84,19 +100,24 @@ def _boundary_edges(triangles: np.ndarray, triangle_region: np.ndarray, num_poin
 class CappedVolumes:
     """Capped volumes of R triangle patches of one mesh, and their gradients, as sparse operators.
 
-    Built once from topology (:meth:`build`); per frame it costs a few passes over the
-    triangles. Gradients are returned at *entries*, the (region, vertex) pairs where they can
-    be non-zero (``entry_region``, ``entry_vertex``), so R regions never cost R × V memory.
+    Built once from topology (:meth:`build`); per frame it costs one cross product per
+    triangle and a sparse product. Triangles of no region (negative label) are kept, first and
+    in input order, so :meth:`volumes_and_normals` also yields every input triangle's normal.
+    Each patch's capped surface is closed, so every vertex's star is closed and
+    ``∂V/∂p_i = 1/6 Σ_{t∋i} n_t`` with ``n_t = (b − a) × (c − a)``, the triangle's doubled
+    area normal, which is origin-free; volumes use ``(a − centroid) · n_t``, so they stay
+    accurate far from the world origin. Gradients are returned at *entries*, the
+    (region, vertex) pairs where they can be non-zero (``entry_region``, ``entry_vertex``,
+    sorted region-major), so R regions never cost R × V memory.
 
     Attributes
     ----------
     num_regions, num_points : int
     cap_centres : (C, V) sparse float64, each row the mean of one boundary component
-    triangles : (T, 3) int64, indices into ``[points; cap_centres @ points]``
-    triangle_region : (T,) int64
-    anchor : (R, V) sparse float64, the mean of each region's vertices (a local origin that
-        keeps the determinants well conditioned far from the world origin)
-    gradient_operator : (N, 3T) sparse float64, corner contributions to entries
+    triangles : (3, T) int64, corner-major indices into ``[points; cap_centres @ points]``:
+        the input triangles, then the caps
+    triangle_bin : (T,) int64, region of each triangle, ``num_regions`` for none
+    gradient_operator : (N, T) sparse float64, triangle normals to entry gradients
     entry_region, entry_vertex : (N,) int64
     """
 
@@ -104,8 +125,7 @@ class CappedVolumes:
     num_points: int
     cap_centres: sp.csr_matrix
     triangles: np.ndarray
-    triangle_region: np.ndarray
-    anchor: sp.csr_matrix
+    triangle_bin: np.ndarray
     gradient_operator: sp.csr_matrix
     entry_region: np.ndarray
     entry_vertex: np.ndarray
@@ -121,10 +141,10 @@ class CappedVolumes:
         triangle_region : (T,) int, region of each triangle in ``[0, num_regions)``; triangles
             with a negative region are ignored
         """
-        tris = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
-        tri_region = np.asarray(triangle_region, dtype=np.int64)
-        keep = tri_region >= 0
-        tris, tri_region = tris[keep], tri_region[keep]
+        all_input = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        input_region = np.asarray(triangle_region, dtype=np.int64)
+        keep = input_region >= 0
+        tris, tri_region = all_input[keep], input_region[keep]
         edge_region, start, end = _boundary_edges(tris, tri_region, num_points)
 
         # Connected components of each region's boundary graph, over (region, vertex) nodes.
@@ -142,58 +162,55 @@ class CappedVolumes:
         cap_tris = np.stack([end, start, num_points + component[node[:n_edges]]], axis=1)
         all_tris = np.concatenate([tris, cap_tris])
         all_region = np.concatenate([tri_region, edge_region])
+        # Triangle index in the stored order (all input triangles, then the caps).
+        stored = np.concatenate([np.flatnonzero(keep), len(all_input) + np.arange(len(cap_tris))])
 
-        # Region anchors: the mean of each region's surface vertices.
-        rv = np.unique(np.repeat(tri_region, 3) * num_points + tris.ravel())
-        counts = np.bincount(rv // num_points, minlength=num_regions).astype(np.float64)
-        anchor = sp.csr_matrix((1.0 / counts[rv // num_points], (rv // num_points,
-                                rv % num_points)), shape=(num_regions, num_points))
-
-        # Corner contributions, stacked corner-major, scattered to (region, vertex) entries
-        # through the extension [I; cap_centres], so a cap centre passes its gradient on to
-        # the vertices it averages.
+        # Every corner passes n_t / 6 to its (region, vertex) entry, through the extension
+        # [I; cap_centres] so that a cap centre hands its share on to the vertices it averages.
         extension = sp.vstack([sp.identity(num_points, format="csr"), cap_centres]).tocsr()
         ext_vertex = all_tris.T.ravel()
         corner_region = np.tile(all_region, 3)
+        corner_triangle = np.tile(stored, 3)
         lengths = np.diff(extension.indptr)[ext_vertex]
-        corner = np.repeat(np.arange(len(ext_vertex)), lengths)
         offset = np.arange(lengths.sum()) - np.repeat(np.cumsum(lengths) - lengths, lengths)
         position = np.repeat(extension.indptr[ext_vertex], lengths) + offset
         vertex = extension.indices[position].astype(np.int64)
         key = np.repeat(corner_region, lengths) * num_points + vertex
         entry_key, entry = np.unique(key, return_inverse=True)
         gradient_operator = sp.csr_matrix(
-            (extension.data[position] / 6.0, (entry, corner)),
-            shape=(len(entry_key), len(ext_vertex)))
-        return cls(num_regions, num_points, cap_centres, all_tris, all_region, anchor,
+            (extension.data[position] / 6.0, (entry, np.repeat(corner_triangle, lengths))),
+            shape=(len(entry_key), len(all_input) + len(cap_tris)))
+        bins = np.concatenate([np.where(keep, input_region, num_regions), edge_region])
+        return cls(num_regions, num_points, cap_centres,
+                   np.ascontiguousarray(np.concatenate([all_input, cap_tris]).T), bins,
                    gradient_operator, entry_key // num_points, entry_key % num_points)
 
-    def _corners(self, points: np.ndarray):
-        """The three corners of every (surface and cap) triangle, relative to its region anchor."""
+    def volumes_and_normals(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Volumes (R,) at ``points`` (V, 3) and every triangle's ``n_t`` (3, T), caps last."""
         p = np.asarray(points, dtype=np.float64)
-        local = np.concatenate([p, self.cap_centres @ p])
-        origin = (self.anchor @ p)[self.triangle_region]
-        t = self.triangles
-        return local[t[:, 0]] - origin, local[t[:, 1]] - origin, local[t[:, 2]] - origin
+        ext = np.concatenate([p.T, (self.cap_centres @ p).T], axis=1)
+        if ext.shape[1]:
+            ext -= ext[:, :self.num_points].mean(axis=1, keepdims=True)
+        a, b, c = gather_columns(ext, self.triangles)
+        b -= a
+        c -= a
+        normals = cross_columns(b, c)
+        det = np.einsum("ij,ij->j", a, normals)
+        vols = np.bincount(self.triangle_bin, weights=det, minlength=self.num_regions + 1)
+        return vols[:self.num_regions] / 6.0, normals
+
+    def gradients(self, normals: np.ndarray) -> np.ndarray:
+        """(N, 3) float64 entry gradients from :meth:`volumes_and_normals`' ``n_t``."""
+        return np.stack([self.gradient_operator @ n for n in normals], axis=1)
 
     def volumes(self, points: np.ndarray) -> np.ndarray:
         """(R,) float64: each region's capped volume at ``points`` (V, 3)."""
-        a, b, c = self._corners(points)
-        det = np.einsum("ij,ij->i", a, cross_rows(b, c))
-        return np.bincount(self.triangle_region, weights=det, minlength=self.num_regions) / 6.0
+        return self.volumes_and_normals(points)[0]
 
     def volumes_and_gradients(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Volumes (R,) and gradients (N, 3) at the entries, both float64.
-
-        The anchor is held fixed when differentiating; that is exact because a closed surface's
-        volume does not depend on the origin.
-        """
-        a, b, c = self._corners(points)
-        bc = cross_rows(b, c)
-        det = np.einsum("ij,ij->i", a, bc)
-        vols = np.bincount(self.triangle_region, weights=det, minlength=self.num_regions) / 6.0
-        grads = self.gradient_operator @ np.concatenate([bc, cross_rows(c, a), cross_rows(a, b)])
-        return vols, grads
+        """Volumes (R,) and gradients (N, 3) at the entries, both float64."""
+        vols, normals = self.volumes_and_normals(points)
+        return vols, self.gradients(normals)
 
     def dense_gradient(self, gradients: np.ndarray, region: int) -> np.ndarray:
         """(V, 3) float64: one region's gradient scattered from entry form, for checks."""
