@@ -37,10 +37,13 @@ class Tube:
 
 
 def make_tube(*, length: float = 2.0, radius: float = 0.25, rings: int = 24, sides: int = 16,
-              bones: int = 2, blend: float = 0.25, influences: int = 2) -> Tube:
+              bones: int = 2, blend: float = 0.25, influences: int = 2,
+              split_seam: bool = False, shuffle_seed: int | None = None) -> Tube:
     """A tube with ``bones`` equal bones; weights blend linearly over ``blend`` × bone length.
 
-    ``blend = 0`` gives a hard (rigid) skin with one influence per point.
+    ``blend = 0`` gives a hard (rigid) skin with one influence per point. ``split_seam``
+    duplicates the points along one side, as a UV seam does (the last column of quads uses the
+    copies). ``shuffle_seed`` permutes point and face order.
     """
     xs = np.linspace(0.0, length, rings + 1)
     angles = np.linspace(0.0, 2 * math.pi, sides, endpoint=False)
@@ -83,7 +86,37 @@ def make_tube(*, length: float = 2.0, radius: float = 0.25, rings: int = 24, sid
         joint_indices[near, 1] = lower[near] + 1
         joint_weights[near, 0] = 1.0 - t[near]
         joint_weights[near, 1] = t[near]
-    return Tube(points, counts, indices.astype(np.int32), joint_indices, joint_weights)
+    tube = Tube(points, counts, indices.astype(np.int32), joint_indices, joint_weights)
+    if split_seam:
+        tube = _split_seam(tube, rings, sides)
+    if shuffle_seed is not None:
+        tube = _shuffle(tube, np.random.default_rng(shuffle_seed))
+    return tube
+
+
+def _split_seam(tube: Tube, rings: int, sides: int) -> Tube:
+    seam = np.arange(rings + 1) * sides  # side 0 of every ring
+    copies = len(tube.points) + np.arange(rings + 1)
+    remap = np.arange(len(tube.points))
+    indices = tube.face_indices.copy()
+    last_column = (np.arange(rings) * sides + sides - 1) * 4  # quads of the last side
+    corners = (last_column[:, None] + np.arange(4)).ravel()
+    remap[seam] = copies
+    indices[corners] = remap[indices[corners]]
+    return Tube(np.concatenate([tube.points, tube.points[seam]]), tube.face_counts, indices,
+                np.concatenate([tube.joint_indices, tube.joint_indices[seam]]),
+                np.concatenate([tube.joint_weights, tube.joint_weights[seam]]))
+
+
+def _shuffle(tube: Tube, rng: np.random.Generator) -> Tube:
+    order = rng.permutation(len(tube.points))
+    new_index = np.empty_like(order)
+    new_index[order] = np.arange(len(order))
+    faces = np.split(new_index[tube.face_indices], np.cumsum(tube.face_counts)[:-1])
+    face_order = rng.permutation(len(faces))
+    return Tube(tube.points[order], tube.face_counts[face_order],
+                np.concatenate([faces[f] for f in face_order]).astype(np.int32),
+                tube.joint_indices[order], tube.joint_weights[order])
 
 
 @dataclass
@@ -105,6 +138,8 @@ class Character:
     extra_meshes: int = 0        # further tubes, offset in Z, each with a reversed skel:joints
     rigid_prim: bool = False     # a Cube bound rigidly (constant interpolation) to the last joint
     skinning_method: str = "classicLinear"
+    split_seam: bool = False
+    shuffle_seed: int | None = None
 
 
 def joint_paths(bones: int) -> list[str]:
@@ -164,7 +199,8 @@ def write_character(path: Path, spec: Character | None = None) -> Path:
         [skeleton.GetPath()])
 
     tube = make_tube(length=spec.length, rings=spec.rings, sides=spec.sides, bones=spec.bones,
-                     blend=spec.blend, influences=spec.influences)
+                     blend=spec.blend, influences=spec.influences, split_seam=spec.split_seam,
+                     shuffle_seed=spec.shuffle_seed)
     for k in range(1 + spec.extra_meshes):
         _write_tube(stage, f"/Character/Tube{k}" if k else "/Character/Arm", tube, spec,
                     offset_z=0.8 * k, reverse_joints=k > 0, joints=joints)

@@ -27,6 +27,7 @@ from .solver import SolveOptions
 METHODS = ("none", "local", "global")
 DIRECTIONS = ("normal", "axes")
 METRICS = ("area", "uniform")
+FLOAT32_NOISE = 1e-7  # relative volume change an ulp-level float32 rounding can cause
 
 
 @dataclass(frozen=True)
@@ -60,9 +61,12 @@ class Settings:
     weights: str = "normalize"
 
     def solve_options(self) -> SolveOptions:
+        """Frames within float32 noise of their rest volumes (as the rest pose is after float32
+        skinning) are left exactly as skinned; all others are solved to 1e-12."""
         return SolveOptions(direction=self.direction,
                             scope="global" if self.method == "global" else "local",
-                            metric=self.metric, smoothing=self.smoothing)
+                            metric=self.metric, smoothing=self.smoothing,
+                            skip_below=FLOAT32_NOISE)
 
     def region_options(self, joint_names: tuple[str, ...]) -> RegionOptions:
         """Region options for one mesh: rules resolved against its joint names (last wins)."""

@@ -47,6 +47,9 @@ class SolveOptions:
     smoothing: int = 0
     tolerance: float = 1e-12
     max_iterations: int = 50
+    # A frame whose worst relative region error is at most this is left exactly as skinned:
+    # float32 skinning rounds points by an ulp, which is not a volume loss (the rest pose).
+    skip_below: float = 0.0
 
     def __post_init__(self) -> None:
         for value, allowed in ((self.direction, DIRECTIONS), (self.scope, SCOPES),
@@ -263,7 +266,7 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
     active = np.array([reason is None for reason in reasons], dtype=bool)
 
     x, vols_after, normals_after, iterations = points, vols_before, normals_before, 0
-    if _worst(vols_before, target, active) > options.tolerance:
+    if _worst(vols_before, target, active) > max(options.tolerance, options.skip_below):
         if options.direction == "normal":
             fields = _Fields.build(caps, grads, _vertex_normals(normals_before[:, :n_tri], pre),
                                    weight, pre.neighbour_average, options.smoothing)

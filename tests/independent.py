@@ -1,0 +1,71 @@
+"""Independent re-implementations for tests: region volumes straight from method.md §3-§4.
+
+Deliberately simple (Python loops, dictionaries) and sharing no code with volskin_cli, so a
+bug in the product cannot hide in its own check.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+
+def weld(points: np.ndarray, tolerance: float) -> np.ndarray:
+    """Index of a representative for each point: points closer than ``tolerance`` coincide."""
+    keys = np.round(points / tolerance).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_inverse=True)
+    return first.ravel()
+
+
+def _triangles(counts, indices):
+    offset = 0
+    for face, count in enumerate(counts):
+        polygon = indices[offset:offset + count]
+        offset += count
+        for k in range(1, count - 1):
+            yield face, (polygon[0], polygon[k], polygon[k + 1])
+
+
+def region_volumes(points: np.ndarray, counts, indices, face_regions, welded) -> dict[int, float]:
+    """Capped volume of every region: its open patch closed by fanning each boundary loop to
+    the mean of the loop's vertices (method.md §4)."""
+    points = np.asarray(points, dtype=np.float64)
+    position = {}
+    for i, w in enumerate(welded):
+        position.setdefault(int(w), points[i])
+    by_region = defaultdict(list)
+    for face, (a, b, c) in _triangles(counts, indices):
+        region = int(face_regions[face])
+        if region >= 0:
+            by_region[region].append((int(welded[a]), int(welded[b]), int(welded[c])))
+    volumes = {}
+    for region, triangles in by_region.items():
+        directed = defaultdict(int)
+        for a, b, c in triangles:
+            for edge in ((a, b), (b, c), (c, a)):
+                directed[edge] += 1
+        boundary = [e for e, n in directed.items() for _ in range(n)
+                    if directed.get((e[1], e[0]), 0) == 0]
+        parent: dict[int, int] = {}
+
+        def find(v, parent=parent):
+            while parent.setdefault(v, v) != v:
+                parent[v] = parent[parent[v]]
+                v = parent[v]
+            return v
+
+        for a, b in boundary:
+            parent[find(a)] = find(b)
+        loops = defaultdict(set)
+        for a, b in boundary:
+            loops[find(a)].update((a, b))
+        centre = {root: np.mean([position[v] for v in verts], axis=0)
+                  for root, verts in loops.items()}
+        total = 0.0
+        for a, b, c in triangles:
+            total += np.dot(position[a], np.cross(position[b], position[c]))
+        for a, b in boundary:
+            total += np.dot(position[b], np.cross(position[a], centre[find(a)]))
+        volumes[region] = total / 6.0
+    return volumes
