@@ -87,7 +87,8 @@ def test_bad_weight_sums_are_renormalised_with_a_warning(name, bad, tmp_path):
     off = np.abs(sums - 1) > 1e-4
     assert off.sum() == bad  # SOURCES.md counts
     target = tmp_path / "out.usda"
-    result = run_cli("bake", sample, target, "--progress", "none", check=True)
+    result = run_cli("bake", sample, target, "--method", "none", "--progress", "none",
+                     check=True)
     warning = [line for line in result.stderr.splitlines() if "do not sum to 1" in line]
     assert len(warning) == 1
     assert f"skin weights of {bad} of {len(sums)} vertices" in warning[0]
@@ -96,8 +97,8 @@ def test_bad_weight_sums_are_renormalised_with_a_warning(name, bad, tmp_path):
     assert "renormalised" in warning[0]
     error = max_relative_error(Usd.Stage.Open(str(target)), ref, normalize=True)
     assert error < 1e-5
-    kept = run_cli("bake", sample, tmp_path / "kept.usda", "--weights", "keep", "--progress",
-                   "none", check=True)
+    kept = run_cli("bake", sample, tmp_path / "kept.usda", "--method", "none", "--weights",
+                   "keep", "--progress", "none", check=True)
     assert "used as stored" in kept.stderr
 
 
@@ -105,8 +106,8 @@ def test_frames_and_fps_choose_the_samples(tmp_path):
     sample = ASSET_GENERATOR / "Animation_Skin_01.gltf"
     ref = Reference(sample)
     target = tmp_path / "out.usda"
-    run_cli("bake", sample, target, "--frames", "0-10x5,7", "--fps", "10", "--progress",
-            "none", check=True)
+    run_cli("bake", sample, target, "--method", "none", "--frames", "0-10x5,7", "--fps", "10",
+            "--progress", "none", check=True)
     stage = Usd.Stage.Open(str(target))
     prim = stage.GetPrimAtPath(expected_prim_path(ref, 0, 0))
     attr = UsdGeom.Mesh(prim).GetPointsAttr()
