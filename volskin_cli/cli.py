@@ -196,8 +196,25 @@ def prepare_command(source: Path, rig: Path, quiet: bool, debug: bool, **setting
         click.echo(f"volskin: prepared {len(fingerprints)} mesh(es) -> {rig}", err=True)
 
 
+@cli.command(epilog=EXIT_CODES_HELP)
+@click.argument("source", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--frame", "frame", type=float, required=True, help="The frame to show.")
+@click.option("--out", "out", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              metavar="PREVIEW.png", help="Where to write the picture.")
+@settings_options
+def preview_command(source: Path, frame: float, out: Path, debug: bool, **settings) -> None:
+    """Picture plain skinning beside the corrected result at FRAME (coloured by displacement),
+    the region map, and each region's volume over the frames. Needs matplotlib
+    (pip install 'volskin[preview]')."""
+    from .preview import compute_preview, render_preview
+
+    options = _run(lambda: _options(**settings), debug)
+    _run(lambda: render_preview(compute_preview(source, frame, options), out), debug)
+
+
 cli.add_command(bake_command, name="bake")
 cli.add_command(prepare_command, name="prepare")
+cli.add_command(preview_command, name="preview")
 
 
 def _write_report(path: Path, text: str) -> None:
