@@ -17,8 +17,15 @@ import numpy as np
 from ._atomic import atomic_outputs
 from .config import Settings
 from .errors import InputMissingError, OutputError, RigError
-from .formats import ReadOptions, format_of, read_rig, read_scene, write_rig, write_scene
-from .formats.gltf_write import companion_files
+from .formats import (
+    ReadOptions,
+    companion_files,
+    format_of,
+    read_rig,
+    read_scene,
+    write_rig,
+    write_scene,
+)
 from .model import MESH, BakedScene, MeshCache, Scene, SkinnedMesh
 from .regions import Precomputed, compute_fingerprint, prepare_mesh
 from .report import BakeReport, MeshReport
@@ -134,6 +141,9 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
                         settings=options.describe(),
                         rigid_prims=[r.prim_path for r in scene.rigid_prims],
                         warnings=list(scene.warnings))
+    if scene.rigid_prims and format_of(target, for_writing=True).name == "gltf":
+        report.warnings.append(f"{len(scene.rigid_prims)} rigidly bound prim(s) have no mesh "
+                               "geometry and are not written to glTF")
     precomputes = _precomputes(scene, options) if options.corrects else {}
     counter = _Counter(progress, sum(len(m.times) for m in scene.meshes))
     caches = []

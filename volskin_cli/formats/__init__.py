@@ -36,6 +36,7 @@ class Format:
     write_suffixes: tuple[str, ...]
     read: Callable[[Path, ReadOptions], Scene]
     write: Callable[[BakedScene, Path], None]
+    companions: Callable[[Path], list[Path]] = lambda target: []
 
 
 _FORMATS: list[Format] = []
@@ -68,6 +69,11 @@ def format_of(path: Path, *, for_writing: bool = False) -> Format:
 def read_scene(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
     """Read any supported input into the neutral model."""
     return format_of(path).read(path, options)
+
+
+def companion_files(target: Path) -> list[Path]:
+    """Files a writer puts beside ``target`` (a ``.gltf``'s ``.bin``), to publish with it."""
+    return format_of(target, for_writing=True).companions(target)
 
 
 def write_scene(baked: BakedScene, path: Path, *, suffix_of: Path | None = None) -> None:
@@ -116,4 +122,11 @@ def _write_gltf(baked: BakedScene, path: Path) -> None:
     write_gltf(baked, path)
 
 
-register(Format("gltf", (".gltf", ".glb"), (".gltf", ".glb"), _read_gltf, _write_gltf))
+def _gltf_companions(target: Path) -> list[Path]:
+    from .gltf_write import companion_files as gltf_companions
+
+    return gltf_companions(target)
+
+
+register(Format("gltf", (".gltf", ".glb"), (".gltf", ".glb"), _read_gltf, _write_gltf,
+                _gltf_companions))

@@ -95,9 +95,11 @@ def _mesh_prim(stage: Usd.Stage, cache: MeshCache) -> Usd.Prim:
     if prim:
         return prim
     path = usd_prim_path(mesh.prim_path)
+    for ancestor in path.GetPrefixes()[:-1]:
+        if not stage.GetPrimAtPath(ancestor):
+            UsdGeom.Xform.Define(stage, ancestor)
     if not stage.GetDefaultPrim():
-        root = stage.DefinePrim(path.GetPrefixes()[0], "Xform")
-        stage.SetDefaultPrim(root)
+        stage.SetDefaultPrim(stage.GetPrimAtPath(path.GetPrefixes()[0]))
     usd_mesh = UsdGeom.Mesh.Define(stage, path)
     usd_mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(mesh.face_vertex_counts))
     usd_mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(mesh.face_vertex_indices))
