@@ -168,16 +168,6 @@ def _displacement_stats(points, x, edge_length):
     return moved, worst
 
 
-@_jit
-def _flipped(before, after, n_tri):
-    """(T,) bool: input triangles whose normal turned by more than 90°."""
-    out = np.zeros(n_tri, np.bool_)
-    for t in range(n_tri):
-        out[t] = (before[t, 0] * after[t, 0] + before[t, 1] * after[t, 1]
-                  + before[t, 2] * after[t, 2]) < 0
-    return out
-
-
 @dataclass(frozen=True, eq=False)
 class _Fields:
     """The direction fields of one solve, ``D_s = c[:, s] * u``, and Jacobians against them.
@@ -236,42 +226,50 @@ def _worst(volumes: np.ndarray, target: np.ndarray, active: np.ndarray) -> float
     return float(errors.max()) if len(errors) else 0.0
 
 
-def _solve_normal(points, fields, target, active, vols, normals, along, options):
-    """Newton with backtracking; returns points, volumes, triangle normals, iterations.
+def _solve_normal(points, fields, target, active, vols, reference, along, options):
+    """Newton with backtracking; returns points, volumes, flipped triangles, iterations.
 
-    The fields are fixed, so each trial costs one pass that yields its volumes, its normals
-    and the projected gradients the next Jacobian needs.
+    The fields are fixed, so each trial costs one pass that yields its volumes, its flipped
+    triangles and, unless the step is expected to converge (the error is quadratic in the
+    previous one), the projected gradients the next Jacobian needs.
     """
     caps = fields.volumes
     alpha = np.zeros(len(target))
-    x = points
+    x, flipped = points, None
     error = _worst(vols, target, active)
     iterations = 0
     while error > options.tolerance and iterations < options.max_iterations:
         step = np.linalg.solve(fields.jacobian(along)[np.ix_(active, active)],
                                (target - vols)[active])
+        expect_more = error * error > options.tolerance
         for halving in range(8):
             trial = alpha.copy()
             trial[active] += step * 0.5**halving
             x_trial = fields.displace(points, trial)
-            vols_trial, normals_trial, along_trial = caps.evaluate(x_trial, fields.u)
-            error_trial = _worst(vols_trial, target, active)
+            result = caps.evaluate(x_trial, fields.u if expect_more else None, normals=False,
+                                   reference=reference)
+            error_trial = _worst(result.volumes, target, active)
             if error_trial < error:
                 break
+            expect_more = True
         if not error_trial < error:
             break  # at the rounding floor: no step improves any more
-        alpha, x, vols, normals, error = trial, x_trial, vols_trial, normals_trial, error_trial
-        along = along_trial
+        alpha, x, vols, flipped, error = (trial, x_trial, result.volumes, result.flipped,
+                                          error_trial)
+        along = result.along
         iterations += 1
-    return x, vols, normals, iterations
+        if error > options.tolerance and along is None:
+            along = caps.evaluate(x, fields.u, normals=False).along
+    return x, vols, flipped, iterations
 
 
 def _solve_axes(points, caps, target, active, vols, normals, axes, weight, pre, options):
-    """Three exact linear sub-steps along the rows of ``axes``; returns points, volumes, normals."""
+    """Three exact linear sub-steps along the rows of ``axes``; returns points, volumes and
+    flipped triangles."""
     x = points
+    u = np.ascontiguousarray(np.broadcast_to(axes[0], x.shape))
+    along = caps.projected_gradients(normals, u)
     for k in range(3):
-        u = np.ascontiguousarray(np.broadcast_to(axes[k], x.shape))
-        along = caps.projected_gradients(normals, u)
         fields = _Fields.build(caps, along, u, weight, lambda: pre.neighbour_average,
                                options.smoothing)
         moving = active & fields.movable()
@@ -279,8 +277,10 @@ def _solve_axes(points, caps, target, active, vols, normals, axes, weight, pre, 
         alpha[moving] = np.linalg.solve(fields.jacobian(along)[np.ix_(moving, moving)],
                                         (target - vols)[moving] / (3 - k))
         x = fields.displace(x, alpha)
-        vols, normals = caps.volumes_and_normals(x)
-    return x, vols, normals
+        u = np.ascontiguousarray(np.broadcast_to(axes[k + 1], x.shape)) if k < 2 else None
+        result = caps.evaluate(x, u, normals=False, reference=normals)
+        vols, along = result.volumes, result.along
+    return x, vols, result.flipped
 
 
 def _root_axes(root_rotation: np.ndarray | None) -> np.ndarray:
@@ -328,8 +328,8 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
         inverse_mass = np.ones(pre.num_welded)
     weight = pre.welded_gamma * inverse_mass
 
-    vols_before, normals_before = caps.volumes_and_normals(points)
-    n_tri = len(pre.triangles)
+    first = caps.evaluate(points, vertex_sums=options.direction == "normal")
+    vols_before, normals_before = first.volumes, first.normals
     reasons: list[str | None] = [None] * len(target)
     tiny = 1e-12 * pre.scale**3
     for r in range(len(target)):
@@ -341,10 +341,10 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
             reasons[r] = "non-finite skinned volume"
     active = np.array([reason is None for reason in reasons], dtype=bool)
 
-    x, vols_after, normals_after, iterations = points, vols_before, normals_before, 0
+    x, vols_after, flipped, iterations = points, vols_before, None, 0
     if _worst(vols_before, target, active) > max(options.tolerance, options.skip_below):
         if options.direction == "normal":
-            u = _unit_rows(caps.vertex_sums(normals_before))
+            u = _unit_rows(first.vertex_sums)
             along = caps.projected_gradients(normals_before, u)
             fields = _Fields.build(caps, along, u, weight, lambda: pre.neighbour_average,
                                    options.smoothing)
@@ -353,21 +353,19 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
                 reasons[r] = "no free vertex can change its volume (γ = 0)"
             active &= ~frozen
             if active.any():
-                x, vols_after, normals_after, iterations = _solve_normal(
+                x, vols_after, flipped, iterations = _solve_normal(
                     points, fields, target, active, vols_before, normals_before, along,
                     options)
         elif active.any():
-            x, vols_after, normals_after = _solve_axes(
+            x, vols_after, flipped = _solve_axes(
                 points, caps, target, active, vols_before, normals_before,
                 _root_axes(root_rotation), weight, pre, options)
             iterations = 3
 
     if x is points:
-        moved_welded, max_ratio = np.zeros(pre.num_welded, bool), 0.0
-        flipped_faces = 0
+        moved_welded, max_ratio, flipped_faces = np.zeros(pre.num_welded, bool), 0.0, 0
     else:
         moved_welded, max_ratio = _displacement_stats(points, x, pre.edge_length)
-        flipped = _flipped(normals_before, normals_after, n_tri)
         flipped_faces = int(np.count_nonzero(np.bincount(
             pre.triangle_face[flipped], minlength=len(pre.face_regions))))
     if pre.weld_is_identity:

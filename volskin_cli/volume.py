@@ -91,10 +91,18 @@ def _boundary_edges(triangles: np.ndarray, triangle_region: np.ndarray, num_poin
 
 @_jit
 def _evaluate_kernel(points, cap_points, triangles, bins, cap_edges, cap_index, cap_bins,
-                     num_bins, normals, u, corner_entry, cap_corner_entry, member_cap,
-                     member_entry, member_vertex, member_weight, along):
-    """One pass over the triangles: ``n_t`` into ``normals`` (T + Tc, 3), 6 × bin volumes
-    returned and, when ``along`` is not empty, ``u_v · ∂V_r/∂p_v`` added into it (N,)."""
+                     num_bins, normals, vertex_sums, reference, flipped, u, corner_entry,
+                     cap_corner_entry, member_cap, member_entry, member_vertex, member_weight,
+                     along):
+    """One pass over the triangles computing ``n_t`` once; returns 6 × bin volumes.
+
+    Each output is skipped when its array is empty: ``normals`` (T + Tc, 3) receives ``n_t``;
+    ``vertex_sums`` (V, 3) the sum of the input triangles' ``n_t`` at each vertex; ``flipped``
+    (T,) whether ``n_t · reference_t < 0``; ``along`` (N,) ``u_v · ∂V_r/∂p_v`` per entry.
+    """
+    keep_normals = normals.shape[0] > 0
+    want_sums = vertex_sums.shape[0] > 0
+    want_flips = flipped.shape[0] > 0
     want = along.shape[0] > 0
     n_points = points.shape[0]
     ox, oy, oz = 0.0, 0.0, 0.0
@@ -114,10 +122,19 @@ def _evaluate_kernel(points, cap_points, triangles, bins, cap_edges, cap_index, 
         nx = by * cz - bz * cy
         ny = bz * cx - bx * cz
         nz = bx * cy - by * cx
-        normals[t, 0] = nx
-        normals[t, 1] = ny
-        normals[t, 2] = nz
+        if keep_normals:
+            normals[t, 0] = nx
+            normals[t, 1] = ny
+            normals[t, 2] = nz
         vols[bins[t]] += (ax - ox) * nx + (ay - oy) * ny + (az - oz) * nz
+        if want_sums:
+            for c in range(3):
+                v = triangles[t, c]
+                vertex_sums[v, 0] += nx
+                vertex_sums[v, 1] += ny
+                vertex_sums[v, 2] += nz
+        if want_flips:
+            flipped[t] = nx * reference[t, 0] + ny * reference[t, 1] + nz * reference[t, 2] < 0
         if want:
             for c in range(3):
                 e = corner_entry[t, c]
@@ -133,9 +150,10 @@ def _evaluate_kernel(points, cap_points, triangles, bins, cap_edges, cap_index, 
         nx = by * cz - bz * cy
         ny = bz * cx - bx * cz
         nz = bx * cy - by * cx
-        normals[n_tri + q, 0] = nx
-        normals[n_tri + q, 1] = ny
-        normals[n_tri + q, 2] = nz
+        if keep_normals:
+            normals[n_tri + q, 0] = nx
+            normals[n_tri + q, 1] = ny
+            normals[n_tri + q, 2] = nz
         vols[cap_bins[q]] += (ax - ox) * nx + (ay - oy) * ny + (az - oz) * nz
         if want:
             sums[k, 0] += nx
@@ -232,6 +250,17 @@ def _vertex_sums_kernel(normals, triangles, num_points):
 
 def _index(array) -> np.ndarray:
     return np.ascontiguousarray(array, dtype=np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """What :meth:`CappedVolumes.evaluate` computed at one set of points (None: not asked)."""
+
+    volumes: np.ndarray  # (R,)
+    normals: np.ndarray | None  # (T + Tc, 3) doubled area normals, caps last
+    vertex_sums: np.ndarray | None  # (V, 3) summed input-triangle normals per vertex
+    flipped: np.ndarray | None  # (T,) bool, input triangles turned against the reference
+    along: np.ndarray | None  # (N,) u_v · ∂V_r/∂p_v per entry
 
 
 @dataclass(frozen=True, eq=False)
@@ -338,29 +367,35 @@ class CappedVolumes:
     def num_triangles(self) -> int:
         return len(self.triangles)
 
-    def evaluate(self, points: np.ndarray, u: np.ndarray | None = None,
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """Volumes (R,), every triangle's ``n_t`` (T + Tc, 3, caps last) and, given (V, 3)
-        directions ``u``, :meth:`projected_gradients` (N,), all from one pass."""
+    def evaluate(self, points: np.ndarray, u: np.ndarray | None = None, *,
+                 normals: bool = True, vertex_sums: bool = False,
+                 reference: np.ndarray | None = None) -> Evaluation:
+        """One pass at ``points`` (V, 3): volumes and whichever of the other outputs are asked
+        for (see :class:`Evaluation`); ``u`` (V, 3) asks for the projected gradients, and
+        ``reference`` (T + Tc, 3) normals for the flipped-triangle mask."""
         p = np.ascontiguousarray(points, dtype=np.float64)
         cap_points = np.ascontiguousarray(self.cap_centres @ p)
-        normals = np.empty((len(self.triangles) + len(self.cap_edges), 3))
-        if u is None:
-            along, directions = np.zeros(0), np.zeros((0, 3))
-        else:
-            along = np.zeros(self.num_entries)
-            directions = np.ascontiguousarray(u, dtype=np.float64)
+        n_all = len(self.triangles) + len(self.cap_edges)
+        out_normals = np.empty((n_all if normals else 0, 3))
+        sums = np.zeros((self.num_points if vertex_sums else 0, 3))
+        flipped = np.zeros(0 if reference is None else len(self.triangles), bool)
+        ref = np.zeros((0, 3)) if reference is None else reference
+        along = np.zeros(0 if u is None else self.num_entries)
+        directions = np.zeros((0, 3)) if u is None else np.ascontiguousarray(u, np.float64)
         vols = _evaluate_kernel(p, cap_points, self.triangles, self.triangle_bin,
                                 self.cap_edges, self.cap_index, self.cap_bin,
-                                self.num_regions + 1, normals, directions, self.corner_entry,
-                                self.cap_corner_entry, self.member_cap, self.member_entry,
-                                self.member_vertex, self.member_weight, along)
-        return vols[:self.num_regions] / 6.0, normals, None if u is None else along
+                                self.num_regions + 1, out_normals, sums, ref, flipped,
+                                directions, self.corner_entry, self.cap_corner_entry,
+                                self.member_cap, self.member_entry, self.member_vertex,
+                                self.member_weight, along)
+        return Evaluation(vols[:self.num_regions] / 6.0, out_normals if normals else None,
+                          sums if vertex_sums else None, None if reference is None else flipped,
+                          None if u is None else along)
 
     def volumes_and_normals(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Volumes (R,) at ``points`` (V, 3) and every triangle's ``n_t`` (T + Tc, 3), caps last."""
-        vols, normals, _ = self.evaluate(points)
-        return vols, normals
+        result = self.evaluate(points)
+        return result.volumes, result.normals
 
     def gradients(self, normals: np.ndarray) -> np.ndarray:
         """(N, 3) float64 entry gradients from :meth:`volumes_and_normals`' ``n_t``."""
