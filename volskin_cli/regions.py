@@ -305,10 +305,16 @@ def _dominant_joints(joint_indices, joint_weights, weld_map, num_welded, num_joi
         used.ravel()])), shape=(num_welded, num_joints))
     matrix.sum_duplicates()
     matrix.sort_indices()
-    best = np.asarray(matrix.max(axis=1).todense()).ravel() if num_joints else \
-        np.zeros(num_welded)
-    dominant = np.asarray(matrix.argmax(axis=1)).ravel() if num_joints else \
-        np.zeros(num_welded, np.int64)
+    # Row maxima and their lowest column, vectorised over the CSR rows (weights are > 0).
+    best = np.zeros(num_welded)
+    dominant = np.full(num_welded, -1, np.int64)
+    filled = np.flatnonzero(np.diff(matrix.indptr) > 0)
+    if len(filled):
+        starts = matrix.indptr[filled]
+        best[filled] = np.maximum.reduceat(matrix.data, starts)
+        row = np.repeat(np.arange(num_welded), np.diff(matrix.indptr))
+        column = np.where(matrix.data == best[row], matrix.indices, num_joints)
+        dominant[filled] = np.minimum.reduceat(column, starts)
     return np.where(best > 0, dominant, -1).astype(np.int64), best
 
 
@@ -418,7 +424,9 @@ def _lumped_area_and_edge_length(points, triangles, counts, indices, weld_map):
     corner = np.arange(len(indices))
     following = np.where(corner + 1 == offsets[face] + counts[face], offsets[face], corner + 1)
     edges = np.sort(np.stack([weld_map[indices], weld_map[indices[following]]], 1), axis=1)
-    edges = np.unique(edges[edges[:, 0] != edges[:, 1]], axis=0)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    key = np.unique(edges[:, 0] * np.int64(max(n, 1)) + edges[:, 1])
+    edges = np.stack([key // max(n, 1), key % max(n, 1)], axis=1)
     length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
     total = np.bincount(edges.ravel(), weights=np.repeat(length, 2), minlength=n)
     count = np.bincount(edges.ravel(), minlength=n)
