@@ -25,14 +25,11 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-import numba
 import numpy as np
 import scipy.sparse as sp
 
 from volskin_cli.regions import Precomputed
 from volskin_cli.volume import CappedVolumes
-
-_jit = numba.njit(cache=True, nogil=True, boundscheck=False)
 
 DIRECTIONS = ("normal", "axes")
 SCOPES = ("local", "global")
@@ -112,108 +109,48 @@ class FrameDiagnostics:
         return out
 
 
-@_jit
-def _displace_kernel(points, u, c_ptr, c_region, c_value, alpha):
-    """``X_i = P_i + (Σ_s c_is α_s) u_i`` over the CSR rows of ``c``."""
-    out = points.copy()
-    for i in range(points.shape[0]):
-        beta = 0.0
-        for q in range(c_ptr[i], c_ptr[i + 1]):
-            beta += c_value[q] * alpha[c_region[q]]
-        if beta != 0.0:
-            for k in range(3):
-                out[i, k] = points[i, k] + beta * u[i, k]
-    return out
-
-
-@_jit
-def _jacobian_kernel(along, entry_ptr, entry_region, c_ptr, c_region, c_value, num_regions):
-    """``J_rs = Σ_i along_(r,i) c_is``: both factors are per-vertex sparse rows."""
-    out = np.zeros((num_regions, num_regions))
-    for i in range(entry_ptr.shape[0] - 1):
-        for e in range(entry_ptr[i], entry_ptr[i + 1]):
-            a = along[e]
-            if a != 0.0:
-                r = entry_region[e]
-                for q in range(c_ptr[i], c_ptr[i + 1]):
-                    out[r, c_region[q]] += a * c_value[q]
-    return out
-
-
-@_jit
-def _unit_rows(vectors):
-    """Rows scaled to unit length, zero where the length is zero."""
-    out = np.zeros_like(vectors)
-    for i in range(vectors.shape[0]):
-        x, y, z = vectors[i, 0], vectors[i, 1], vectors[i, 2]
-        length = np.sqrt(x * x + y * y + z * z)
-        if length > 0:
-            out[i, 0], out[i, 1], out[i, 2] = x / length, y / length, z / length
-    return out
-
-
-@_jit
-def _displacement_stats(points, x, edge_length):
-    """Which rows moved, and the largest displacement relative to the local edge length."""
-    moved = np.zeros(points.shape[0], np.bool_)
-    worst = 0.0
-    for i in range(points.shape[0]):
-        dx, dy, dz = x[i, 0] - points[i, 0], x[i, 1] - points[i, 1], x[i, 2] - points[i, 2]
-        if dx != 0.0 or dy != 0.0 or dz != 0.0:
-            moved[i] = True
-        if edge_length[i] > 0:
-            ratio = np.sqrt(dx * dx + dy * dy + dz * dz) / edge_length[i]
-            if ratio > worst:
-                worst = ratio
-    return moved, worst
+def _vertex_normals(tri_normals: np.ndarray, pre: Precomputed) -> np.ndarray:
+    """(W, 3) unit area-weighted vertex normals, zero where undefined."""
+    normals = np.stack([pre.vertex_triangles @ n for n in tri_normals], axis=1)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
 
 
 @dataclass(frozen=True, eq=False)
 class _Fields:
-    """The direction fields of one solve, ``D_s = c[:, s] * u``, and Jacobians against them.
-
-    ``c`` is a (W, R) CSR matrix kept as its three arrays; without smoothing its pattern is the
-    entries' own (vertex-major), so it is never assembled.
-    """
+    """The direction fields of one solve, ``D_s = c[:, s] * u``, and Jacobians against them."""
 
     volumes: CappedVolumes
     u: np.ndarray  # (W, 3)
-    c_ptr: np.ndarray
-    c_region: np.ndarray
-    c_value: np.ndarray
+    c: sp.csr_matrix  # (W, R)
+    region_start: np.ndarray  # (R + 1,) where each region's entries start (region-major)
 
     @classmethod
-    def build(cls, volumes: CappedVolumes, along: np.ndarray, u: np.ndarray,
-              weight: np.ndarray, neighbour_average, smoothing: int) -> _Fields:
-        """``along`` (N,): ``u · ∂V_r/∂p`` at the entries; ``neighbour_average`` is a callable."""
-        v = volumes
-        if smoothing == 0:
-            return cls(v, u, v.entry_ptr, v.entry_region, along * weight[v.entry_vertex])
-        c = sp.csr_matrix((along, v.entry_region, v.entry_ptr),
-                          shape=(v.num_points, v.num_regions))
-        average = neighbour_average()
+    def build(cls, volumes: CappedVolumes, gradients: np.ndarray, u: np.ndarray,
+              weight: np.ndarray, neighbour_average: sp.csr_matrix, smoothing: int) -> _Fields:
+        shape = (len(weight), volumes.num_regions)
+        along = np.einsum("ij,ij->i", gradients, u[volumes.entry_vertex])
+        c = sp.csr_matrix((along, (volumes.entry_vertex, volumes.entry_region)), shape=shape)
         for _ in range(smoothing):
-            c = 0.5 * c + 0.5 * (average @ c)
-        c = (sp.diags(weight) @ c).tocsr()
-        c.sum_duplicates()
-        c.sort_indices()
-        return cls(v, u, c.indptr.astype(np.int64), c.indices.astype(np.int64),
-                   np.ascontiguousarray(c.data, dtype=np.float64))
+            c = 0.5 * c + 0.5 * (neighbour_average @ c)
+        start = np.searchsorted(volumes.entry_region, np.arange(volumes.num_regions + 1))
+        return cls(volumes, u, (sp.diags(weight) @ c).tocsr(), start)
 
     def movable(self) -> np.ndarray:
         """(R,) bool: regions whose field is not identically zero."""
-        return np.bincount(self.c_region[self.c_value != 0],
+        return np.bincount(self.c.indices[self.c.data != 0],
                            minlength=self.volumes.num_regions) > 0
 
-    def jacobian(self, along: np.ndarray) -> np.ndarray:
-        """(R, R) float64: ``∂V_r/∂α_s`` from ``u · ∇V_r`` at the entries, at the current X."""
+    def jacobian(self, gradients: np.ndarray) -> np.ndarray:
+        """(R, R) float64: ``∂V_r/∂α_s`` at the point where ``gradients`` were taken."""
         v = self.volumes
-        return _jacobian_kernel(along, v.entry_ptr, v.entry_region, self.c_ptr, self.c_region,
-                                self.c_value, v.num_regions)
+        along = np.einsum("ij,ij->i", gradients, self.u[v.entry_vertex])
+        s = sp.csr_matrix((along, v.entry_vertex, self.region_start),
+                          shape=(v.num_regions, self.c.shape[0]))
+        return (s @ self.c).toarray()
 
     def displace(self, points: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-        return _displace_kernel(points, self.u, self.c_ptr, self.c_region, self.c_value,
-                                np.ascontiguousarray(alpha, dtype=np.float64))
+        return points + (self.c @ alpha)[:, None] * self.u
 
 
 def _relative(volumes: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -226,61 +163,48 @@ def _worst(volumes: np.ndarray, target: np.ndarray, active: np.ndarray) -> float
     return float(errors.max()) if len(errors) else 0.0
 
 
-def _solve_normal(points, fields, target, active, vols, reference, along, options):
-    """Newton with backtracking; returns points, volumes, flipped triangles, iterations.
-
-    The fields are fixed, so each trial costs one pass that yields its volumes, its flipped
-    triangles and, unless the step is expected to converge (the error is quadratic in the
-    previous one), the projected gradients the next Jacobian needs.
-    """
+def _solve_normal(points, fields, target, active, vols, normals, grads, options):
+    """Newton with backtracking; returns points, volumes, triangle normals, iterations."""
     caps = fields.volumes
     alpha = np.zeros(len(target))
-    x, flipped = points, None
+    x = points
     error = _worst(vols, target, active)
     iterations = 0
     while error > options.tolerance and iterations < options.max_iterations:
-        step = np.linalg.solve(fields.jacobian(along)[np.ix_(active, active)],
+        step = np.linalg.solve(fields.jacobian(grads)[np.ix_(active, active)],
                                (target - vols)[active])
-        expect_more = error * error > options.tolerance
         for halving in range(8):
             trial = alpha.copy()
             trial[active] += step * 0.5**halving
             x_trial = fields.displace(points, trial)
-            result = caps.evaluate(x_trial, fields.u if expect_more else None, normals=False,
-                                   reference=reference)
-            error_trial = _worst(result.volumes, target, active)
+            vols_trial, normals_trial = caps.volumes_and_normals(x_trial)
+            error_trial = _worst(vols_trial, target, active)
             if error_trial < error:
                 break
-            expect_more = True
         if not error_trial < error:
             break  # at the rounding floor: no step improves any more
-        alpha, x, vols, flipped, error = (trial, x_trial, result.volumes, result.flipped,
-                                          error_trial)
-        along = result.along
+        alpha, x, vols, normals, error = trial, x_trial, vols_trial, normals_trial, error_trial
         iterations += 1
-        if error > options.tolerance and along is None:
-            along = caps.evaluate(x, fields.u, normals=False).along
-    return x, vols, flipped, iterations
+        if error > options.tolerance:
+            grads = caps.gradients(normals)
+    return x, vols, normals, iterations
 
 
-def _solve_axes(points, caps, target, active, vols, normals, axes, weight, pre, options):
-    """Three exact linear sub-steps along the rows of ``axes``; returns points, volumes and
-    flipped triangles."""
+def _solve_axes(points, caps, target, active, vols, grads, axes, weight, pre, options):
+    """Three exact linear sub-steps along the rows of ``axes``; returns points, volumes, normals."""
     x = points
-    u = np.ascontiguousarray(np.broadcast_to(axes[0], x.shape))
-    along = caps.projected_gradients(normals, u)
     for k in range(3):
-        fields = _Fields.build(caps, along, u, weight, lambda: pre.neighbour_average,
-                               options.smoothing)
+        u = np.broadcast_to(axes[k], x.shape)
+        fields = _Fields.build(caps, grads, u, weight, pre.neighbour_average, options.smoothing)
         moving = active & fields.movable()
         alpha = np.zeros(len(target))
-        alpha[moving] = np.linalg.solve(fields.jacobian(along)[np.ix_(moving, moving)],
+        alpha[moving] = np.linalg.solve(fields.jacobian(grads)[np.ix_(moving, moving)],
                                         (target - vols)[moving] / (3 - k))
         x = fields.displace(x, alpha)
-        u = np.ascontiguousarray(np.broadcast_to(axes[k + 1], x.shape)) if k < 2 else None
-        result = caps.evaluate(x, u, normals=False, reference=normals)
-        vols, along = result.volumes, result.along
-    return x, vols, result.flipped
+        vols, normals = caps.volumes_and_normals(x)
+        if k < 2:
+            grads = caps.gradients(normals)
+    return x, vols, normals
 
 
 def _root_axes(root_rotation: np.ndarray | None) -> np.ndarray:
@@ -313,8 +237,7 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
     skinned = np.asarray(skinned_points, dtype=np.float64)
     if skinned.shape != (pre.num_points, 3):
         raise ValueError(f"skinned_points: expected ({pre.num_points}, 3), got {skinned.shape}")
-    points = np.ascontiguousarray(skinned) if pre.weld_is_identity else \
-        np.ascontiguousarray(pre.weld_average @ skinned)
+    points = skinned if pre.weld_is_identity else pre.weld_average @ skinned
     if options.scope == "local":
         caps, target, names = pre.local_volumes, pre.rest_volumes, pre.region_joints
         pinned = pre.region_pinned
@@ -328,8 +251,9 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
         inverse_mass = np.ones(pre.num_welded)
     weight = pre.welded_gamma * inverse_mass
 
-    first = caps.evaluate(points, vertex_sums=options.direction == "normal")
-    vols_before, normals_before = first.volumes, first.normals
+    vols_before, normals_before = caps.volumes_and_normals(points)
+    grads = caps.gradients(normals_before)
+    n_tri = len(pre.triangles)
     reasons: list[str | None] = [None] * len(target)
     tiny = 1e-12 * pre.scale**3
     for r in range(len(target)):
@@ -341,39 +265,33 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
             reasons[r] = "non-finite skinned volume"
     active = np.array([reason is None for reason in reasons], dtype=bool)
 
-    x, vols_after, flipped, iterations = points, vols_before, None, 0
+    x, vols_after, normals_after, iterations = points, vols_before, normals_before, 0
     if _worst(vols_before, target, active) > max(options.tolerance, options.skip_below):
         if options.direction == "normal":
-            u = _unit_rows(first.vertex_sums)
-            along = caps.projected_gradients(normals_before, u)
-            fields = _Fields.build(caps, along, u, weight, lambda: pre.neighbour_average,
-                                   options.smoothing)
+            fields = _Fields.build(caps, grads, _vertex_normals(normals_before[:, :n_tri], pre),
+                                   weight, pre.neighbour_average, options.smoothing)
             frozen = active & ~fields.movable()
             for r in np.flatnonzero(frozen):
                 reasons[r] = "no free vertex can change its volume (γ = 0)"
             active &= ~frozen
             if active.any():
-                x, vols_after, flipped, iterations = _solve_normal(
-                    points, fields, target, active, vols_before, normals_before, along,
-                    options)
+                x, vols_after, normals_after, iterations = _solve_normal(
+                    points, fields, target, active, vols_before, normals_before, grads, options)
         elif active.any():
-            x, vols_after, flipped = _solve_axes(
-                points, caps, target, active, vols_before, normals_before,
-                _root_axes(root_rotation), weight, pre, options)
+            x, vols_after, normals_after = _solve_axes(
+                points, caps, target, active, vols_before, grads, _root_axes(root_rotation),
+                weight, pre, options)
             iterations = 3
 
-    if x is points:
-        moved_welded, max_ratio, flipped_faces = np.zeros(pre.num_welded, bool), 0.0, 0
-    else:
-        moved_welded, max_ratio = _displacement_stats(points, x, pre.edge_length)
-        flipped_faces = int(np.count_nonzero(np.bincount(
-            pre.triangle_face[flipped], minlength=len(pre.face_regions))))
-    if pre.weld_is_identity:
-        out = x.copy() if x is skinned else x
-    else:
-        out = skinned.copy()
-        moved = moved_welded[pre.weld_map]
-        out[moved] = x[pre.weld_map[moved]]
+    displacement = x - points
+    out = skinned.copy()
+    moved = np.any(displacement != 0, axis=1)[pre.weld_map]
+    out[moved] = x[pre.weld_map[moved]]
+    flipped = np.einsum("ij,ij->j", normals_before[:, :n_tri], normals_after[:, :n_tri]) < 0
+    flipped_faces = int(np.count_nonzero(np.bincount(
+        pre.triangle_face[flipped], minlength=len(pre.face_regions))))
+    has_edge = pre.edge_length > 0
+    ratio = np.linalg.norm(displacement[has_edge], axis=1) / pre.edge_length[has_edge]
     before, after = _relative(vols_before, target), _relative(vols_after, target)
     regions = tuple(
         RegionDiagnostics(
@@ -385,5 +303,5 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
         direction=options.direction, scope=options.scope, regions=regions,
         iterations=iterations,
         converged=_worst(vols_after, target, active) <= options.tolerance,
-        max_displacement_ratio=float(max_ratio),
+        max_displacement_ratio=float(ratio.max()) if len(ratio) else 0.0,
         flipped_faces=flipped_faces)
