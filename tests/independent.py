@@ -28,8 +28,8 @@ def _triangles(counts, indices):
 
 
 def region_volumes(points: np.ndarray, counts, indices, face_regions, welded) -> dict[int, float]:
-    """Capped volume of every region: its open patch closed by fanning each boundary loop to
-    the mean of the loop's vertices (method.md §4)."""
+    """Capped volume of every region: its open patch closed by fanning each boundary edge to the
+    mean of its connected component in the interface network (method.md §4)."""
     points = np.asarray(points, dtype=np.float64)
     position = {}
     for i, w in enumerate(welded):
@@ -39,33 +39,39 @@ def region_volumes(points: np.ndarray, counts, indices, face_regions, welded) ->
         region = int(face_regions[face])
         if region >= 0:
             by_region[region].append((int(welded[a]), int(welded[b]), int(welded[c])))
-    volumes = {}
+    boundaries = {}
     for region, triangles in by_region.items():
         directed = defaultdict(int)
         for a, b, c in triangles:
             for edge in ((a, b), (b, c), (c, a)):
                 directed[edge] += 1
-        boundary = [e for e, n in directed.items() for _ in range(n)
-                    if directed.get((e[1], e[0]), 0) == 0]
-        parent: dict[int, int] = {}
+        boundaries[region] = [e for e, n in directed.items() for _ in range(n)
+                              if directed.get((e[1], e[0]), 0) == 0]
+    # The interface network: every region's boundary edges together; both regions beside an
+    # edge fan it to the mean of the same connected component.
+    parent: dict[int, int] = {}
 
-        def find(v, parent=parent):
-            while parent.setdefault(v, v) != v:
-                parent[v] = parent[parent[v]]
-                v = parent[v]
-            return v
+    def find(v):
+        while parent.setdefault(v, v) != v:
+            parent[v] = parent[parent[v]]
+            v = parent[v]
+        return v
 
-        for a, b in boundary:
+    for edges in boundaries.values():
+        for a, b in edges:
             parent[find(a)] = find(b)
-        loops = defaultdict(set)
-        for a, b in boundary:
-            loops[find(a)].update((a, b))
-        centre = {root: np.mean([position[v] for v in verts], axis=0)
-                  for root, verts in loops.items()}
+    members = defaultdict(set)
+    for edges in boundaries.values():
+        for a, b in edges:
+            members[find(a)].update((a, b))
+    centre = {root: np.mean([position[v] for v in verts], axis=0)
+              for root, verts in members.items()}
+    volumes = {}
+    for region, triangles in by_region.items():
         total = 0.0
         for a, b, c in triangles:
             total += np.dot(position[a], np.cross(position[b], position[c]))
-        for a, b in boundary:
+        for a, b in boundaries[region]:
             total += np.dot(position[b], np.cross(position[a], centre[find(a)]))
         volumes[region] = total / 6.0
     return volumes

@@ -202,32 +202,33 @@ def _find(parent: dict[int, int], x: int) -> int:
 def reference_region_volumes(points, mesh: PolyMesh, face_regions, num_regions) -> np.ndarray:
     """Capped region volumes with dicts and loops (method.md §4), for closed input meshes.
 
-    Assumes no welding is needed. A region's boundary is its net directed edge set; each
-    connected component is fanned to the mean of its vertices.
+    Assumes no welding is needed. A region's boundary is its net directed edge set; the boundary
+    edges of all regions together form the interface network, and each edge is fanned to the
+    mean of the vertices of its connected component in that network.
     """
     points = np.asarray(points, dtype=np.float64)
     vols = np.zeros(num_regions)
+    boundaries: dict[int, list[tuple[int, int]]] = {}
     for r in range(num_regions):
         tris = [t[1:] for t in fan_triangles(mesh) if face_regions[t[0]] == r]
-        if not tris:
-            continue
-        origin = points[sorted({i for t in tris for i in t})].mean(axis=0)
-        p = points - origin
         net: dict[tuple[int, int], int] = {}
         for a, b, c in tris:
-            vols[r] += np.linalg.det(np.array([p[a], p[b], p[c]])) / 6
+            vols[r] += np.linalg.det(np.array([points[a], points[b], points[c]])) / 6
             for u, w in ((a, b), (b, c), (c, a)):
                 net[(u, w)] = net.get((u, w), 0) + 1
                 net[(w, u)] = net.get((w, u), 0) - 1
-        edges = [e for e, n in net.items() if n > 0 for _ in range(n)]
-        parent: dict[int, int] = {}
+        boundaries[r] = [e for e, n in net.items() if n > 0 for _ in range(n)]
+    parent: dict[int, int] = {}
+    for edges in boundaries.values():
         for u, w in edges:
             parent[_find(parent, u)] = _find(parent, w)
-        groups: dict[int, set[int]] = {}
+    groups: dict[int, set[int]] = {}
+    for edges in boundaries.values():
         for u, w in edges:
             groups.setdefault(_find(parent, u), set()).update((u, w))
-        centre = {k: p[sorted(g)].mean(axis=0) for k, g in groups.items()}
+    centre = {k: points[sorted(g)].mean(axis=0) for k, g in groups.items()}
+    for r, edges in boundaries.items():
         for u, w in edges:
             c = centre[_find(parent, u)]
-            vols[r] += np.linalg.det(np.array([p[w], p[u], c])) / 6
+            vols[r] += np.linalg.det(np.array([points[w], points[u], c])) / 6
     return vols

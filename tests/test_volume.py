@@ -135,3 +135,23 @@ def test_holes_are_capped_and_empty_input_is_harmless():
     vols, grads = empty.volumes_and_gradients(np.ones((5, 3)))
     np.testing.assert_array_equal(vols, [0.0, 0.0])
     assert grads.shape == (0, 3)
+
+
+def test_region_volumes_add_up_where_three_regions_meet():
+    """Longitude sectors of a sphere meet at both poles: the caps must still cancel."""
+    mesh = meshgen.uv_sphere(8, 12)
+    tris = np.array([t[1:] for t in meshgen.fan_triangles(mesh)])
+    tri_face = np.array([t[0] for t in meshgen.fan_triangles(mesh)])
+    offsets = np.concatenate([[0], np.cumsum(mesh.counts)[:-1]])
+    centres = np.array([mesh.points[mesh.indices[o:o + c]].mean(axis=0)
+                        for o, c in zip(offsets, mesh.counts)])
+    face_regions = (((np.arctan2(centres[:, 1], centres[:, 0]) + np.pi) / (2 * np.pi / 3))
+                    .astype(int) % 3)
+    rng = np.random.default_rng(5)
+    pts = mesh.points + rng.normal(scale=0.02, size=mesh.points.shape)
+    caps = CappedVolumes.build(tris, face_regions[tri_face], 3, len(pts))
+    vols = caps.volumes(pts)
+    np.testing.assert_allclose(
+        vols, meshgen.reference_region_volumes(pts, mesh, face_regions, 3), rtol=1e-12)
+    assert vols.sum() == pytest.approx(compute_volume(pts, tris), rel=1e-12)
+    np.testing.assert_allclose(caps.volumes(pts + 100.0), vols, rtol=1e-9)

@@ -3,9 +3,14 @@
 For a closed, consistently oriented triangle mesh ``V = 1/6 Σ_t det[p1 p2 p3]``. V is trilinear
 in the x, y and z coordinates, so a step along one axis changes it affinely, and its gradient
 ``∂V/∂p_i = 1/6 Σ_{t∋i} p_j × p_k`` is exact. An open patch (a body region, a mesh with holes)
-is closed by fanning every connected component of its boundary to the mean of that component's
-vertices: the mean is linear in the coordinates, so all of the above still holds, the capped
-volume moves with the patch, and adjacent patches sharing a boundary loop share its cap.
+is closed by fanning its boundary edges to cap centres: the mean of the vertices of each
+connected component of the *interface network*, the union of every region's boundary edges.
+The mean is linear in the coordinates, so all of the above still holds and the capped volume
+moves with the mesh. Because both regions on either side of an interface edge fan it to the
+same centre, with opposite orientations, the caps cancel in the sum: region volumes add up to
+the whole mesh's volume even where three or more regions meet (per-region components would
+not cancel at such junctions). Each region's boundary is a union of cycles, so fanning it to
+any points closes it, and its volume stays independent of the origin.
 
 Only numpy and scipy; no I/O.
 """
@@ -147,17 +152,16 @@ class CappedVolumes:
         tris, tri_region = all_input[keep], input_region[keep]
         edge_region, start, end = _boundary_edges(tris, tri_region, num_points)
 
-        # Connected components of each region's boundary graph, over (region, vertex) nodes.
-        node_key, node = np.unique(
-            np.concatenate([edge_region * num_points + start, edge_region * num_points + end]),
-            return_inverse=True)
+        # Connected components of the interface network (all regions' boundary edges together),
+        # so that the two regions beside an interface edge fan it to the same centre.
+        node_key, node = np.unique(np.concatenate([start, end]), return_inverse=True)
         n_edges = len(start)
         graph = sp.csr_matrix((np.ones(n_edges), (node[:n_edges], node[n_edges:])),
                               shape=(len(node_key), len(node_key)))
         n_caps, component = connected_components(graph, directed=False)
         size = np.bincount(component, minlength=n_caps).astype(np.float64)
         cap_centres = sp.csr_matrix(
-            (1.0 / size[component], (component, node_key % num_points)),
+            (1.0 / size[component], (component, node_key)),
             shape=(n_caps, num_points))
         cap_tris = np.stack([end, start, num_points + component[node[:n_edges]]], axis=1)
         all_tris = np.concatenate([tris, cap_tris])
