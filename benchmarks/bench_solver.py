@@ -13,8 +13,9 @@ import time
 import numpy as np
 from pxr import Gf, UsdSkel, Vt
 
+from volskin_cli.options import SolveOptions
 from volskin_cli.regions import prepare_mesh
-from volskin_cli.solver import SolveOptions, correct_frame
+from volskin_cli.solver import correct_frame
 
 
 def tube(n_seg: int, n_rings: int, n_joints: int, length: float = 20.0, blend: float = 0.6):

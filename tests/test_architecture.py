@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "volskin_cli"
-PURE = {"volume.py", "regions.py", "solver.py", "model.py", "frames.py", "report.py",
+PURE = {"volume.py", "regions.py", "solver.py", "options.py", "model.py", "frames.py", "report.py",
         "errors.py"}
 PXR_ALLOWED = {"skinning.py"}
 

@@ -9,7 +9,7 @@ from conftest import SAMPLES
 
 from volskin_cli.config import Settings, load_settings, preset_names
 from volskin_cli.errors import ConfigError
-from volskin_cli.regions import GammaMix
+from volskin_cli.options import GammaMix
 
 
 def test_presets_exist_and_load():

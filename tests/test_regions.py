@@ -10,14 +10,8 @@ import meshgen
 import numpy as np
 import pytest
 
-from volskin_cli.regions import (
-    GammaMix,
-    JointOverride,
-    Precomputed,
-    RegionOptions,
-    compute_fingerprint,
-    prepare_mesh,
-)
+from volskin_cli.options import GammaMix, JointOverride, RegionOptions
+from volskin_cli.regions import Precomputed, compute_fingerprint, prepare_mesh
 from volskin_cli.volume import compute_volume
 
 

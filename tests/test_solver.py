@@ -11,8 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from volskin_cli.regions import GammaMix, JointOverride, RegionOptions, prepare_mesh
-from volskin_cli.solver import SolveOptions, correct_frame
+from volskin_cli.options import GammaMix, JointOverride, RegionOptions, SolveOptions
+from volskin_cli.regions import prepare_mesh
+from volskin_cli.solver import correct_frame
 
 PROPERTY = settings(max_examples=25, deadline=None)
 

@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,10 +28,11 @@ from .formats import (
     write_scene,
 )
 from .model import MESH, BakedScene, MeshCache, Scene, SkinnedMesh
-from .regions import Precomputed, compute_fingerprint, prepare_mesh
 from .report import BakeReport, MeshReport
 from .skinning import NativeSkinner, compute_extent
-from .solver import correct_frame
+
+if TYPE_CHECKING:
+    from .regions import Precomputed
 
 Progress = Callable[[int, int], None]
 DEBUG_COLORS = ("regions", "gamma")
@@ -78,6 +80,8 @@ def is_correctable(mesh: SkinnedMesh) -> bool:
 
 
 def fingerprint(mesh: SkinnedMesh, settings: Settings) -> str:
+    from .regions import compute_fingerprint  # the numerical layer loads only when correcting
+
     return compute_fingerprint(
         mesh.bind_points(), mesh.face_vertex_counts, mesh.face_vertex_indices,
         mesh.joint_indices, mesh.joint_weights, joint_names=mesh.joint_names,
@@ -87,6 +91,8 @@ def fingerprint(mesh: SkinnedMesh, settings: Settings) -> str:
 
 def prepare_scene_mesh(mesh: SkinnedMesh, settings: Settings) -> Precomputed:
     """The once-per-mesh precompute (segmentation, γ, rest volumes) for ``mesh``."""
+    from .regions import prepare_mesh
+
     return prepare_mesh(
         mesh.bind_points(), mesh.face_vertex_counts, mesh.face_vertex_indices,
         mesh.joint_indices, mesh.joint_weights, joint_names=mesh.joint_names,
@@ -180,6 +186,8 @@ class _Counter:
 def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
               step: Callable[[], None]) -> tuple[MeshCache, MeshReport]:
     """Skin one mesh at every frame with the native kernel, correcting it when ``pre`` is set."""
+    from .solver import correct_frame
+
     skinner = NativeSkinner(mesh)
     frames = len(mesh.times)
     points = np.empty((frames, mesh.num_points, 3), np.float32)

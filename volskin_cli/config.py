@@ -21,8 +21,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from .errors import ConfigError
-from .regions import DEFAULT_MIX, GammaMix, JointOverride, RegionOptions
-from .solver import SolveOptions
+from .options import DEFAULT_MIX, GammaMix, JointOverride, RegionOptions, SolveOptions
 
 METHODS = ("none", "local", "global")
 DIRECTIONS = ("normal", "axes")

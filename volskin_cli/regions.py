@@ -43,65 +43,18 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from volskin_cli.options import RegionOptions
 from volskin_cli.volume import CappedVolumes
 
 FORMAT_VERSION = 1
-
-
-@dataclass(frozen=True)
-class GammaMix:
-    """µ weights of the γ basis fields (method.md §5); only their ratios matter."""
-
-    uniform: float
-    joint: float
-    bulge: float
-
-    def __post_init__(self) -> None:
-        values = np.array([self.uniform, self.joint, self.bulge], dtype=np.float64)
-        if not np.all(np.isfinite(values)) or np.any(values < 0) or values.sum() <= 0:
-            raise ValueError(f"GammaMix needs non-negative weights with a positive sum: {self}")
-
-    def normalised(self) -> np.ndarray:
-        """(3,) float64: (uniform, joint, bulge) summing to 1."""
-        values = np.array([self.uniform, self.joint, self.bulge], dtype=np.float64)
-        return values / values.sum()
-
-
-DEFAULT_MIX = GammaMix(uniform=0.1, joint=0.6, bulge=0.3)
-
-
-@dataclass(frozen=True)
-class JointOverride:
-    """Per-joint settings; see the module docstring for what each one does."""
-
-    mix: GammaMix | None = None
-    pin: bool = False
-    exclude: bool = False
-    merge_into: str | None = None
-
-
-@dataclass(frozen=True)
-class RegionOptions:
-    """How the mesh is segmented and where volume may go back."""
-
-    mix: GammaMix = DEFAULT_MIX
-    min_region_faces: int = 8
-    weld_tolerance: float = 1e-6
-    overrides: Mapping[str, JointOverride] = field(default_factory=dict)
-
-    def describe(self) -> dict:
-        """A canonical JSON-able form (sorted overrides), used by the fingerprint."""
-        return {"mix": asdict(self.mix), "min_region_faces": int(self.min_region_faces),
-                "weld_tolerance": float(self.weld_tolerance),
-                "overrides": {k: asdict(v) for k, v in sorted(self.overrides.items())}}
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:

@@ -28,36 +28,11 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from volskin_cli.options import SolveOptions
 from volskin_cli.regions import Precomputed
 from volskin_cli.volume import CappedVolumes
 
-DIRECTIONS = ("normal", "axes")
-SCOPES = ("local", "global")
-METRICS = ("area", "uniform")
 WHOLE_MESH = "(whole mesh)"
-
-
-@dataclass(frozen=True)
-class SolveOptions:
-    """How one frame is corrected (method.md §6)."""
-
-    direction: str = "normal"
-    scope: str = "local"
-    metric: str = "area"
-    smoothing: int = 0
-    tolerance: float = 1e-12
-    max_iterations: int = 50
-    # A frame whose worst relative region error is at most this is left exactly as skinned:
-    # float32 skinning rounds points by an ulp, which is not a volume loss (the rest pose).
-    skip_below: float = 0.0
-
-    def __post_init__(self) -> None:
-        for value, allowed in ((self.direction, DIRECTIONS), (self.scope, SCOPES),
-                               (self.metric, METRICS)):
-            if value not in allowed:
-                raise ValueError(f"{value!r} is not one of {allowed}")
-        if self.smoothing < 0 or self.max_iterations < 1 or not self.tolerance > 0:
-            raise ValueError("smoothing >= 0, max_iterations >= 1 and tolerance > 0 required")
 
 
 @dataclass(frozen=True)
