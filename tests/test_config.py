@@ -99,9 +99,35 @@ def test_flags_override_config(tmp_path, cli):
     report = tmp_path / "r.json"
     assert cli("bake", SAMPLES / "elbow.usda", tmp_path / "o.usda", "--config", config,
                "--method", "local", "--report", report, "-q").returncode == 0
-    settings = json.loads(report.read_text())["settings"]["settings"]
+    settings = json.loads(report.read_text())["settings"]
     assert settings["method"] == "local" and settings["direction"] == "axes"
 
 
 def test_defaults_need_no_config():
     assert load_settings() == Settings(joints=())
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("[regions]\nweld_tolerance = inf\n", "regions.weld_tolerance = inf"),
+    ("[input]\nfps = nan\n", "input.fps = nan"),
+])
+def test_non_finite_values_are_refused(text, needle, tmp_path):
+    config = tmp_path / "bad.toml"
+    config.write_text(text)
+    with pytest.raises(ConfigError, match="must be finite") as error:
+        load_settings(config=config)
+    assert needle in str(error.value)
+
+
+def test_merge_into_a_joint_that_does_not_exist(tmp_path, cli):
+    config = tmp_path / "merge.toml"
+    config.write_text('[[joints]]\nmatch = "j1"\nmerge_into = "nothing"\n')
+    out = tmp_path / "out.usda"
+    result = cli("bake", SAMPLES / "elbow.usda", out, "--config", config)
+    assert result.returncode == 64
+    assert f"{config}: merge_into = 'nothing'" in result.stderr and not out.exists()
+
+
+def test_preset_names_are_names_not_paths():
+    with pytest.raises(ConfigError, match="no such preset"):
+        load_settings(preset="../configs/default")

@@ -7,8 +7,9 @@ which frames are baked together (farm chunks give identical frames).
 
 from __future__ import annotations
 
+import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -17,7 +18,7 @@ import numpy as np
 
 from ._atomic import atomic_outputs
 from .config import Settings
-from .errors import InputMissingError, OutputError, RigError
+from .errors import InputMissingError, OutputError, RigError, WriteError
 from .formats import (
     ReadOptions,
     companion_files,
@@ -57,19 +58,32 @@ class BakeOptions:
                            weights=self.settings.weights)
 
     def describe(self) -> dict:
-        return {"settings": self.settings.describe(), "frames": self.frames,
-                "animation": self.animation, "rig": None if self.rig is None else str(self.rig),
+        return {**self.settings.describe(), "frames": self.frames, "animation": self.animation,
+                "rig": None if self.rig is None else str(self.rig),
                 "debug_colors": self.debug_colors}
 
 
-def check_paths(source: Path, target: Path) -> None:
-    """Refuse what can only end badly, before any work: missing input, OUT = IN, bad suffix."""
+def check_source(source: Path) -> None:
     if not source.exists():
         raise InputMissingError(source, "no such file")
     format_of(source)
-    format_of(target, for_writing=True)
-    if target.resolve() == source.resolve():
-        raise OutputError(target, "output would overwrite the input")
+
+
+def output_paths(target: Path) -> list[Path]:
+    """Every file a bake to ``target`` writes, companions (a ``.gltf``'s ``.bin``) first."""
+    return [*companion_files(target), target]
+
+
+def check_outputs(outputs: Iterable[Path], inputs: Iterable[Path]) -> None:
+    """Refuse, before any work, an output that would overwrite an input or cannot be created."""
+    read = {Path(p).resolve() for p in inputs}
+    for output in outputs:
+        if output.resolve() in read:
+            raise OutputError(output, "output would overwrite the input")
+        if not output.parent.is_dir():
+            raise OutputError(output, "output folder does not exist")
+        if not os.access(output.parent, os.W_OK):
+            raise OutputError(output, "output folder is not writable")
 
 
 def is_correctable(mesh: SkinnedMesh) -> bool:
@@ -79,33 +93,37 @@ def is_correctable(mesh: SkinnedMesh) -> bool:
         and mesh.influences_per_point > 0
 
 
+def _rest_data(mesh: SkinnedMesh, settings: Settings) -> tuple[tuple, dict]:
+    """What the precompute depends on, as (positional, keyword) arguments."""
+    return ((mesh.bind_points(), mesh.face_vertex_counts, mesh.face_vertex_indices,
+             mesh.joint_indices, mesh.joint_weights),
+            {"joint_names": mesh.joint_names, "joint_bind_xforms": mesh.joint_bind_xforms,
+             "joint_parents": mesh.joint_parents,
+             "options": settings.region_options(mesh.joint_names)})
+
+
 def fingerprint(mesh: SkinnedMesh, settings: Settings) -> str:
     from .regions import compute_fingerprint  # the numerical layer loads only when correcting
 
-    return compute_fingerprint(
-        mesh.bind_points(), mesh.face_vertex_counts, mesh.face_vertex_indices,
-        mesh.joint_indices, mesh.joint_weights, joint_names=mesh.joint_names,
-        joint_bind_xforms=mesh.joint_bind_xforms, joint_parents=mesh.joint_parents,
-        options=settings.region_options(mesh.joint_names))
+    args, kwargs = _rest_data(mesh, settings)
+    return compute_fingerprint(*args, **kwargs)
 
 
 def prepare_scene_mesh(mesh: SkinnedMesh, settings: Settings) -> Precomputed:
     """The once-per-mesh precompute (segmentation, γ, rest volumes) for ``mesh``."""
     from .regions import prepare_mesh
 
-    return prepare_mesh(
-        mesh.bind_points(), mesh.face_vertex_counts, mesh.face_vertex_indices,
-        mesh.joint_indices, mesh.joint_weights, joint_names=mesh.joint_names,
-        joint_bind_xforms=mesh.joint_bind_xforms, joint_parents=mesh.joint_parents,
-        options=settings.region_options(mesh.joint_names))
+    args, kwargs = _rest_data(mesh, settings)
+    return prepare_mesh(*args, **kwargs)
 
 
 def prepare(source: str | Path, rig: str | Path, options: BakeOptions = BakeOptions()) -> dict:
     """Compute the precompute of every correctable mesh of ``source`` and save it to ``rig``."""
     source, rig = Path(source), Path(rig)
-    if not source.exists():
-        raise InputMissingError(source, "no such file")
+    check_source(source)
+    check_outputs([rig], [source])
     scene = read_scene(source, options.read_options())
+    check_outputs([rig], scene.files)
     entries = {mesh.prim_path: prepare_scene_mesh(mesh, options.settings)
                for mesh in scene.meshes if is_correctable(mesh)}
     if not entries:
@@ -141,8 +159,11 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
     """
     started = time.perf_counter()
     source, target = Path(source), Path(target)
-    check_paths(source, target)
+    check_source(source)
+    format_of(target, for_writing=True)
+    check_outputs(output_paths(target), [source])
     scene = read_scene(source, options.read_options())
+    check_outputs(output_paths(target), scene.files)
     report = BakeReport(source=str(source), target=str(target), method=options.settings.method,
                         settings=options.describe(),
                         rigid_prims=[r.prim_path for r in scene.rigid_prims],
@@ -169,8 +190,11 @@ def write_baked(baked: BakedScene, target: Path) -> None:
 
     Companion files (a ``.gltf``'s ``.bin``) are published with it, before it.
     """
-    with atomic_outputs([*companion_files(target), target]) as temporaries:
-        write_scene(baked, temporaries[-1], suffix_of=target)
+    try:
+        with atomic_outputs(output_paths(target)) as temporaries:
+            write_scene(baked, temporaries[-1], suffix_of=target)
+    except OSError as error:
+        raise WriteError(target, f"cannot write ({error.strerror or error})") from None
 
 
 class _Counter:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import logging
-import os
 import signal
 import sys
 from dataclasses import replace
@@ -12,13 +10,12 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .bake import DEBUG_COLORS, BakeOptions, bake, prepare
-from .config import DIRECTIONS, METHODS, METRICS, load_settings, preset_names
+from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, prepare
+from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
 from .frames import FrameSpecError, parse_frames
+from .options import DIRECTIONS, METRICS
 
-EXIT_OK = 0
-EXIT_USAGE = 2
 EXIT_SOFTWARE = 70
 EXIT_IOERR = 74
 EXIT_SIGINT = 130
@@ -39,16 +36,17 @@ Exit codes:
   130  interrupted (SIGINT); 143 terminated (SIGTERM)
 """
 
-log = logging.getLogger("volskin")
-
 
 class Progress:
-    """A bar on stderr when it is a terminal, else ``ALF_PROGRESS nn%`` lines on stdout."""
+    """A bar on stderr when it is a terminal, else ``ALF_PROGRESS nn%`` lines on stdout.
 
-    def __init__(self, mode: str):
+    With ``stdout_taken`` (the JSON report goes to stdout) no lines are printed there.
+    """
+
+    def __init__(self, mode: str, *, stdout_taken: bool = False):
         if mode == "auto":
             mode = "bar" if sys.stderr.isatty() else "lines"
-        self.mode = mode
+        self.mode = "none" if mode == "lines" and stdout_taken else mode
         self.last = -1
 
     def __call__(self, done: int, total: int) -> None:
@@ -67,8 +65,12 @@ class Progress:
         self.last = percent
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised where the process is so that temporary files are cleaned up."""
+
+
 def _raise_on_sigterm(signum, frame):  # noqa: ARG001 - signal handler signature
-    raise SystemExit(EXIT_SIGTERM)
+    raise Terminated
 
 
 def _frames(ctx, param, value):
@@ -91,7 +93,7 @@ def cli() -> None:
 
 
 def settings_options(command):
-    """Options shared by ``bake`` and ``prepare``: presets, configs and their overrides."""
+    """Options shared by ``bake``, ``prepare`` and ``preview``: presets, configs, overrides."""
     options = [
         click.option("--preset", metavar="NAME",
                      help=f"Named preset from configs/: {', '.join(preset_names())} "
@@ -165,15 +167,14 @@ def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mo
     renamed into place only when the whole bake succeeded; SOURCE is never modified.
     """
     options = _run(lambda: _options(**settings, rig=rig_path, debug_colors=debug_colors), debug)
-    progress = None if quiet or progress_mode == "none" or report_path == Path("-") \
-        else Progress(progress_mode)
+    to_stdout = report_path == Path("-")
+    if report_path is not None and not to_stdout:
+        _run(lambda: check_outputs([report_path], [source, *output_paths(target)]), debug)
+    progress = None if quiet or progress_mode == "none" \
+        else Progress(progress_mode, stdout_taken=to_stdout)
     report = _run(lambda: bake(source, target, options, progress=progress), debug)
     if report_path is not None:
-        text = report.to_json()
-        if report_path == Path("-"):
-            sys.stdout.write(text)
-        else:
-            _run(lambda: _write_report(report_path, text), debug)
+        _run(lambda: _write_report(report_path, report.to_json()), debug)
     if not quiet:
         for warning in report.warnings:
             click.echo(f"volskin: warning: {warning}", err=True)
@@ -206,10 +207,10 @@ def preview_command(source: Path, frame: float, out: Path, debug: bool, **settin
     """Picture plain skinning beside the corrected result at FRAME (coloured by displacement),
     the region map, and each region's volume over the frames. Needs matplotlib
     (pip install 'volskin[preview]')."""
-    from .preview import compute_preview, render_preview
+    from .preview import preview
 
     options = _run(lambda: _options(**settings), debug)
-    _run(lambda: render_preview(compute_preview(source, frame, options), out), debug)
+    _run(lambda: preview(source, frame, out, options), debug)
 
 
 cli.add_command(bake_command, name="bake")
@@ -218,6 +219,10 @@ cli.add_command(preview_command, name="preview")
 
 
 def _write_report(path: Path, text: str) -> None:
+    if path == Path("-"):
+        sys.stdout.write(text)
+        sys.stdout.flush()
+        return
     from ._atomic import atomic_outputs
 
     with atomic_outputs([path]) as (temporary,):
@@ -232,6 +237,8 @@ def _run(work, debug: bool):
         _fail(str(error), error.exit_code)
     except KeyboardInterrupt:
         _fail("interrupted", EXIT_SIGINT)
+    except Terminated:
+        _fail("terminated (SIGTERM); no output was written", EXIT_SIGTERM)
     except OSError as error:
         if debug:
             raise
@@ -250,8 +257,9 @@ def _fail(message: str, code: int):
 
 def main() -> None:
     signal.signal(signal.SIGTERM, _raise_on_sigterm)
-    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     try:
         cli(standalone_mode=True)
     except KeyboardInterrupt:
         _fail("interrupted", EXIT_SIGINT)
+    except Terminated:
+        _fail("terminated (SIGTERM)", EXIT_SIGTERM)

@@ -16,16 +16,24 @@ of ``[[joints]]`` rules::
 from __future__ import annotations
 
 import fnmatch
+import math
+import re
 import tomllib
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from .errors import ConfigError
-from .options import DEFAULT_MIX, GammaMix, JointOverride, RegionOptions, SolveOptions
+from .options import (
+    DEFAULT_MIX,
+    DIRECTIONS,
+    METRICS,
+    GammaMix,
+    JointOverride,
+    RegionOptions,
+    SolveOptions,
+)
 
 METHODS = ("none", "local", "global")
-DIRECTIONS = ("normal", "axes")
-METRICS = ("area", "uniform")
 FLOAT32_NOISE = 1e-7  # relative volume change an ulp-level float32 rounding can cause
 
 
@@ -38,6 +46,7 @@ class JointRule:
     exclude: bool = False
     merge_into: str | None = None
     gamma: GammaMix | None = None
+    origin: str = ""  # the config that set it, for errors
 
     def matches(self, joint: str) -> bool:
         return fnmatch.fnmatchcase(joint, self.match) or fnmatch.fnmatchcase(
@@ -77,17 +86,20 @@ class Settings:
                     overrides[name] = JointOverride(
                         mix=rule.gamma or current.mix, pin=rule.pin or current.pin,
                         exclude=rule.exclude or current.exclude,
-                        merge_into=self._resolve(rule.merge_into, joint_names)
-                        or current.merge_into)
+                        merge_into=self._resolve(rule, joint_names) or current.merge_into)
         return RegionOptions(mix=self.gamma, min_region_faces=self.min_region_faces,
                              weld_tolerance=self.weld_tolerance, overrides=overrides)
 
     @staticmethod
-    def _resolve(pattern: str | None, joint_names: tuple[str, ...]) -> str | None:
-        if pattern is None:
+    def _resolve(rule: JointRule, joint_names: tuple[str, ...]) -> str | None:
+        """The joint ``rule.merge_into`` names; a pattern that names none is an error."""
+        if rule.merge_into is None:
             return None
-        found = [n for n in joint_names if JointRule(pattern).matches(n)]
-        return found[0] if found else None
+        found = [n for n in joint_names if JointRule(rule.merge_into).matches(n)]
+        if not found:
+            raise ConfigError(rule.origin, f"merge_into = {rule.merge_into!r} (for "
+                                           f"{rule.match!r}) names no joint of the mesh")
+        return found[0]
 
     def describe(self) -> dict:
         return asdict(self)
@@ -122,8 +134,8 @@ def _check(value, expected, key: str, source: str):
         value = float(value)
     if expected is int and isinstance(value, bool) or not isinstance(value, expected):
         raise ConfigError(source, f"{key} = {value!r}: expected {expected.__name__}")
-    if expected in (int, float) and value < 0:
-        raise ConfigError(source, f"{key} = {value!r}: must not be negative")
+    if expected in (int, float) and not (math.isfinite(value) and value >= 0):
+        raise ConfigError(source, f"{key} = {value!r}: must be finite and not negative")
     return value
 
 
@@ -181,7 +193,8 @@ def _joint_rules(entries, source: str) -> list[JointRule]:
         rules.append(JointRule(
             match=entry["match"], pin=entry.get("pin", False),
             exclude=entry.get("exclude", False), merge_into=entry.get("merge_into"),
-            gamma=None if gamma is None else _gamma(gamma, f"{key}.gamma", source)))
+            gamma=None if gamma is None else _gamma(gamma, f"{key}.gamma", source),
+            origin=source))
     return rules
 
 
@@ -198,7 +211,7 @@ def load_settings(*, preset: str | None = None, config: Path | None = None) -> S
     names = ["default"] + ([preset] if preset and preset != "default" else [])
     for name in names:
         resource = _presets() / f"{name}.toml"
-        if not resource.is_file():
+        if not re.fullmatch(r"[\w-]+", name) or not resource.is_file():
             raise ConfigError(f"--preset {name}",
                               f"no such preset (available: {', '.join(preset_names())})")
         settings = apply_toml(settings, _load(resource.read_text(), f"preset {name}"),

@@ -1,6 +1,7 @@
 """Errors a user can act on: each names the file (and prim) and the problem on one line.
 
-The CLI maps each class to an exit code (see ``cli.EXIT_CODES``); the library never exits.
+Each class carries its exit code (the table is in ``cli.EXIT_CODES_HELP`` and the README); the
+library never exits.
 """
 
 from __future__ import annotations
@@ -58,3 +59,9 @@ class OutputError(VolskinError):
     """The output cannot be created (missing folder, permission, same as input)."""
 
     exit_code = 73
+
+
+class WriteError(VolskinError):
+    """Writing the output failed part-way (disk full, I/O error); nothing was published."""
+
+    exit_code = 74

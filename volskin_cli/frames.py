@@ -14,12 +14,17 @@ _TERM = re.compile(
     rf"^(?P<start>{_NUMBER})(?:-(?P<end>{_NUMBER})(?:(?P<op>[xy:])(?P<step>{_NUMBER}))?)?$")
 
 
+MAX_FRAMES = 1_000_000
+
+
 class FrameSpecError(ValueError):
     """A malformed frame spec; the message says which part is wrong."""
 
 
 def _inclusive_range(start: float, end: float, step: float) -> list[float]:
     count = int((end - start) / step + 1e-9) + 1
+    if count > MAX_FRAMES:
+        raise FrameSpecError(f"{start:g}-{end:g} has {count:,} frames (at most {MAX_FRAMES:,})")
     return [round(start + i * step, 9) for i in range(count)]
 
 

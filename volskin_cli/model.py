@@ -136,14 +136,11 @@ class SkinnedMesh:
     def influences_per_point(self) -> int:
         return self.joint_indices.shape[1]
 
-    def bind_points(self, frame: int = 0) -> np.ndarray:
-        """(V, 3) float64: the bind-pose shape in skeleton space, the volume reference."""
+    def bind_points(self) -> np.ndarray:
+        """(V, 3) float64: the bind-pose shape in skeleton space, the volume reference (the
+        geomBindTransform of the first frame: a time-varying one is not a rest shape)."""
         points = self.rest_points.astype(np.float64)
-        return points @ self.geom_bind[frame, :3, :3] + self.geom_bind[frame, 3, :3]
-
-    def faces(self) -> list[np.ndarray]:
-        """Polygons as index arrays (a view per face); only meaningful for ``kind == MESH``."""
-        return np.split(self.face_vertex_indices, np.cumsum(self.face_vertex_counts)[:-1])
+        return points @ self.geom_bind[0, :3, :3] + self.geom_bind[0, 3, :3]
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,6 +184,7 @@ class Scene:
     rigid_prims: tuple[RigidPrim, ...] = ()
     stage: StageInfo = StageInfo()
     warnings: tuple[str, ...] = ()
+    files: tuple[Path, ...] = ()  # every file the reader read (layers, buffers), never to write
 
 
 @dataclass(frozen=True, eq=False)

@@ -13,8 +13,15 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_outputs
-from .bake import BakeOptions, bake_mesh, is_correctable, prepare_scene_mesh
-from .errors import InputError, InputMissingError, UnsupportedError
+from .bake import (
+    BakeOptions,
+    bake_mesh,
+    check_outputs,
+    check_source,
+    is_correctable,
+    prepare_scene_mesh,
+)
+from .errors import InputError, OutputError, UnsupportedError
 from .formats import read_scene
 from .skinning import NativeSkinner
 
@@ -36,12 +43,21 @@ class PreviewData:
     rest_volumes: np.ndarray       # (R,)
 
 
-def compute_preview(source: Path, frame: float, options: BakeOptions = BakeOptions()
-                    ) -> PreviewData:
+def preview(source: Path, frame: float, out: Path, options: BakeOptions = BakeOptions()) -> None:
+    """Write the preview PNG of ``source`` at ``frame`` to ``out``."""
+    if out.suffix.lower() != ".png":
+        raise OutputError(out, "the preview is a PNG: name it *.png")
+    check_source(source)
+    check_outputs([out], [source])
+    render_preview(compute_preview(source, frame, options, out=out), out)
+
+
+def compute_preview(source: Path, frame: float, options: BakeOptions = BakeOptions(), *,
+                    out: Path | None = None) -> PreviewData:
     """Bake the first correctable mesh of ``source`` and collect what the preview draws."""
-    if not source.exists():
-        raise InputMissingError(source, "no such file")
     scene = read_scene(source, options.read_options())
+    if out is not None:
+        check_outputs([out], scene.files)
     mesh = next((m for m in scene.meshes if is_correctable(m)), None)
     if mesh is None:
         raise InputError(source, "nothing to preview: no skinned polygon mesh")
@@ -57,11 +73,11 @@ def compute_preview(source: Path, frame: float, options: BakeOptions = BakeOptio
     before = np.array([[r["volume_before"] for r in fr["regions"]] for fr in report.per_frame])
     after = np.array([[r["volume_after"] for r in fr["regions"]] for fr in report.per_frame])
     counts, indices = mesh.face_vertex_counts, mesh.face_vertex_indices
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    fan = [(starts[i], starts[i] + k, starts[i] + k + 1)
-           for i, c in enumerate(counts) for k in range(1, c - 1)]
-    corners = np.array(fan, dtype=np.int64).reshape(-1, 3)
-    face_of_triangle = np.repeat(np.arange(len(counts)), np.maximum(counts - 2, 0))
+    fans = np.maximum(counts - 2, 0)
+    face_of_triangle = np.repeat(np.arange(len(counts)), fans)
+    first = np.repeat(np.concatenate([[0], np.cumsum(counts)[:-1]]), fans)
+    k = np.arange(len(first)) - np.repeat(np.cumsum(fans) - fans, fans) + 1
+    corners = np.stack([first, first + k, first + k + 1], axis=1)
     return PreviewData(
         prim_path=mesh.prim_path, time=float(mesh.times[f]), triangles=indices[corners],
         plain=plain.astype(np.float64), corrected=cache.points[f].astype(np.float64),

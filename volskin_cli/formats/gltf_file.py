@@ -60,6 +60,14 @@ class GltfFile:
             raise self.error(f"{key}[{index}] is not an object")
         return value
 
+    def external_files(self) -> tuple[Path, ...]:
+        """The file itself and every relative file its buffers and images refer to."""
+        uris = [item.get("uri") for key in ("buffers", "images") for item in self.items(key)
+                if isinstance(item, dict)]
+        return (self.path, *(self.path.parent / unquote(uri) for uri in uris
+                             if isinstance(uri, str) and not uri.startswith("data:")
+                             and not _SCHEME.match(uri)))
+
     def buffer(self, index: int) -> bytes:
         """The bytes of buffer ``index``, checked against its ``byteLength``."""
         if index not in self._buffers:

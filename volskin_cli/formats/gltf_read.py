@@ -45,7 +45,7 @@ def read_gltf(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
                       start_time_code=float(frames[0]), end_time_code=float(frames[-1]),
                       up_axis="Y", meters_per_unit=1.0)
     return Scene(source=Path(path), format="gltf", meshes=tuple(meshes), stage=stage,
-                 warnings=tuple(reader.warnings))
+                 warnings=tuple(reader.warnings), files=gltf.external_files())
 
 
 def _animation_index(gltf: GltfFile, wanted: str | int | None) -> int | None:

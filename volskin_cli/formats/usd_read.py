@@ -7,6 +7,7 @@ influences, instance proxies and animation sources behave as the reference (usds
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -24,6 +25,8 @@ def open_stage(path: Path) -> Usd.Stage:
     """Open ``path`` as a USD stage, turning every failure into a one-line input error."""
     if not path.is_file():
         raise InputMissingError(path, "no such file")
+    if not os.access(path, os.R_OK):
+        raise InputMissingError(path, "cannot be read (permission denied)")
     try:
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
     except Tf.ErrorException as error:
@@ -61,9 +64,10 @@ def read_usd(path: Path, *, frames: Sequence[float] | None = None) -> Scene:
                     meshes.append(reader.read_points())
     if not meshes and not rigid:
         raise InputError(path, "nothing to bake: no skinned prim under a SkelRoot")
+    files = tuple(Path(layer.realPath) for layer in stage.GetUsedLayers() if layer.realPath)
     return Scene(
         source=path, format="usd", meshes=tuple(meshes), rigid_prims=tuple(rigid),
-        stage=_stage_info(stage),
+        stage=_stage_info(stage), files=files,
     )
 
 
