@@ -18,6 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "samples"))
 from make_samples import Character, write_character  # noqa: E402
+from pxr import Usd  # noqa: E402
 
 REFERENCE = """
 import sys
@@ -44,8 +45,10 @@ def main() -> None:
         source = write_character(folder / "big.usdc", Character(
             bones=4, rings=999, sides=100, influences=4, blend=0.5, frames=args.frames,
             twist_degrees=90.0))
-        size = source.stat().st_size
-        print(f"asset: 100,002 points, {args.frames} frames, 4 joints ({size:,} B)")
+        points = len(Usd.Stage.Open(str(source)).GetPrimAtPath("/Character/Arm")
+                     .GetAttribute("points").Get())
+        print(f"asset: {points:,} points, {args.frames} frames, 4 joints "
+              f"({source.stat().st_size:,} B)")
         reference, ours = [], []
         for _ in range(args.repeat):
             reference.append(timed([sys.executable, "-c", REFERENCE, str(source),

@@ -168,6 +168,7 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
                         settings=options.describe(),
                         rigid_prims=[r.prim_path for r in scene.rigid_prims],
                         warnings=list(scene.warnings))
+    report.warnings.extend(_ignored_options(scene, options))
     if scene.rigid_prims and format_of(target, for_writing=True).name == "gltf":
         report.warnings.append(f"{len(scene.rigid_prims)} rigidly bound prim(s) have no mesh "
                                "geometry and are not written to glTF")
@@ -183,6 +184,20 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
     write_baked(baked, target)
     report.seconds = time.perf_counter() - started
     return report
+
+
+def _ignored_options(scene: Scene, options: BakeOptions) -> list[str]:
+    """Warnings for requests the input cannot honour, so a typo does not pass unnoticed."""
+    warnings = []
+    if scene.format == "usd" and options.animation is not None:
+        warnings.append("--animation applies to glTF input only; ignored for USD")
+    start, end = scene.stage.start_time_code, scene.stage.end_time_code
+    if options.frames and start is not None and end is not None:
+        outside = [f for f in options.frames if not start <= f <= end]
+        if outside:
+            warnings.append(f"{len(outside)} requested frame(s) lie outside the stage's range "
+                            f"{start:g}-{end:g} (e.g. {outside[0]:g}); baked anyway")
+    return warnings
 
 
 def write_baked(baked: BakedScene, target: Path) -> None:

@@ -17,7 +17,6 @@ class MeshReport:
     corrected: bool = False
     regions: list[dict] = field(default_factory=list)
     per_frame: list[dict] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
 
 
 @dataclass
