@@ -13,7 +13,7 @@ import pytest
 from conftest import ASSET_GENERATOR, SAMPLES
 from make_samples import Character, write_character
 
-from volskin_cli import bake as bake_module
+from volskin_cli import bake
 from volskin_cli.errors import WriteError
 from volskin_cli.formats import usd_write
 
@@ -90,7 +90,7 @@ def test_failure_while_writing_publishes_nothing(source, tmp_path, monkeypatch):
 
     monkeypatch.setattr(usd_write, "write_usd", half_write)
     with pytest.raises(WriteError, match="No space left on device"):
-        bake_module.bake(source, out)
+        bake(source, out)
     assert out.read_text() == "previous"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.usda", "out.usda"]
 
