@@ -1,9 +1,10 @@
-"""Whole-process speed of ``volskin bake --method none`` against UsdSkel.BakeSkinning.
+"""Whole-process speed of ``volskin bake`` against UsdSkel.BakeSkinning on the same asset.
 
 Generates a 100k-point, 48-frame character, then times, as fresh processes in the same run:
 - the reference: open the stage, ``UsdSkel.BakeSkinning``, ``Stage.Export`` to .usdc;
-- volskin: ``python -m volskin_cli bake IN OUT --method none -q``.
-Prints each median over ``--repeat`` runs and the ratio volskin / reference (goal: <= 1.5).
+- ``volskin bake IN OUT --method none`` (goal: <= 1.5x the reference);
+- ``volskin bake IN OUT`` with the default correction (product goal: <= 3x).
+Prints each median over ``--repeat`` runs and the ratios.
 """
 
 from __future__ import annotations
@@ -45,20 +46,23 @@ def main() -> None:
         source = write_character(folder / "big.usdc", Character(
             bones=4, rings=999, sides=100, influences=4, blend=0.5, frames=args.frames,
             twist_degrees=90.0))
-        points = len(Usd.Stage.Open(str(source)).GetPrimAtPath("/Character/Arm")
-                     .GetAttribute("points").Get())
+        stage = Usd.Stage.Open(str(source))
+        points = len(stage.GetPrimAtPath("/Character/Arm").GetAttribute("points").Get())
         print(f"asset: {points:,} points, {args.frames} frames, 4 joints "
               f"({source.stat().st_size:,} B)")
-        reference, ours = [], []
+        volskin = [sys.executable, "-m", "volskin_cli", "bake", str(source),
+                   str(folder / "volskin.usdc"), "-q"]
+        runs: dict[str, list[float]] = {"reference": [], "none": [], "corrected": []}
         for _ in range(args.repeat):
-            reference.append(timed([sys.executable, "-c", REFERENCE, str(source),
-                                    str(folder / "reference.usdc")]))
-            ours.append(timed([sys.executable, "-m", "volskin_cli", "bake", str(source),
-                               str(folder / "volskin.usdc"), "--method", "none", "-q"]))
-        ref, mine = statistics.median(reference), statistics.median(ours)
-        print(f"UsdSkel.BakeSkinning + Export: {ref:.3f} s (median of {args.repeat})")
-        print(f"volskin bake --method none:    {mine:.3f} s (median of {args.repeat})")
-        print(f"ratio volskin / BakeSkinning:  {mine / ref:.2f}")
+            runs["reference"].append(timed([sys.executable, "-c", REFERENCE, str(source),
+                                            str(folder / "reference.usdc")]))
+            runs["none"].append(timed([*volskin, "--method", "none"]))
+            runs["corrected"].append(timed(volskin))
+        ref, plain, corrected = (statistics.median(runs[k]) for k in runs)
+        print(f"UsdSkel.BakeSkinning + Export:   {ref:.3f} s (median of {args.repeat})")
+        print(f"volskin bake --method none:      {plain:.3f} s  ratio {plain / ref:.2f}")
+        print(f"volskin bake (default, corrected): {corrected:.3f} s  ratio "
+              f"{corrected / ref:.2f}")
 
 
 if __name__ == "__main__":
