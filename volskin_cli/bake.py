@@ -225,7 +225,8 @@ class _Counter:
 def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
               step: Callable[[], None]) -> tuple[MeshCache, MeshReport]:
     """Skin one mesh at every frame with the native kernel, correcting it when ``pre`` is set."""
-    from .solver import correct_frame
+    if pre is not None:
+        from .solver import correct_frame
 
     skinner = NativeSkinner(mesh)
     frames = len(mesh.times)
