@@ -45,6 +45,7 @@ import io
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -86,7 +87,7 @@ class Precomputed:
 
     Derived on construction (not saved): ``gamma`` (V,); ``rest_volumes`` (R,) float64, the
     capped region volumes, and ``total_rest_volume``, the whole mesh's (holes capped); the
-    sparse operators of both scopes.
+    sparse operators of both scopes; ``neighbour_average`` on first use.
     """
 
     num_points: int
@@ -110,8 +111,6 @@ class Precomputed:
     weld_is_identity: bool = field(init=False, repr=False)
     local_volumes: CappedVolumes = field(init=False, repr=False)
     global_volumes: CappedVolumes = field(init=False, repr=False)
-    vertex_triangles: sp.csr_matrix = field(init=False, repr=False)
-    neighbour_average: sp.csr_matrix = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         fix = object.__setattr__
@@ -131,17 +130,18 @@ class Precomputed:
             self.triangles, np.zeros(len(self.triangles), np.int64), 1, welded))
         fix(self, "rest_volumes", _readonly(self.local_volumes.volumes(self.welded_points)))
         fix(self, "total_rest_volume", float(self.global_volumes.volumes(self.welded_points)[0]))
-        n_tri = len(self.triangles)
-        fix(self, "vertex_triangles", sp.csr_matrix(
-            (np.ones(3 * n_tri), (self.triangles.ravel(), np.repeat(np.arange(n_tri), 3))),
-            shape=(welded, n_tri)))
+
+    @cached_property
+    def neighbour_average(self) -> sp.csr_matrix:
+        """(W, W) sparse: the mean over each welded vertex's edge neighbours (for smoothing)."""
+        welded = self.num_welded
         edges = self.triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
         adjacency = sp.csr_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])),
                                   shape=(welded, welded))
         adjacency = ((adjacency + adjacency.T) > 0).astype(np.float64)
         degree = np.asarray(adjacency.sum(axis=1)).ravel()
-        fix(self, "neighbour_average", sp.diags(
-            np.divide(1.0, degree, out=np.zeros(welded), where=degree > 0)) @ adjacency)
+        return (sp.diags(np.divide(1.0, degree, out=np.zeros(welded), where=degree > 0))
+                @ adjacency).tocsr()
 
     @property
     def num_regions(self) -> int:

@@ -84,48 +84,115 @@ class FrameDiagnostics:
         return out
 
 
-def _vertex_normals(tri_normals: np.ndarray, pre: Precomputed) -> np.ndarray:
-    """(W, 3) unit area-weighted vertex normals, zero where undefined."""
-    normals = np.stack([pre.vertex_triangles @ n for n in tri_normals], axis=1)
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
-    return np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
-
-
 @dataclass(frozen=True, eq=False)
 class _Fields:
-    """The direction fields of one solve, ``D_s = c[:, s] * u``, and Jacobians against them."""
+    """The direction fields of one solve, ``D_s,i = c_is u_i``, and Jacobians against them.
 
-    volumes: CappedVolumes
-    u: np.ndarray  # (W, 3)
-    c: sp.csr_matrix  # (W, R)
-    region_start: np.ndarray  # (R + 1,) where each region's entries start (region-major)
+    Without smoothing ``c`` has the entries' pattern: one value per interior vertex
+    (``interior``, (V,), its region's) and one per border entry (``border``, (B,)), so
+    displacements and Jacobians are a gather and a bincount, not sparse products. With
+    smoothing ``c`` is a general sparse (V, R) matrix (``smoothed``).
+    """
+
+    caps: CappedVolumes
+    u: np.ndarray  # (3, V), or (3, 1) for one axis
+    interior: np.ndarray
+    border: np.ndarray
+    smoothed: sp.csr_matrix | None
 
     @classmethod
-    def build(cls, volumes: CappedVolumes, gradients: np.ndarray, u: np.ndarray,
-              weight: np.ndarray, neighbour_average: sp.csr_matrix, smoothing: int) -> _Fields:
-        shape = (len(weight), volumes.num_regions)
-        along = np.einsum("ij,ij->i", gradients, u[volumes.entry_vertex])
-        c = sp.csr_matrix((along, (volumes.entry_vertex, volumes.entry_region)), shape=shape)
+    def build(cls, caps: CappedVolumes, u: np.ndarray, along_interior: np.ndarray,
+              along_border: np.ndarray, weight: np.ndarray, pre: Precomputed,
+              smoothing: int) -> _Fields:
+        """``along_*``: ``u · ∇V_r`` at the interior vertices (V,) and border entries (B,)."""
+        inside = caps.vertex_region < caps.num_regions
+        interior = np.where(inside, weight * along_interior, 0.0)
+        border = weight[caps.border_vertex] * along_border
+        if smoothing == 0:
+            return cls(caps, u, interior, border, None)
+        c = _entry_matrix(caps, along_interior, along_border)
+        average = pre.neighbour_average
         for _ in range(smoothing):
-            c = 0.5 * c + 0.5 * (neighbour_average @ c)
-        start = np.searchsorted(volumes.entry_region, np.arange(volumes.num_regions + 1))
-        return cls(volumes, u, (sp.diags(weight) @ c).tocsr(), start)
+            c = 0.5 * c + 0.5 * (average @ c)
+        return cls(caps, u, interior, border, (sp.diags(weight) @ c).tocsr())
 
     def movable(self) -> np.ndarray:
         """(R,) bool: regions whose field is not identically zero."""
-        return np.bincount(self.c.indices[self.c.data != 0],
-                           minlength=self.volumes.num_regions) > 0
+        caps = self.caps
+        if self.smoothed is not None:
+            c = self.smoothed
+            regions = c.indices[c.data != 0]
+        else:
+            regions = np.r_[caps.vertex_region[self.interior != 0],
+                            caps.border_region[self.border != 0]]
+        return np.bincount(regions, minlength=caps.num_regions + 1)[:caps.num_regions] > 0
 
-    def jacobian(self, gradients: np.ndarray) -> np.ndarray:
-        """(R, R) float64: ``∂V_r/∂α_s`` at the point where ``gradients`` were taken."""
-        v = self.volumes
-        along = np.einsum("ij,ij->i", gradients, self.u[v.entry_vertex])
-        s = sp.csr_matrix((along, v.entry_vertex, self.region_start),
-                          shape=(v.num_regions, self.c.shape[0]))
-        return (s @ self.c).toarray()
+    def jacobian(self, along_interior: np.ndarray, along_border: np.ndarray) -> np.ndarray:
+        """(R, R) float64: ``∂V_r/∂α_s`` from ``u · ∇V_r`` at the current points."""
+        caps = self.caps
+        n = caps.num_regions
+        if self.smoothed is not None:
+            return (_entry_matrix(caps, along_interior, along_border).T @ self.smoothed).toarray()
+        diagonal = np.bincount(caps.vertex_region, weights=along_interior * self.interior,
+                               minlength=n + 1)[:n]
+        cross = np.bincount(caps.border_pair_key, minlength=n * n, weights=(
+            along_border[caps.border_pair_a] * self.border[caps.border_pair_b]))
+        return cross.reshape(n, n) + np.diag(diagonal)
 
-    def displace(self, points: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-        return points + (self.c @ alpha)[:, None] * self.u
+    def displacement(self, alpha: np.ndarray) -> np.ndarray:
+        """(V,) ``Σ_s α_s c_is``: how far each vertex moves along its ``u``."""
+        if self.smoothed is not None:
+            return self.smoothed @ alpha
+        caps = self.caps
+        beta = self.interior * np.r_[alpha, 0.0][caps.vertex_region]
+        vertices, starts = caps.border_runs
+        if len(starts):
+            beta[vertices] += np.add.reduceat(self.border * alpha[caps.border_region], starts)
+        return beta
+
+
+def _entry_matrix(caps: CappedVolumes, interior: np.ndarray, border: np.ndarray):
+    """(V, R) sparse: per-vertex interior values and border-entry values at their entries."""
+    inside = np.flatnonzero(caps.vertex_region < caps.num_regions)
+    return sp.csr_matrix((np.r_[interior[inside], border], (caps.entry_vertex, caps.entry_region)),
+                         shape=(caps.num_points, caps.num_regions))
+
+
+class _Frame:
+    """One frame's evaluation buffers: points centred on the skinned mean, extended by caps."""
+
+    def __init__(self, caps: CappedVolumes, points: np.ndarray):
+        self.caps = caps
+        n = caps.num_points
+        self.base = np.ascontiguousarray(points.T)
+        # Row sums of the contiguous (3, V) copy: far faster than a mean over axis 0.
+        self.origin = self.base.sum(axis=1) / max(n, 1)
+        self.base -= self.origin[:, None]
+        self.ext = np.empty((3, n + caps.cap_centres.shape[0]))
+        self.move = np.empty((3, n))
+
+    def evaluate(self, base: np.ndarray, u: np.ndarray | None = None,
+                 beta: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Volumes and normals buffer at ``base + beta u``."""
+        caps, n = self.caps, self.caps.num_points
+        ext = self.ext
+        if beta is None:
+            ext[:, :n] = base
+        else:
+            np.multiply(u, beta, out=self.move)
+            np.add(base, self.move, out=ext[:, :n])
+        caps.extend(ext[:, :n], ext)
+        normals = np.empty((3, 3 * caps.num_units))
+        return caps.pass_volumes(ext, normals), normals
+
+    def along(self, normals: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``u · ∇V_r`` at the interior vertices (V,) and the border entries (B,)."""
+        caps = self.caps
+        sums = caps.normal_sums(normals)
+        interior = np.einsum("ij,ij->j", np.broadcast_to(u, sums.shape), sums) / 6.0
+        border = caps.border_gradients(normals)
+        ub = u[:, caps.border_vertex] if u.shape[1] > 1 else u
+        return interior, np.einsum("ij,ij->j", np.broadcast_to(ub, border.shape), border)
 
 
 def _relative(volumes: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -138,48 +205,52 @@ def _worst(volumes: np.ndarray, target: np.ndarray, active: np.ndarray) -> float
     return float(errors.max()) if len(errors) else 0.0
 
 
-def _solve_normal(points, fields, target, active, vols, normals, grads, options):
-    """Newton with backtracking; returns points, volumes, triangle normals, iterations."""
-    caps = fields.volumes
+def _solve_normal(frame, fields, target, active, vols, normals, along, options):
+    """Newton with backtracking; returns the displacement (V,), volumes, normals, iterations.
+
+    The fields are fixed, so a trial costs one pass; the next Jacobian's vertex sums are only
+    taken when another step is expected.
+    """
     alpha = np.zeros(len(target))
-    x = points
+    beta = np.zeros(frame.caps.num_points)
     error = _worst(vols, target, active)
     iterations = 0
     while error > options.tolerance and iterations < options.max_iterations:
-        step = np.linalg.solve(fields.jacobian(grads)[np.ix_(active, active)],
+        step = np.linalg.solve(fields.jacobian(*along)[np.ix_(active, active)],
                                (target - vols)[active])
         for halving in range(8):
             trial = alpha.copy()
             trial[active] += step * 0.5**halving
-            x_trial = fields.displace(points, trial)
-            vols_trial, normals_trial = caps.volumes_and_normals(x_trial)
+            beta_trial = fields.displacement(trial)
+            vols_trial, normals_trial = frame.evaluate(frame.base, fields.u, beta_trial)
             error_trial = _worst(vols_trial, target, active)
             if error_trial < error:
                 break
         if not error_trial < error:
             break  # at the rounding floor: no step improves any more
-        alpha, x, vols, normals, error = trial, x_trial, vols_trial, normals_trial, error_trial
+        alpha, beta, error = trial, beta_trial, error_trial
+        vols, normals = vols_trial, normals_trial
         iterations += 1
         if error > options.tolerance:
-            grads = caps.gradients(normals)
-    return x, vols, normals, iterations
+            along = frame.along(normals, fields.u)
+    return beta[None, :] * fields.u, vols, normals, iterations
 
 
-def _solve_axes(points, caps, target, active, vols, grads, axes, weight, pre, options):
-    """Three exact linear sub-steps along the rows of ``axes``; returns points, volumes, normals."""
-    x = points
+def _solve_axes(frame, target, active, vols, normals, axes, weight, pre, options):
+    """Three exact linear sub-steps along the rows of ``axes``; returns the displacement
+    (3, V), volumes and normals."""
+    base = frame.base
     for k in range(3):
-        u = np.broadcast_to(axes[k], x.shape)
-        fields = _Fields.build(caps, grads, u, weight, pre.neighbour_average, options.smoothing)
+        u = np.ascontiguousarray(axes[k][:, None])
+        along = frame.along(normals, u)
+        fields = _Fields.build(frame.caps, u, *along, weight, pre, options.smoothing)
         moving = active & fields.movable()
         alpha = np.zeros(len(target))
-        alpha[moving] = np.linalg.solve(fields.jacobian(grads)[np.ix_(moving, moving)],
+        alpha[moving] = np.linalg.solve(fields.jacobian(*along)[np.ix_(moving, moving)],
                                         (target - vols)[moving] / (3 - k))
-        x = fields.displace(x, alpha)
-        vols, normals = caps.volumes_and_normals(x)
-        if k < 2:
-            grads = caps.gradients(normals)
-    return x, vols, normals
+        vols, normals = frame.evaluate(base, u, fields.displacement(alpha))
+        base = frame.ext[:, :frame.caps.num_points].copy()
+    return base - frame.base, vols, normals
 
 
 def _root_axes(root_rotation: np.ndarray | None) -> np.ndarray:
@@ -226,9 +297,8 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
         inverse_mass = np.ones(pre.num_welded)
     weight = pre.welded_gamma * inverse_mass
 
-    vols_before, normals_before = caps.volumes_and_normals(points)
-    grads = caps.gradients(normals_before)
-    n_tri = len(pre.triangles)
+    frame = _Frame(caps, points)
+    vols_before, normals_before = frame.evaluate(frame.base)
     reasons: list[str | None] = [None] * len(target)
     tiny = 1e-12 * pre.scale**3
     for r in range(len(target)):
@@ -240,33 +310,41 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
             reasons[r] = "non-finite skinned volume"
     active = np.array([reason is None for reason in reasons], dtype=bool)
 
-    x, vols_after, normals_after, iterations = points, vols_before, normals_before, 0
+    move, vols_after, normals_after, iterations = None, vols_before, normals_before, 0
     if _worst(vols_before, target, active) > max(options.tolerance, options.skip_below):
         if options.direction == "normal":
-            fields = _Fields.build(caps, grads, _vertex_normals(normals_before[:, :n_tri], pre),
-                                   weight, pre.neighbour_average, options.smoothing)
+            sums = caps.normal_sums(normals_before)
+            length = np.sqrt(np.einsum("ij,ij->j", sums, sums))
+            u = np.divide(sums, length, out=np.zeros_like(sums), where=length > 0)
+            border = caps.border_gradients(normals_before)
+            along = (length / 6.0, np.einsum("ij,ij->j", u[:, caps.border_vertex], border))
+            fields = _Fields.build(caps, u, *along, weight, pre, options.smoothing)
             frozen = active & ~fields.movable()
             for r in np.flatnonzero(frozen):
                 reasons[r] = "no free vertex can change its volume (γ = 0)"
             active &= ~frozen
             if active.any():
-                x, vols_after, normals_after, iterations = _solve_normal(
-                    points, fields, target, active, vols_before, normals_before, grads, options)
+                move, vols_after, normals_after, iterations = _solve_normal(
+                    frame, fields, target, active, vols_before, normals_before, along, options)
         elif active.any():
-            x, vols_after, normals_after = _solve_axes(
-                points, caps, target, active, vols_before, grads, _root_axes(root_rotation),
+            move, vols_after, normals_after = _solve_axes(
+                frame, target, active, vols_before, normals_before, _root_axes(root_rotation),
                 weight, pre, options)
             iterations = 3
 
-    displacement = x - points
-    out = skinned.copy()
-    moved = np.any(displacement != 0, axis=1)[pre.weld_map]
-    out[moved] = x[pre.weld_map[moved]]
-    flipped = np.einsum("ij,ij->j", normals_before[:, :n_tri], normals_after[:, :n_tri]) < 0
-    flipped_faces = int(np.count_nonzero(np.bincount(
-        pre.triangle_face[flipped], minlength=len(pre.face_regions))))
-    has_edge = pre.edge_length > 0
-    ratio = np.linalg.norm(displacement[has_edge], axis=1) / pre.edge_length[has_edge]
+    if move is None:
+        out, ratio = skinned.copy(), np.zeros(0)
+    else:
+        x = points + move.T
+        if pre.weld_is_identity:
+            out = x  # a vertex that does not move gets back its own input, p + 0 = p
+        else:
+            moved = np.any(x != points, axis=1)[pre.weld_map]
+            out = np.where(moved[:, None], x[pre.weld_map], skinned)
+        has_edge = pre.edge_length > 0
+        ratio = np.sqrt(np.einsum("ij,ij->j", move, move)[has_edge]) / pre.edge_length[has_edge]
+    flipped = caps.flipped_triangles(normals_before, normals_after)
+    flipped_faces = len(np.unique(pre.triangle_face[flipped[flipped >= 0]]))
     before, after = _relative(vols_before, target), _relative(vols_after, target)
     regions = tuple(
         RegionDiagnostics(

@@ -33,22 +33,6 @@ def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def cross_columns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Column-wise cross product of two (3, N) arrays (contiguous rows: the fast layout)."""
-    out = np.empty_like(a)
-    scratch = np.empty_like(a[0])
-    for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
-        np.multiply(a[i], b[j], out=out[k])
-        np.multiply(a[j], b[i], out=scratch)
-        out[k] -= scratch
-    return out
-
-
-def gather_columns(points_t: np.ndarray, triangles_t: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The three corners (3, T) of every triangle from (3, V) points and (3, T) indices."""
-    return tuple(np.take(points_t, corner, axis=1) for corner in triangles_t)
-
-
 def compute_volume(points: np.ndarray, triangles: np.ndarray) -> float:
     """Signed volume of a closed triangle mesh (positive when the triangles face outwards).
 
@@ -101,44 +85,122 @@ def _boundary_edges(triangles: np.ndarray, triangle_region: np.ndarray, num_poin
     return edge_region, start, end
 
 
+_CHUNK = 8192  # units per pass chunk: the chunk's temporaries stay in the L2 cache
+
+
+def _cross_into(a: np.ndarray, b: np.ndarray, out: np.ndarray, scratch: np.ndarray) -> None:
+    """``out = a × b`` for (3, n) columns, written component by component without temporaries."""
+    for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+        np.multiply(a[i], b[j], out=out[k])
+        np.multiply(a[j], b[i], out=scratch)
+        np.subtract(out[k], scratch, out=out[k])
+
+
+def _pair_fans(tris: np.ndarray, bins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Greedily pair consecutive triangles ``(a, b, c), (a, c, d)`` of one bin into units.
+
+    Returns the units (U, 4) as ``(a, b, c, d)``, with ``d = a`` for a lone triangle, and the
+    positions (U, 2) of their two triangles in ``tris`` (-1 for a lone unit's second).
+    """
+    n = len(tris)
+    pairable = np.zeros(n, bool)
+    if n > 1:
+        pairable[:-1] = ((bins[1:] == bins[:-1]) & (tris[1:, 0] == tris[:-1, 0])
+                         & (tris[1:, 1] == tris[:-1, 2]))
+    # In a run of pairable positions s, s + 1, ... the greedy choice pairs s, s + 2, ...
+    index = np.arange(n)
+    previous = np.zeros(n, bool)
+    previous[1:] = pairable[:-1]
+    run_start = np.maximum.accumulate(np.where(pairable & ~previous, index, 0)) if n else index
+    first = pairable & ((index - run_start) % 2 == 0)
+    second = np.zeros(n, bool)
+    second[1:] = first[:-1]
+    head = np.flatnonzero(~second)
+    paired = first[head]
+    units = np.concatenate([tris[head], tris[head, :1]], axis=1)
+    units[paired, 3] = tris[head[paired] + 1, 2]
+    slots = np.stack([head, np.where(paired, head + 1, -1)], axis=1)
+    return units, slots
+
+
+def _runs(sorted_bins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct values of a sorted array and where each of their runs starts."""
+    if len(sorted_bins) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    starts = np.flatnonzero(np.r_[True, sorted_bins[1:] != sorted_bins[:-1]])
+    return sorted_bins[starts], starts
+
+
 @dataclass(frozen=True, eq=False)
 class CappedVolumes:
-    """Capped volumes of R triangle patches of one mesh, and their gradients, as sparse operators.
+    """Capped volumes of R triangle patches of one mesh, and their gradients.
 
-    Built once from topology (:meth:`build`); per frame it costs one cross product per
-    triangle and a sparse product. Triangles of no region (negative label) are kept, first and
-    in input order, so :meth:`volumes_and_normals` also yields every input triangle's normal.
-    Each patch's capped surface is closed, so every vertex's star is closed and
-    ``∂V/∂p_i = 1/6 Σ_{t∋i} n_t`` with ``n_t = (b − a) × (c − a)``, the triangle's doubled
-    area normal, which is origin-free; volumes use ``(a − centroid) · n_t``, so they stay
-    accurate far from the world origin. Gradients are returned at *entries*, the
-    (region, vertex) pairs where they can be non-zero (``entry_region``, ``entry_vertex``,
-    sorted region-major), so R regions never cost R × V memory.
+    Built once from topology (:meth:`build`). The geometry is a list of *units*: two
+    consecutive fan triangles ``(a, b, c), (a, c, d)`` of one region, or a lone triangle
+    ``(a, b, c, a)``; the caps are lone units whose third corner is a cap centre. A unit's
+    doubled area normals are ``n1 = (b − a) × (c − a)``, ``n2 = (c − a) × (d − a)`` and their
+    sum ``N = (c − a) × (d − b)``, and its volume share is ``(a − o) · N / 6`` (``o`` the points'
+    mean, so volumes stay accurate far from the world origin): a quad costs one cross product
+    for its volume instead of two. Triangles of no region are kept (bin R) so that a pass
+    yields every input triangle's normal.
+
+    Each patch's capped surface is closed, so ``∂V_r/∂p_v = 1/6 Σ n_t`` over the triangles of
+    r around v (cap centres hand their share on to the vertices they average). For an
+    *interior* vertex, whose triangles are all in one region and which is on no boundary, that
+    is the vertex's whole normal sum ``S_v / 6``, which the solver needs anyway; only the few
+    *border* entries (region, vertex) need their own sparse sums.
 
     Attributes
     ----------
     num_regions, num_points : int
     cap_centres : (C, V) sparse float64, each row the mean of one boundary component
-    triangles : (3, T) int64, corner-major indices into ``[points; cap_centres @ points]``:
-        the input triangles, then the caps
-    triangle_bin : (T,) int64, region of each triangle, ``num_regions`` for none
-    gradient_operator : (N, T) sparse float64, triangle normals to entry gradients
-    entry_region, entry_vertex : (N,) int64
+    units : (4, U) intp, corners into ``[points; cap_centres @ points]``: input units sorted
+        by bin, then cap units sorted by region
+    num_input_units : int
+    unit_triangles : (2, Ui) int64, input triangle of each input unit's n1 and n2 (-1: none)
+    vertex_sums : (V, 3U) sparse, normals buffer ``[N | n1 | n2]`` to vertex normal sums
+    vertex_region : (V,) int64, region of an interior vertex, ``num_regions`` otherwise
+    border_region, border_vertex : (B,) int64, border entries sorted vertex-major
+    border_direct : (B, 3U) sparse, border entry ← normals of its own triangles and caps
+    cap_pairs : (K, 3U) sparse, (cap, region) ← its cap triangles' normals
+    cap_handoff : (B, K) sparse, border entry ← ``1/|cap|`` of each cap it is a member of
+    entry_region, entry_vertex : (N,) int64, every entry: the interior vertices' in vertex
+        order, then the border entries
+    border_pair_a, border_pair_b, border_pair_key : border entries sharing a vertex (every
+        ordered pair) and ``region_a * R + region_b``
+    border_runs : (distinct border vertices, where each one's entries start)
+    input_bins, cap_bins : (bins present, where their units start) in each part of ``units``
+    unit_chunks : the units in pass-sized chunks, each (4m,) corner-major, so that one
+        gather fetches a chunk's corners
     """
 
     num_regions: int
     num_points: int
     cap_centres: sp.csr_matrix
-    triangles: np.ndarray
-    triangle_bin: np.ndarray
-    gradient_operator: sp.csr_matrix
+    units: np.ndarray
+    num_input_units: int
+    unit_triangles: np.ndarray
+    vertex_sums: sp.csr_matrix
+    vertex_region: np.ndarray
+    border_region: np.ndarray
+    border_vertex: np.ndarray
+    border_direct: sp.csr_matrix
+    cap_pairs: sp.csr_matrix
+    cap_handoff: sp.csr_matrix
     entry_region: np.ndarray
     entry_vertex: np.ndarray
+    border_pair_a: np.ndarray
+    border_pair_b: np.ndarray
+    border_pair_key: np.ndarray
+    border_runs: tuple
+    input_bins: tuple
+    cap_bins: tuple
+    unit_chunks: tuple
 
     @classmethod
     def build(cls, triangles: np.ndarray, triangle_region: np.ndarray, num_regions: int,
               num_points: int) -> CappedVolumes:
-        """Cap every region's patch (method.md §4) and assemble the gradient operator.
+        """Cap every region's patch (method.md §4) and build the unit and entry tables.
 
         Parameters
         ----------
@@ -146,11 +208,11 @@ class CappedVolumes:
         triangle_region : (T,) int, region of each triangle in ``[0, num_regions)``; triangles
             with a negative region are ignored
         """
+        n_pts, n_reg = num_points, num_regions
         all_input = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
         input_region = np.asarray(triangle_region, dtype=np.int64)
         keep = input_region >= 0
-        tris, tri_region = all_input[keep], input_region[keep]
-        edge_region, start, end = _boundary_edges(tris, tri_region, num_points)
+        edge_region, start, end = _boundary_edges(all_input[keep], input_region[keep], n_pts)
 
         # Connected components of the interface network (all regions' boundary edges together),
         # so that the two regions beside an interface edge fan it to the same centre.
@@ -160,56 +222,189 @@ class CappedVolumes:
                               shape=(len(node_key), len(node_key)))
         n_caps, component = connected_components(graph, directed=False)
         size = np.bincount(component, minlength=n_caps).astype(np.float64)
-        cap_centres = sp.csr_matrix(
-            (1.0 / size[component], (component, node_key)),
-            shape=(n_caps, num_points))
-        cap_tris = np.stack([end, start, num_points + component[node[:n_edges]]], axis=1)
-        all_tris = np.concatenate([tris, cap_tris])
-        all_region = np.concatenate([tri_region, edge_region])
-        # Triangle index in the stored order (all input triangles, then the caps).
-        stored = np.concatenate([np.flatnonzero(keep), len(all_input) + np.arange(len(cap_tris))])
+        cap_centres = sp.csr_matrix((1.0 / size[component], (component, node_key)),
+                                    shape=(n_caps, n_pts))
 
-        # Every corner passes n_t / 6 to its (region, vertex) entry, through the extension
-        # [I; cap_centres] so that a cap centre hands its share on to the vertices it averages.
-        extension = sp.vstack([sp.identity(num_points, format="csr"), cap_centres]).tocsr()
-        ext_vertex = all_tris.T.ravel()
-        corner_region = np.tile(all_region, 3)
-        corner_triangle = np.tile(stored, 3)
-        lengths = np.diff(extension.indptr)[ext_vertex]
-        offset = np.arange(lengths.sum()) - np.repeat(np.cumsum(lengths) - lengths, lengths)
-        position = np.repeat(extension.indptr[ext_vertex], lengths) + offset
-        vertex = extension.indices[position].astype(np.int64)
-        key = np.repeat(corner_region, lengths) * num_points + vertex
-        entry_key, entry = np.unique(key, return_inverse=True)
-        gradient_operator = sp.csr_matrix(
-            (extension.data[position] / 6.0, (entry, np.repeat(corner_triangle, lengths))),
-            shape=(len(entry_key), len(all_input) + len(cap_tris)))
-        bins = np.concatenate([np.where(keep, input_region, num_regions), edge_region])
-        return cls(num_regions, num_points, cap_centres,
-                   np.ascontiguousarray(np.concatenate([all_input, cap_tris]).T), bins,
-                   gradient_operator, entry_key // num_points, entry_key % num_points)
+        bins = np.where(keep, input_region, n_reg)
+        order = np.argsort(bins, kind="stable")
+        in_units, in_slots = _pair_fans(all_input[order], bins[order])
+        in_bins = bins[order][in_slots[:, 0]]
+        unit_triangles = np.where(in_slots >= 0, order[np.maximum(in_slots, 0)], -1).T
+        cap_order = np.argsort(edge_region, kind="stable")
+        cap_edge_comp = component[node[:n_edges]]
+        cap_units = np.stack([end, start, n_pts + cap_edge_comp, end], axis=1)[cap_order]
+        cap_bins = edge_region[cap_order]
+        units = np.concatenate([in_units, cap_units]).T.astype(np.intp)
+        n_in, n_units = len(in_units), len(in_units) + len(cap_units)
+        unit = np.arange(n_units)
+        # Column of each corner's normal in the buffer [N | n1 | n2]: a and c lie on both
+        # triangles of a unit, b only on the first, d only on the second.
+        corner_column = np.stack([unit, n_units + unit, unit, 2 * n_units + unit])
+        paired = np.r_[unit_triangles[1] >= 0, np.zeros(len(cap_units), bool)]
+        use = np.stack([np.ones(n_units, bool)] * 3 + [paired])  # (4, U) real corners
+        use[:, n_in:] = False
 
-    def volumes_and_normals(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Volumes (R,) at ``points`` (V, 3) and every triangle's ``n_t`` (3, T), caps last."""
+        rows, cols = units[use], corner_column[use]
+        vertex_sums = sp.csr_matrix((np.ones(len(rows)), (rows, cols)),
+                                    shape=(n_pts, 3 * n_units))
+        # Interior vertices: every incident input triangle in one region, on no boundary.
+        corner_bin = np.repeat(bins, 3).astype(np.float64)
+        corner_vertex = all_input.ravel()
+        count = np.bincount(corner_vertex, minlength=n_pts)
+        total = np.bincount(corner_vertex, weights=corner_bin, minlength=n_pts)
+        squares = np.bincount(corner_vertex, weights=corner_bin**2, minlength=n_pts)
+        on_boundary = np.zeros(n_pts, bool)
+        on_boundary[node_key] = True
+        interior = (count > 0) & (total * total == squares * count) & ~on_boundary
+        region = np.divide(total, count, out=np.full(n_pts, float(n_reg)), where=count > 0)
+        interior &= region < n_reg
+        vertex_region = np.where(interior, np.rint(region), n_reg).astype(np.int64)
+
+        # Border entries: the rest of the (region, vertex) pairs with a possible gradient.
+        unit_bin = np.r_[in_bins, cap_bins]
+        rim = use.copy()
+        rim[:2, n_in:] = True  # a cap unit's rim corners a, b (its c is the cap centre)
+        direct_vertex, direct_column = units[rim], corner_column[rim]
+        direct_region = np.broadcast_to(unit_bin, units.shape)[rim]
+        border = (direct_region < n_reg) & ~interior[direct_vertex]
+        direct_vertex, direct_column = direct_vertex[border], direct_column[border]
+        direct_region = direct_region[border]
+        pair_key, pair_of_cap = np.unique(cap_edge_comp[cap_order] * (n_reg + 1) + cap_bins,
+                                          return_inverse=True)
+        pair_comp, pair_region = pair_key // (n_reg + 1), pair_key % (n_reg + 1)
+        by_component = np.argsort(component, kind="stable")
+        component_start = np.cumsum(size).astype(np.int64) - size.astype(np.int64)
+        member_count = size[pair_comp].astype(np.int64)
+        offset = np.arange(member_count.sum()) - np.repeat(
+            np.cumsum(member_count) - member_count, member_count)
+        member_node = by_component[np.repeat(component_start[pair_comp], member_count) + offset]
+        member_pair = np.repeat(np.arange(len(pair_key)), member_count)
+        member_vertex = node_key[member_node]
+        member_region = pair_region[member_pair]
+        stride = max(n_reg, 1)
+        key = np.concatenate([direct_vertex * stride + direct_region,
+                              member_vertex * stride + member_region])
+        border_key, border_of = np.unique(key, return_inverse=True)
+        n_direct = len(direct_vertex)
+        n_border = len(border_key)
+        border_direct = sp.csr_matrix(
+            (np.ones(n_direct), (border_of[:n_direct], direct_column)),
+            shape=(n_border, 3 * n_units))
+        cap_pairs = sp.csr_matrix(
+            (np.ones(len(cap_units)), (pair_of_cap, n_in + np.arange(len(cap_units)))),
+            shape=(len(pair_key), 3 * n_units))
+        cap_handoff = sp.csr_matrix(
+            (1.0 / size[pair_comp[member_pair]], (border_of[n_direct:], member_pair)),
+            shape=(n_border, len(pair_key)))
+        border_region, border_vertex = border_key % stride, border_key // stride
+        # Border entries that share a vertex, for the Jacobian's cross terms.
+        first = np.r_[True, border_vertex[1:] != border_vertex[:-1]][:n_border]
+        run = np.cumsum(first) - 1
+        run_start = np.flatnonzero(first)
+        run_length = np.diff(np.r_[run_start, n_border])
+        length = run_length[run]
+        pair_a = np.repeat(np.arange(n_border), length)
+        pair_b = np.repeat(run_start[run], length) + (
+            np.arange(length.sum()) - np.repeat(np.cumsum(length) - length, length))
+        inside = np.flatnonzero(vertex_region < n_reg)
+        return cls(n_reg, n_pts, cap_centres, units, n_in, unit_triangles, vertex_sums,
+                   vertex_region, border_region, border_vertex, border_direct, cap_pairs,
+                   cap_handoff, np.r_[vertex_region[inside], border_region],
+                   np.r_[inside, border_vertex], pair_a, pair_b,
+                   border_region[pair_a] * stride + border_region[pair_b],
+                   (border_vertex[run_start], run_start), _runs(in_bins), _runs(cap_bins),
+                   tuple(np.ascontiguousarray(units[:, lo:lo + _CHUNK]).ravel()
+                         for lo in range(0, n_units, _CHUNK)))
+
+    @property
+    def num_units(self) -> int:
+        return self.units.shape[1]
+
+    def extend(self, centred: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Write the cap centres of ``centred`` (3, V) after it in ``out`` (3, V + C)."""
+        for k in range(3):
+            out[k, self.num_points:] = self.cap_centres @ centred[k]
+        return out
+
+    def pass_volumes(self, ext: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+        """(R,) volumes at the centred, extended points ``ext`` (3, V + C).
+
+        With ``normals`` (3, 3U) it also receives every unit's ``[N | n1 | n2]``. One chunked
+        pass: each unit's corners are gathered once into cache-sized buffers.
+        """
+        n_units = self.num_units
+        det = np.empty(n_units)
+        scratch, spare = np.empty(_CHUNK), np.empty((3, _CHUNK))
+        gathered = np.empty((3, 4 * _CHUNK))
+        for lo, corners in zip(range(0, n_units, _CHUNK), self.unit_chunks):
+            m = len(corners) // 4
+            hi = lo + m
+            g = gathered[:, :4 * m]
+            np.take(ext, corners, axis=1, out=g, mode="clip")  # indices are valid; no checks
+            a, ab, ac, ad = g[:, :m], g[:, m:2 * m], g[:, 2 * m:3 * m], g[:, 3 * m:]
+            s = scratch[:m]
+            np.subtract(ad, ab, out=ad)  # d − b
+            np.subtract(ac, a, out=ac)
+            total = spare[:, :m] if normals is None else normals[:, lo:hi]
+            _cross_into(ac, ad, total, s)
+            if normals is not None:
+                np.subtract(ab, a, out=ab)
+                first = normals[:, n_units + lo:n_units + hi]
+                _cross_into(ab, ac, first, s)
+                np.subtract(total, first, out=normals[:, 2 * n_units + lo:2 * n_units + hi])
+            out = det[lo:hi]
+            np.multiply(a[0], total[0], out=out)
+            for k in (1, 2):
+                np.multiply(a[k], total[k], out=s)
+                out += s
+        vols = np.zeros(self.num_regions + 1)
+        for (present, starts), part in ((self.input_bins, det[:self.num_input_units]),
+                                        (self.cap_bins, det[self.num_input_units:])):
+            if len(starts):
+                vols[present] += np.add.reduceat(part, starts)
+        return vols[:self.num_regions] / 6.0
+
+    def centred(self, points: np.ndarray) -> np.ndarray:
+        """(3, V + C) extended points centred on the points' mean, ready for a pass."""
         p = np.asarray(points, dtype=np.float64)
-        ext = np.concatenate([p.T, (self.cap_centres @ p).T], axis=1)
-        if ext.shape[1]:
-            ext -= ext[:, :self.num_points].mean(axis=1, keepdims=True)
-        a, b, c = gather_columns(ext, self.triangles)
-        b -= a
-        c -= a
-        normals = cross_columns(b, c)
-        det = np.einsum("ij,ij->j", a, normals)
-        vols = np.bincount(self.triangle_bin, weights=det, minlength=self.num_regions + 1)
-        return vols[:self.num_regions] / 6.0, normals
-
-    def gradients(self, normals: np.ndarray) -> np.ndarray:
-        """(N, 3) float64 entry gradients from :meth:`volumes_and_normals`' ``n_t``."""
-        return np.stack([self.gradient_operator @ n for n in normals], axis=1)
+        ext = np.empty((3, self.num_points + self.cap_centres.shape[0]))
+        if len(p):
+            np.subtract(p.T, p.mean(axis=0)[:, None], out=ext[:, :self.num_points])
+        return self.extend(ext[:, :self.num_points], ext)
 
     def volumes(self, points: np.ndarray) -> np.ndarray:
         """(R,) float64: each region's capped volume at ``points`` (V, 3)."""
-        return self.volumes_and_normals(points)[0]
+        return self.pass_volumes(self.centred(points))
+
+    def volumes_and_normals(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Volumes (R,) at ``points`` (V, 3) and the normals buffer ``[N | n1 | n2]`` (3, 3U)."""
+        normals = np.empty((3, 3 * self.num_units))
+        return self.pass_volumes(self.centred(points), normals), normals
+
+    def flipped_triangles(self, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+        """Input triangles whose normal turned by more than 90° between two normals buffers."""
+        n_units, n_in = self.num_units, self.num_input_units
+        out = []
+        for slot, start in enumerate((n_units, 2 * n_units)):
+            dots = np.einsum("ij,ij->j", before[:, start:start + n_in],
+                             after[:, start:start + n_in])
+            out.append(self.unit_triangles[slot][dots < 0])
+        return np.concatenate(out)
+
+    def normal_sums(self, normals: np.ndarray) -> np.ndarray:
+        """(3, V): every vertex's sum of its input triangles' doubled area normals."""
+        return np.stack([self.vertex_sums @ n for n in normals])
+
+    def border_gradients(self, normals: np.ndarray) -> np.ndarray:
+        """(3, B): ``∂V_r/∂p_v`` at the border entries."""
+        return np.stack([self.border_direct @ n + self.cap_handoff @ (self.cap_pairs @ n)
+                         for n in normals]) / 6.0
+
+    def gradients(self, normals: np.ndarray) -> np.ndarray:
+        """(N, 3) float64 entry gradients from a normals buffer."""
+        inside = self.vertex_region < self.num_regions
+        interior = self.normal_sums(normals)[:, inside] / 6.0
+        return np.concatenate([interior, self.border_gradients(normals)], axis=1).T
 
     def volumes_and_gradients(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Volumes (R,) and gradients (N, 3) at the entries, both float64."""
