@@ -121,11 +121,11 @@ class _Fields:
         caps = self.caps
         if self.smoothed is not None:
             c = self.smoothed
-            regions = c.indices[c.data != 0]
-        else:
-            regions = np.r_[caps.vertex_region[self.interior != 0],
-                            caps.border_region[self.border != 0]]
-        return np.bincount(regions, minlength=caps.num_regions + 1)[:caps.num_regions] > 0
+            return np.bincount(c.indices[c.data != 0], minlength=caps.num_regions) > 0
+        n = caps.num_regions
+        size = np.bincount(caps.vertex_region, weights=np.abs(self.interior), minlength=n + 1)
+        size += np.bincount(caps.border_region, weights=np.abs(self.border), minlength=n + 1)
+        return size[:n] > 0
 
     def jacobian(self, along_interior: np.ndarray, along_border: np.ndarray) -> np.ndarray:
         """(R, R) float64: ``∂V_r/∂α_s`` from ``u · ∇V_r`` at the current points."""
@@ -315,7 +315,7 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
         if options.direction == "normal":
             sums = caps.normal_sums(normals_before)
             length = np.sqrt(np.einsum("ij,ij->j", sums, sums))
-            u = np.divide(sums, length, out=np.zeros_like(sums), where=length > 0)
+            u = sums * np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)
             border = caps.border_gradients(normals_before)
             along = (length / 6.0, np.einsum("ij,ij->j", u[:, caps.border_vertex], border))
             fields = _Fields.build(caps, u, *along, weight, pre, options.smoothing)
