@@ -155,3 +155,31 @@ def test_region_volumes_add_up_where_three_regions_meet():
         vols, meshgen.reference_region_volumes(pts, mesh, face_regions, 3), rtol=1e-12)
     assert vols.sum() == pytest.approx(compute_volume(pts, tris), rel=1e-12)
     np.testing.assert_allclose(caps.volumes(pts + 100.0), vols, rtol=1e-9)
+
+
+def test_paired_units_give_every_triangle_normal_and_vertex_sum():
+    """Quads pair into one unit; the unit normals still give each input triangle its own."""
+    mesh, tris, face_regions, tri_face = split_cylinder()
+    caps = CappedVolumes.build(tris, face_regions[tri_face], 3, len(mesh.points))
+    assert caps.num_input_units < len(tris)
+    rng = np.random.default_rng(7)
+    pts = mesh.points + rng.normal(scale=0.05, size=mesh.points.shape)
+    _, normals = caps.volumes_and_normals(pts)
+    a, b, c = (pts[tris[:, k]] for k in range(3))
+    want = np.cross(b - a, c - a)
+    n_units, n_in = caps.num_units, caps.num_input_units
+    got = np.zeros_like(want)
+    for slot, start in enumerate((n_units, 2 * n_units)):
+        real = caps.unit_triangles[slot] >= 0
+        got[caps.unit_triangles[slot][real]] = normals[:, start:start + n_in][:, real].T
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
+    sums = np.zeros_like(pts)
+    np.add.at(sums, tris.ravel(), np.repeat(want, 3, axis=0))
+    np.testing.assert_allclose(caps.normal_sums(normals).T, sums, rtol=1e-12, atol=1e-13)
+    moved = pts.copy()
+    moved[tris[0, 0]] = b[0] + c[0] - a[0]  # across the opposite edge: triangle 0 flips
+    a2, b2, c2 = (moved[tris[:, k]] for k in range(3))
+    reference = np.flatnonzero(np.einsum("ij,ij->i", want, np.cross(b2 - a2, c2 - a2)) < 0)
+    got = caps.flipped_triangles(normals, caps.volumes_and_normals(moved)[1])
+    assert 0 in reference
+    np.testing.assert_array_equal(np.sort(got), reference)
