@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -36,6 +37,7 @@ if TYPE_CHECKING:
     from .regions import Precomputed
 
 Progress = Callable[[int, int], None]
+FRAME_WORKERS = int(os.environ.get("VOLSKIN_FRAME_WORKERS", min(4, os.cpu_count() or 1)))
 DEBUG_COLORS = ("regions", "gamma")
 
 
@@ -238,20 +240,29 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
                         faces=len(mesh.face_vertex_counts), frames=frames,
                         skinning_method=mesh.skinning_method, corrected=pre is not None)
     solve_options = options.settings.solve_options()
-    for frame in range(frames):
+
+    def bake_frame(frame: int) -> dict | None:
         skinned = skinner.skin_points(frame)
+        diagnostics = None
         if pre is not None:
-            corrected, diagnostics = correct_frame(
+            skinned, solved = correct_frame(
                 pre, skinned.astype(np.float64), options=solve_options,
                 root_rotation=mesh.root_motion[frame, :3, :3])
-            report.per_frame.append({"time": float(mesh.times[frame]),
-                                     **diagnostics.to_dict()})
-            skinned = corrected
+            diagnostics = {"time": float(mesh.times[frame]), **solved.to_dict()}
         points[frame] = skinner.to_mesh_space(skinned, frame)
         extents[frame] = compute_extent(points[frame])
         if normals is not None:
             normals[frame] = skinner.skin_normals(frame)
-        step()
+        return diagnostics
+
+    # Frames are independent (farm.md §2), so corrected ones share the cores; numpy releases
+    # the GIL in its array passes. Results land by frame index: order never matters.
+    workers = FRAME_WORKERS if pre is not None and frames > 1 else 1
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for diagnostics in pool.map(bake_frame, range(frames)):
+            if diagnostics is not None:
+                report.per_frame.append(diagnostics)
+            step()
     if pre is None:
         return MeshCache(mesh=mesh, points=points, extents=extents, normals=normals), report
     report.regions = [
