@@ -69,6 +69,8 @@ class SkinnedMesh:
       blend-shape normal offsets change them.
     - ``source_ref``: a format-specific locator in the source file (e.g. glTF node and
       primitive indices), for a writer that rewrites its own format's input.
+    - ``bind_shape`` (V, 3) float64 or None: the bind-pose shape in skeleton space when it is not
+      ``rest_points · geom_bind`` (glTF with dequantization or scale folded into the IBMs).
     """
 
     prim_path: str
@@ -92,6 +94,7 @@ class SkinnedMesh:
     normals_interpolation: str | None = None
     posed_rest_normals: np.ndarray | None = None
     source_ref: tuple = ()
+    bind_shape: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         v = len(self.rest_points)
@@ -120,6 +123,7 @@ class SkinnedMesh:
         fix(self, "posed_rest_points",
             _frozen(self.posed_rest_points, np.float32, (t, v, 3), "posed_rest_points"))
         fix(self, "normals", _frozen(self.normals, np.float32, (-1, 3), "normals"))
+        fix(self, "bind_shape", _frozen(self.bind_shape, np.float64, (v, 3), "bind_shape"))
         n = -1 if self.normals is None else len(self.normals)
         fix(self, "posed_rest_normals",
             _frozen(self.posed_rest_normals, np.float32, (t, n, 3), "posed_rest_normals"))
@@ -139,6 +143,8 @@ class SkinnedMesh:
     def bind_points(self) -> np.ndarray:
         """(V, 3) float64: the bind-pose shape in skeleton space, the volume reference (the
         geomBindTransform of the first frame: a time-varying one is not a rest shape)."""
+        if self.bind_shape is not None:
+            return self.bind_shape.copy()
         points = self.rest_points.astype(np.float64)
         return points @ self.geom_bind[0, :3, :3] + self.geom_bind[0, 3, :3]
 

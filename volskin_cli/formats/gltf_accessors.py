@@ -20,6 +20,9 @@ TYPE_SHAPES = {"SCALAR": (1, 1), "VEC2": (1, 2), "VEC3": (1, 3), "VEC4": (1, 4),
 INDEX_TYPES = (5121, 5123, 5125)
 
 
+# A zero-filled accessor costs memory without costing file size: bound it (100M elements).
+MAX_ZERO_FILLED = 100_000_000
+
 class AccessorReader:
     """Decodes accessors of one file on demand, caching each result (read-only arrays)."""
 
@@ -58,6 +61,9 @@ class AccessorReader:
         count = accessor.get("count")
         if not isinstance(count, int) or count < 1:
             raise self.gltf.error(f"{what}: count {count!r} is not a positive integer")
+        if "bufferView" not in accessor and count > MAX_ZERO_FILLED:
+            raise self.gltf.error(f"{what}: count {count:,} without a bufferView is beyond "
+                                  f"{MAX_ZERO_FILLED:,} elements")
         columns, rows = TYPE_SHAPES[accessor["type"]]
         offset = _non_negative(self.gltf, accessor.get("byteOffset", 0), f"{what}: byteOffset")
         if "bufferView" in accessor:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
 from ..model import LINEAR, MESH, Scene, SkinnedMesh, StageInfo
 from . import ReadOptions
 from .gltf_accessors import AccessorReader
@@ -28,8 +29,20 @@ TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
 
 
 def read_gltf(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
-    """Read every skinned mesh of ``path``, sampled at ``options.frames`` or the animation's."""
-    gltf = load_gltf(Path(path))
+    """Read every skinned mesh of ``path``, sampled at ``options.frames`` or the animation's.
+
+    JSON of the wrong shape where an object, list or number belongs is a malformed file: it is
+    reported as such, in one line, whatever check it slipped past.
+    """
+    try:
+        return _read_gltf(Path(path), options)
+    except (TypeError, AttributeError, KeyError, IndexError, ValueError,
+            np.linalg.LinAlgError) as error:
+        raise InputError(path, f"malformed glTF ({type(error).__name__}: {error})") from None
+
+
+def _read_gltf(path: Path, options: ReadOptions) -> Scene:
+    gltf = load_gltf(path)
     skinned = [i for i, node in enumerate(gltf.items("nodes"))
                if isinstance(node, dict) and "mesh" in node and "skin" in node]
     if not skinned:
@@ -93,6 +106,7 @@ class _Skin:
     inverse_binds: np.ndarray  # (J, 4, 4) Gf form
     skinning: np.ndarray  # (T, J, 4, 4)
     root: int
+    bind_transform: np.ndarray | None  # (4, 4): see _common_rest_transform
 
 
 class _SceneReader:
@@ -101,6 +115,7 @@ class _SceneReader:
     def __init__(self, gltf: GltfFile, accessors: AccessorReader, sampler: AnimationSampler,
                  frames: np.ndarray, options: ReadOptions):
         self.gltf, self.accessors, self.sampler = gltf, accessors, sampler
+        self.rest_sampler = AnimationSampler(gltf, accessors, None)  # node TRS as authored
         self.frames, self.options = frames, options
         self.seconds = frames / options.fps
         self.parents = node_parents(gltf)
@@ -140,7 +155,13 @@ class _SceneReader:
             inverse_binds = np.broadcast_to(np.eye(4), (len(joints), 4, 4)).copy()
         if not np.isfinite(inverse_binds).all():
             raise self.gltf.error(f"skin {index}: inverseBindMatrices are not finite")
+        singular = np.abs(np.linalg.det(inverse_binds[:, :3, :3])) < 1e-12
+        if singular.any():
+            raise self.gltf.error(f"skin {index}: inverse bind matrix of joint "
+                                  f"{int(np.argmax(singular))} is singular")
         globals_ = global_xforms(self.sampler, self.parents, joints, self.seconds)
+        rest = global_xforms(self.rest_sampler, self.parents, joints, self.seconds[:1])
+        rest_skinning = inverse_binds @ np.stack([rest[j][0] for j in joints])
         joint_globals = np.stack([globals_[j] for j in joints], axis=1)  # (T, J, 4, 4)
         position = {node: j for j, node in enumerate(joints)}
         parents = []
@@ -153,7 +174,8 @@ class _SceneReader:
         root = next(j for j, node in enumerate(joints) if int(self.parents[node]) not in position)
         return _Skin(joints=joints, names=tuple(unique_names(
             [self.node_labels[j] for j in joints], joints)), parents=parents,
-            inverse_binds=inverse_binds, skinning=inverse_binds[None] @ joint_globals, root=root)
+            inverse_binds=inverse_binds, skinning=inverse_binds[None] @ joint_globals, root=root,
+            bind_transform=_common_rest_transform(rest_skinning))
 
     # -- meshes -----------------------------------------------------------------------------
     def read_node(self, node_index: int) -> list[SkinnedMesh]:
@@ -204,16 +226,23 @@ class _SceneReader:
                                            what)
         frames = len(self.frames)
         identity = np.broadcast_to(np.eye(4), (frames, 4, 4))
+        binds = np.linalg.inv(skin.inverse_binds)
+        bind_shape = None
+        if skin.bind_transform is not None:  # rest shape and joints in scene units alike
+            bind_shape = (points.astype(np.float64) @ skin.bind_transform[:3, :3]
+                          + skin.bind_transform[3, :3])
+            binds = binds @ skin.bind_transform
         return SkinnedMesh(
             prim_path=prim_path, kind=MESH, rest_points=points,
             face_vertex_counts=np.full(len(faces) // 3, 3, np.int32), face_vertex_indices=faces,
             joint_names=skin.names, joint_parents=skin.parents, joint_indices=indices,
-            joint_weights=weights, joint_bind_xforms=np.linalg.inv(skin.inverse_binds),
+            joint_weights=weights, joint_bind_xforms=binds,
             skinning_method=LINEAR, times=self.frames, skinning_xforms=skin.skinning,
             geom_bind=identity, skel_to_mesh=identity,
             root_motion=skin.skinning[:, skin.root], posed_rest_points=posed,
             normals=normals, normals_interpolation=None if normals is None else "vertex",
-            posed_rest_normals=posed_normals, source_ref=(node_index, mesh_index, k))
+            posed_rest_normals=posed_normals, source_ref=(node_index, mesh_index, k),
+            bind_shape=bind_shape)
 
     def _faces(self, primitive: dict, count: int, what: str) -> np.ndarray:
         """Flat triangle corner indices; strips and fans triangulated (gltf.md §2)."""
@@ -249,8 +278,17 @@ class _SceneReader:
         index_sets, weight_sets = [], []
         for n in range(sets):
             accessor = attributes[f"JOINTS_{n}"]
-            if self.accessors.component_type(accessor) not in (5121, 5123):
-                raise self.gltf.error(f"{what}: JOINTS_{n} is not unsigned byte or short")
+            if self.accessors.component_type(accessor) not in (5121, 5123) or \
+                    self.gltf.item("accessors", accessor).get("normalized"):
+                raise self.gltf.error(f"{what}: JOINTS_{n} is not unnormalized unsigned byte "
+                                      "or short (SPEC §3.7.3.1)")
+            weight_accessor = attributes[f"WEIGHTS_{n}"]
+            weight_type = self.accessors.component_type(weight_accessor)
+            if weight_type != 5126 and not (
+                    weight_type in (5121, 5123)
+                    and self.gltf.item("accessors", weight_accessor).get("normalized")):
+                raise self.gltf.error(f"{what}: WEIGHTS_{n} is neither float nor normalized "
+                                      "unsigned byte or short")
             index_sets.append(self._attribute(attributes, f"JOINTS_{n}", what, count, 4))
             weight_sets.append(self._attribute(attributes, f"WEIGHTS_{n}", what, count, 4))
         indices = np.concatenate(index_sets, axis=1)
@@ -326,3 +364,21 @@ class _SceneReader:
             raise self.gltf.error(f"node {node_index}: {default.size} default weights for "
                                   f"{targets} morph targets")
         return np.broadcast_to(default, (len(self.frames), targets))
+
+
+def _common_rest_transform(rest_skinning: np.ndarray) -> np.ndarray | None:
+    """The transform every joint applies at the file's rest pose, when they all agree.
+
+    Skinned at its un-animated node transforms, a mesh whose IBMs hold a dequantization
+    (KHR_mesh_quantization) or a folded scale is that one transform of POSITION: the true rest
+    shape in scene units (gltf.md §4: rest geometry through the skin, never raw POSITION). When
+    the joints disagree, the nodes hold a pose, not the bind pose, and POSITION is the rest
+    shape. None means POSITION as it is.
+    """
+    first = rest_skinning[0]
+    scale = max(float(np.abs(first).max()), 1.0)
+    if not np.allclose(rest_skinning, first, rtol=0, atol=1e-6 * scale):
+        return None
+    if np.allclose(first, np.eye(4), rtol=0, atol=1e-9 * scale):
+        return None
+    return first
