@@ -308,3 +308,18 @@ def test_area_metric_makes_the_displacement_resolution_independent(metric, grade
     fine_heights, profile = ring_profile(fine, options)
     gap = np.abs(np.interp(heights, fine_heights, profile) - reference).max() / reference.max()
     assert (gap < 0.05) == agrees, gap
+
+
+@pytest.mark.parametrize("direction", ["normal", "axes"])
+def test_a_singular_system_leaves_the_frame_as_skinned_and_says_why(direction, monkeypatch):
+    case = bent(12, 16, n_joints=3)
+    pre = case.prepare()
+
+    def singular(*args):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(np.linalg, "solve", singular)
+    out, diag = correct_frame(pre, case.skinned, options=SolveOptions(direction=direction))
+    np.testing.assert_array_equal(out, case.skinned)
+    assert all(reason.startswith("singular system") for reason in diag.uncorrected.values())
+    assert len(diag.uncorrected) == 3

@@ -238,19 +238,21 @@ def _solve_normal(frame, fields, target, active, vols, normals, along, options):
 
 def _solve_axes(frame, target, active, vols, normals, axes, weight, pre, options):
     """Three exact linear sub-steps along the rows of ``axes``; returns the displacement
-    (3, V), volumes and normals."""
+    (3, V), volumes, normals and the regions that could move along no axis."""
     base = frame.base
+    frozen_along = []
     for k in range(3):
         u = np.ascontiguousarray(axes[k][:, None])
         along = frame.along(normals, u)
         fields = _Fields.build(frame.caps, u, *along, weight, pre, options.smoothing)
         moving = active & fields.movable()
+        frozen_along.append(active & ~moving)
         alpha = np.zeros(len(target))
         alpha[moving] = np.linalg.solve(fields.jacobian(*along)[np.ix_(moving, moving)],
                                         (target - vols)[moving] / (3 - k))
         vols, normals = frame.evaluate(base, u, fields.displacement(alpha))
         base = frame.ext[:, :frame.caps.num_points].copy()
-    return base - frame.base, vols, normals
+    return base - frame.base, vols, normals, np.logical_and.reduce(frozen_along)
 
 
 def _root_axes(root_rotation: np.ndarray | None) -> np.ndarray:
@@ -323,14 +325,21 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
             for r in np.flatnonzero(frozen):
                 reasons[r] = "no free vertex can change its volume (γ = 0)"
             active &= ~frozen
-            if active.any():
+        try:
+            if options.direction == "normal" and active.any():
                 move, vols_after, normals_after, iterations = _solve_normal(
                     frame, fields, target, active, vols_before, normals_before, along, options)
-        elif active.any():
-            move, vols_after, normals_after = _solve_axes(
-                frame, target, active, vols_before, normals_before, _root_axes(root_rotation),
-                weight, pre, options)
-            iterations = 3
+            elif options.direction == "axes" and active.any():
+                move, vols_after, normals_after, frozen = _solve_axes(
+                    frame, target, active, vols_before, normals_before,
+                    _root_axes(root_rotation), weight, pre, options)
+                iterations = 3
+                for r in np.flatnonzero(frozen):
+                    reasons[r] = "no free vertex can change its volume (γ = 0)"
+        except np.linalg.LinAlgError:  # dependent direction fields: leave the frame as skinned
+            move, vols_after, normals_after, iterations = None, vols_before, normals_before, 0
+            for r in np.flatnonzero(active):
+                reasons[r] = "singular system (the regions' direction fields are dependent)"
 
     if move is None:
         out, ratio = skinned.copy(), np.zeros(0)
