@@ -159,21 +159,33 @@ def _entry_matrix(caps: CappedVolumes, interior: np.ndarray, border: np.ndarray)
 
 
 class _Frame:
-    """One frame's evaluation buffers: points centred on the skinned mean, extended by caps."""
+    """One frame's evaluation buffers: points centred on the skinned mean, extended by caps.
+
+    The buffers are this thread's (:meth:`CappedVolumes.buffer`), reused from frame to frame:
+    three normals buffers hold the skinned pose's, the current iterate's and a trial's.
+    """
 
     def __init__(self, caps: CappedVolumes, points: np.ndarray):
         self.caps = caps
         n = caps.num_points
-        self.base = np.ascontiguousarray(points.T)
+        self.base = caps.buffer("frame.base", (3, n))
+        np.copyto(self.base, points.T)
         # Row sums of the contiguous (3, V) copy: far faster than a mean over axis 0.
         self.origin = self.base.sum(axis=1) / max(n, 1)
         self.base -= self.origin[:, None]
-        self.ext = np.empty((3, n + caps.cap_centres.shape[0]))
-        self.move = np.empty((3, n))
+        self.ext = caps.buffer("frame.ext", (3, n + caps.cap_centres.shape[0]))
+        self.move = caps.buffer("frame.move", (3, n))
+        self.slots = [caps.buffer(f"frame.normals{k}", (3, 3 * caps.num_units))
+                      for k in range(3)]
+        self.before: np.ndarray | None = None
 
     def evaluate(self, base: np.ndarray, u: np.ndarray | None = None,
-                 beta: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Volumes and normals buffer at ``base + beta u``."""
+                 beta: np.ndarray | None = None, keep: np.ndarray | None = None,
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Volumes and normals buffer at ``base + beta u``.
+
+        The normals land in a buffer that is neither the first evaluation's nor ``keep``.
+        """
         caps, n = self.caps, self.caps.num_points
         ext = self.ext
         if beta is None:
@@ -182,7 +194,9 @@ class _Frame:
             np.multiply(u, beta, out=self.move)
             np.add(base, self.move, out=ext[:, :n])
         caps.extend(ext[:, :n], ext)
-        normals = np.empty((3, 3 * caps.num_units))
+        normals = next(b for b in self.slots if b is not self.before and b is not keep)
+        if self.before is None:
+            self.before = normals
         return caps.pass_volumes(ext, normals), normals
 
     def along(self, normals: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -222,7 +236,8 @@ def _solve_normal(frame, fields, target, active, vols, normals, along, options):
             trial = alpha.copy()
             trial[active] += step * 0.5**halving
             beta_trial = fields.displacement(trial)
-            vols_trial, normals_trial = frame.evaluate(frame.base, fields.u, beta_trial)
+            vols_trial, normals_trial = frame.evaluate(frame.base, fields.u, beta_trial,
+                                                       keep=normals)
             error_trial = _worst(vols_trial, target, active)
             if error_trial < error:
                 break
@@ -250,7 +265,7 @@ def _solve_axes(frame, target, active, vols, normals, axes, weight, pre, options
         alpha = np.zeros(len(target))
         alpha[moving] = np.linalg.solve(fields.jacobian(*along)[np.ix_(moving, moving)],
                                         (target - vols)[moving] / (3 - k))
-        vols, normals = frame.evaluate(base, u, fields.displacement(alpha))
+        vols, normals = frame.evaluate(base, u, fields.displacement(alpha), keep=normals)
         base = frame.ext[:, :frame.caps.num_points].copy()
     return base - frame.base, vols, normals, np.logical_and.reduce(frozen_along)
 

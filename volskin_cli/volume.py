@@ -17,7 +17,9 @@ Only numpy and scipy; no I/O.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -320,6 +322,30 @@ class CappedVolumes:
     def num_units(self) -> int:
         return self.units.shape[1]
 
+    @cached_property
+    def _local(self) -> threading.local:
+        return threading.local()
+
+    def workspace(self) -> dict:
+        """This thread's scratch buffers for passes over this mesh (reused, never shared).
+
+        Fresh multi-megabyte buffers cost page faults on every pass; each thread keeps its own
+        so that frames evaluated in parallel never share one. Callers own the keys they set.
+        """
+        local = self._local
+        space = getattr(local, "space", None)
+        if space is None:
+            space = local.space = {}
+        return space
+
+    def buffer(self, name: str, shape: tuple) -> np.ndarray:
+        """This thread's float64 buffer ``name`` of ``shape`` (contents undefined)."""
+        space = self.workspace()
+        array = space.get(name)
+        if array is None or array.shape != shape:
+            array = space[name] = np.empty(shape)
+        return array
+
     def extend(self, centred: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write the cap centres of ``centred`` (3, V) after it in ``out`` (3, V + C)."""
         for k in range(3):
@@ -333,9 +359,10 @@ class CappedVolumes:
         pass: each unit's corners are gathered once into cache-sized buffers.
         """
         n_units = self.num_units
-        det = np.empty(n_units)
-        scratch, spare = np.empty(_CHUNK), np.empty((3, _CHUNK))
-        gathered = np.empty((3, 4 * _CHUNK))
+        det = self.buffer("pass.det", (n_units,))
+        scratch = self.buffer("pass.scratch", (_CHUNK,))
+        spare = self.buffer("pass.spare", (3, _CHUNK))
+        gathered = self.buffer("pass.gathered", (3, 4 * _CHUNK))
         for lo, corners in zip(range(0, n_units, _CHUNK), self.unit_chunks):
             m = len(corners) // 4
             hi = lo + m
