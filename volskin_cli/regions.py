@@ -86,8 +86,9 @@ class Precomputed:
       incident rest edge length, all float64.
 
     Derived on construction (not saved): ``gamma`` (V,); ``rest_volumes`` (R,) float64, the
-    capped region volumes, and ``total_rest_volume``, the whole mesh's (holes capped); the
-    sparse operators of both scopes; ``neighbour_average`` on first use.
+    capped region volumes; the local scope's sparse operators. On first use:
+    ``total_rest_volume``, the whole mesh's (holes capped), the global scope's operators
+    (``global_volumes``) and ``neighbour_average``.
     """
 
     num_points: int
@@ -106,11 +107,9 @@ class Precomputed:
     fingerprint: str
     gamma: np.ndarray = field(init=False, repr=False)
     rest_volumes: np.ndarray = field(init=False, repr=False)
-    total_rest_volume: float = field(init=False, repr=False)
     weld_average: sp.csr_matrix = field(init=False, repr=False)
     weld_is_identity: bool = field(init=False, repr=False)
     local_volumes: CappedVolumes = field(init=False, repr=False)
-    global_volumes: CappedVolumes = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         fix = object.__setattr__
@@ -126,10 +125,18 @@ class Precomputed:
         tri_region = self.face_regions[self.triangle_face].astype(np.int64)
         fix(self, "local_volumes", CappedVolumes.build(
             self.triangles, tri_region, len(self.region_joints), welded))
-        fix(self, "global_volumes", CappedVolumes.build(
-            self.triangles, np.zeros(len(self.triangles), np.int64), 1, welded))
         fix(self, "rest_volumes", _readonly(self.local_volumes.volumes(self.welded_points)))
-        fix(self, "total_rest_volume", float(self.global_volumes.volumes(self.welded_points)[0]))
+
+    @cached_property
+    def global_volumes(self) -> CappedVolumes:
+        """The whole mesh as one capped region (``global`` scope), built on first use."""
+        return CappedVolumes.build(self.triangles, np.zeros(len(self.triangles), np.int64), 1,
+                                   self.num_welded)
+
+    @cached_property
+    def total_rest_volume(self) -> float:
+        """The whole mesh's rest volume, holes capped."""
+        return float(self.global_volumes.volumes(self.welded_points)[0])
 
     @cached_property
     def neighbour_average(self) -> sp.csr_matrix:
@@ -303,10 +310,15 @@ def _region_adjacency(triangles, triangle_label, num_labels, num_welded) -> np.n
     edges = triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     label = np.repeat(triangle_label, 3)
     keep = label >= 0
-    edges, label = np.sort(edges[keep], axis=1), label[keep]
-    order = np.lexsort((label, edges[:, 1], edges[:, 0]))
-    key = edges[order, 0] * num_welded + edges[order, 1]
-    label = label[order]
+    edges, label = np.sort(edges[keep], axis=1), label[keep].astype(np.int64)
+    key = edges[:, 0].astype(np.int64) * num_welded + edges[:, 1]
+    labels = max(int(num_labels), 1)
+    if float(num_welded) ** 2 * labels < 2.0**62:  # one sort of (edge, label) keys
+        combined = np.sort(key * labels + label)
+        key, label = combined // labels, combined % labels
+    else:
+        order = np.lexsort((label, key))
+        key, label = key[order], label[order]
     same_edge = key[1:] == key[:-1]
     a, b = label[:-1][same_edge], label[1:][same_edge]
     different = a != b
@@ -466,9 +478,14 @@ def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
     joint_field = np.divide(joint_field, region_peak, out=np.zeros(n_welded),
                             where=region_peak > 0)
     bulge = np.zeros(n_welded)
+    # Each region's vertices and closure in one stable sort (ascending, like flatnonzero).
+    by_region = np.argsort(vertex_region, kind="stable")
+    member_start = np.searchsorted(vertex_region[by_region], np.arange(n_regions + 1))
+    closure_start = np.searchsorted(closure_region, np.arange(n_regions + 1))  # sorted keys
     for r, joint in enumerate(region_joint):
-        members = np.flatnonzero(vertex_region == r)
-        bulge[members] = _bulge(welded, members, closure_vertex[closure_region == r], joint,
+        members = by_region[member_start[r]:member_start[r + 1]]
+        bulge[members] = _bulge(welded, members,
+                                closure_vertex[closure_start[r]:closure_start[r + 1]], joint,
                                 positions, parents, scale)
     mu = mix[np.where(dominant >= 0, dominant, n_joints)]
     gamma = mu[:, 0] * in_region + mu[:, 1] * joint_field + mu[:, 2] * bulge
