@@ -202,6 +202,17 @@ def compute_fingerprint(bind_points, face_vertex_counts, face_vertex_indices, jo
     return digest.hexdigest()
 
 
+def _sorted_unique(values: np.ndarray) -> np.ndarray:
+    """``np.unique`` of a 1-D integer array by one sort (faster than its hash path here)."""
+    values = np.sort(values)
+    if len(values) < 2:
+        return values
+    keep = np.empty(len(values), bool)
+    keep[0] = True
+    np.not_equal(values[1:], values[:-1], out=keep[1:])
+    return values[keep]
+
+
 def _weld(points: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
     """Welded index of each point (transitive closure of close pairs) and the welded means."""
     n = len(points)
@@ -390,7 +401,7 @@ def _lumped_area_and_edge_length(points, triangles, counts, indices, weld_map):
     following = np.where(corner + 1 == offsets[face] + counts[face], offsets[face], corner + 1)
     edges = np.sort(np.stack([weld_map[indices], weld_map[indices[following]]], 1), axis=1)
     edges = edges[edges[:, 0] != edges[:, 1]]
-    key = np.unique(edges[:, 0] * np.int64(max(n, 1)) + edges[:, 1])
+    key = _sorted_unique(edges[:, 0] * np.int64(max(n, 1)) + edges[:, 1])
     edges = np.stack([key // max(n, 1), key % max(n, 1)], axis=1)
     length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
     total = np.bincount(edges.ravel(), weights=np.repeat(length, 2), minlength=n)
@@ -468,7 +479,7 @@ def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
     vertex_region[np.bincount(tris.ravel(), minlength=n_welded) == 0] = -1
 
     in_region = vertex_region >= 0
-    closure = np.unique(np.repeat(tri_region, 3) * n_welded + tris.ravel())
+    closure = _sorted_unique(np.repeat(tri_region, 3) * n_welded + tris.ravel())
     closure = closure[closure >= 0]
     closure_region, closure_vertex = closure // n_welded, closure % n_welded
     joint_field = np.where(dominant >= 0, 1.0 - best, 0.0)

@@ -87,6 +87,10 @@ def _boundary_edges(triangles: np.ndarray, triangle_region: np.ndarray, num_poin
     return edge_region, start, end
 
 
+# NumPy drops and retakes the GIL around each of a pass's ~500 cache-sized calls; two threads
+# in passes at once convoy on it (measured: slower than one after the other), so passes over
+# any mesh take turns while the other threads run their sparse products and solves.
+_PASS_LOCK = threading.Lock()
 _CHUNK = 8192  # units per pass chunk: the chunk's temporaries stay in the L2 cache
 
 
@@ -358,6 +362,10 @@ class CappedVolumes:
         With ``normals`` (3, 3U) it also receives every unit's ``[N | n1 | n2]``. One chunked
         pass: each unit's corners are gathered once into cache-sized buffers.
         """
+        with _PASS_LOCK:
+            return self._pass_volumes(ext, normals)
+
+    def _pass_volumes(self, ext: np.ndarray, normals: np.ndarray | None) -> np.ndarray:
         n_units = self.num_units
         det = self.buffer("pass.det", (n_units,))
         scratch = self.buffer("pass.scratch", (_CHUNK,))
