@@ -53,7 +53,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from volskin_cli.options import RegionOptions
-from volskin_cli.volume import CappedVolumes
+from volskin_cli.volume import CappedVolumes, cross_rows
 
 FORMAT_VERSION = 1
 
@@ -216,7 +216,9 @@ def _sorted_unique(values: np.ndarray) -> np.ndarray:
 def _weld(points: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
     """Welded index of each point (transitive closure of close pairs) and the welded means."""
     n = len(points)
-    pairs = cKDTree(points).query_pairs(tolerance, output_type="ndarray") if n else \
+    # An unbalanced tree builds faster; the pairs (and so the components) are the same.
+    tree = cKDTree(points, balanced_tree=False) if n else None
+    pairs = tree.query_pairs(tolerance, output_type="ndarray") if n else \
         np.zeros((0, 2), np.int64)
     graph = sp.csr_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     count, labels = connected_components(graph, directed=False)
@@ -318,11 +320,12 @@ def _joint_table(names: Sequence[str], options: RegionOptions):
 
 def _region_adjacency(triangles, triangle_label, num_labels, num_welded) -> np.ndarray:
     """(L, L) int64: how many mesh edges each pair of labels shares."""
-    edges = triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    label = np.repeat(triangle_label, 3)
+    label = np.repeat(np.asarray(triangle_label, np.int64), 3)
     keep = label >= 0
-    edges, label = np.sort(edges[keep], axis=1), label[keep].astype(np.int64)
-    key = edges[:, 0].astype(np.int64) * num_welded + edges[:, 1]
+    start = triangles.ravel()[keep].astype(np.int64)
+    end = triangles[:, [1, 2, 0]].ravel()[keep].astype(np.int64)
+    label = label[keep]
+    key = np.minimum(start, end) * num_welded + np.maximum(start, end)
     labels = max(int(num_labels), 1)
     if float(num_welded) ** 2 * labels < 2.0**62:  # one sort of (edge, label) keys
         combined = np.sort(key * labels + label)
@@ -333,8 +336,8 @@ def _region_adjacency(triangles, triangle_label, num_labels, num_welded) -> np.n
     same_edge = key[1:] == key[:-1]
     a, b = label[:-1][same_edge], label[1:][same_edge]
     different = a != b
-    adjacency = np.zeros((num_labels, num_labels), np.int64)
-    np.add.at(adjacency, (a[different], b[different]), 1)
+    adjacency = np.bincount(a[different] * num_labels + b[different],
+                            minlength=num_labels * num_labels).reshape(num_labels, num_labels)
     return adjacency + adjacency.T
 
 
@@ -393,15 +396,16 @@ def _lumped_area_and_edge_length(points, triangles, counts, indices, weld_map):
     """Rest lumped vertex area (a third of incident triangle areas) and mean incident edge."""
     n = len(points)
     a, b, c = (points[triangles[:, k]] for k in range(3))
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    area = 0.5 * np.linalg.norm(cross_rows(b - a, c - a), axis=1)
     lumped = np.bincount(triangles.ravel(), weights=np.repeat(area / 3, 3), minlength=n)
     offsets = np.cumsum(counts) - counts
     face = np.repeat(np.arange(len(counts)), counts)
     corner = np.arange(len(indices))
     following = np.where(corner + 1 == offsets[face] + counts[face], offsets[face], corner + 1)
-    edges = np.sort(np.stack([weld_map[indices], weld_map[indices[following]]], 1), axis=1)
-    edges = edges[edges[:, 0] != edges[:, 1]]
-    key = _sorted_unique(edges[:, 0] * np.int64(max(n, 1)) + edges[:, 1])
+    start, end = weld_map[indices], weld_map[indices[following]]
+    real = start != end
+    start, end = start[real], end[real]
+    key = _sorted_unique(np.minimum(start, end) * np.int64(max(n, 1)) + np.maximum(start, end))
     edges = np.stack([key // max(n, 1), key % max(n, 1)], axis=1)
     length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
     total = np.bincount(edges.ravel(), weights=np.repeat(length, 2), minlength=n)
