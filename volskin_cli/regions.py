@@ -50,7 +50,6 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from volskin_cli.options import RegionOptions
 from volskin_cli.volume import CappedVolumes, cross_rows
@@ -213,13 +212,44 @@ def _sorted_unique(values: np.ndarray) -> np.ndarray:
     return values[keep]
 
 
+def _close_pairs(points: np.ndarray, tolerance: float) -> np.ndarray:
+    """(P, 2) int64: every pair of points at most ``tolerance`` apart.
+
+    Close points are close along any direction, so the candidates are the pairs whose
+    projections on one fixed, generic direction are within ``tolerance``: one sort, and each
+    candidate's distance is checked exactly. Where that sweep would test too many candidates
+    (points stacked along the direction), a k-d tree finds the same pairs.
+    """
+    n = len(points)
+    if n < 2:
+        return np.zeros((0, 2), np.int64)
+    direction = np.array([1.0, 0.7548776662466927, 0.5698402909980532])
+    projection = points @ (direction / np.sqrt(direction @ direction))
+    order = np.argsort(projection, kind="stable")
+    sorted_projection = projection[order]
+    slack = tolerance * (1 + 1e-6) + 1e-12 * float(np.abs(sorted_projection).max())
+    reach = np.searchsorted(sorted_projection, sorted_projection + slack, side="right")
+    following = reach - np.arange(n) - 1
+    if following.sum() > 8 * n + 1024:
+        from scipy.spatial import cKDTree  # only for degenerate layouts: its import is slow
+
+        # An unbalanced tree builds faster; the pairs (and so the components) are the same.
+        return cKDTree(points, balanced_tree=False).query_pairs(tolerance,
+                                                                output_type="ndarray")
+    first = np.repeat(np.arange(n), following)
+    second = first + 1 + (np.arange(len(first)) - np.repeat(np.cumsum(following) - following,
+                                                             following))
+    a, b = order[first], order[second]
+    gap = points[a] - points[b]
+    close = np.einsum("ij,ij->i", gap, gap) <= tolerance * tolerance
+    a, b = a[close], b[close]
+    return np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1).astype(np.int64)
+
+
 def _weld(points: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
     """Welded index of each point (transitive closure of close pairs) and the welded means."""
     n = len(points)
-    # An unbalanced tree builds faster; the pairs (and so the components) are the same.
-    tree = cKDTree(points, balanced_tree=False) if n else None
-    pairs = tree.query_pairs(tolerance, output_type="ndarray") if n else \
-        np.zeros((0, 2), np.int64)
+    pairs = _close_pairs(points, tolerance)
     graph = sp.csr_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     count, labels = connected_components(graph, directed=False)
     members = np.bincount(labels, minlength=count).astype(np.float64)
