@@ -245,3 +245,19 @@ def test_invalid_input_is_refused():
         prepare_mesh(**dict(args, face_vertex_indices=args["face_vertex_indices"] + 1000))
     with pytest.raises(ValueError, match="missing joint"):
         prepare_mesh(**dict(args, joint_indices=args["joint_indices"] + 5))
+
+
+@pytest.mark.parametrize("tolerance", [0.0, 1e-6, 1e-3, 0.05])
+def test_close_pairs_match_a_kd_tree(tolerance):
+    """The weld's projection sweep finds exactly the pairs a k-d tree does (dense or stacked)."""
+    from scipy.spatial import cKDTree
+
+    from volskin_cli.regions import _close_pairs
+
+    rng = np.random.default_rng(3)
+    seeds = rng.random((200, 3))
+    for points in (rng.random((3000, 3)), np.repeat(seeds, 3, axis=0) + 1e-9 * rng.random(
+            (600, 3)), np.zeros((40, 3)), np.stack([np.zeros(500), rng.random(500),
+                                                   np.zeros(500)], axis=1)):
+        want = {tuple(sorted(p)) for p in cKDTree(points).query_pairs(tolerance)}
+        assert {tuple(p) for p in _close_pairs(points, tolerance).tolist()} == want
