@@ -133,6 +133,19 @@ class Precomputed:
                                    self.num_welded)
 
     @cached_property
+    def area_weight(self) -> np.ndarray:
+        """(W,) ``γ / m`` with the lumped rest area ``m`` (0 where a vertex has no area)."""
+        inverse = np.divide(1.0, self.vertex_area, out=np.zeros(self.num_welded),
+                            where=self.vertex_area > 0)
+        return _readonly(self.welded_gamma * inverse)
+
+    @cached_property
+    def has_edge(self) -> tuple[np.ndarray, np.ndarray]:
+        """Welded vertices with an incident edge, and their mean edge lengths."""
+        has = self.edge_length > 0
+        return _readonly(has), _readonly(self.edge_length[has])
+
+    @cached_property
     def total_rest_volume(self) -> float:
         """The whole mesh's rest volume, holes capped."""
         return float(self.global_volumes.volumes(self.welded_points)[0])

@@ -307,12 +307,7 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
     else:
         caps, target, names = pre.global_volumes, np.array([pre.total_rest_volume]), (WHOLE_MESH,)
         pinned = np.zeros(1, bool)
-    if options.metric == "area":
-        inverse_mass = np.divide(1.0, pre.vertex_area, out=np.zeros(pre.num_welded),
-                                 where=pre.vertex_area > 0)
-    else:
-        inverse_mass = np.ones(pre.num_welded)
-    weight = pre.welded_gamma * inverse_mass
+    weight = pre.area_weight if options.metric == "area" else pre.welded_gamma
 
     frame = _Frame(caps, points)
     vols_before, normals_before = frame.evaluate(frame.base)
@@ -365,8 +360,8 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
         else:
             moved = np.any(x != points, axis=1)[pre.weld_map]
             out = np.where(moved[:, None], x[pre.weld_map], skinned)
-        has_edge = pre.edge_length > 0
-        ratio = np.sqrt(np.einsum("ij,ij->j", move, move)[has_edge]) / pre.edge_length[has_edge]
+        has_edge, edge_length = pre.has_edge
+        ratio = np.sqrt(np.einsum("ij,ij->j", move, move)[has_edge]) / edge_length
     flipped = caps.flipped_triangles(normals_before, normals_after)
     flipped_faces = len(np.unique(pre.triangle_face[flipped[flipped >= 0]]))
     before, after = _relative(vols_before, target), _relative(vols_after, target)
