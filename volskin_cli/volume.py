@@ -72,9 +72,18 @@ def _boundary_edges(triangles: np.ndarray, triangle_region: np.ndarray, num_poin
     region = np.repeat(triangle_region.astype(np.int64), 3)
     lo, hi = np.minimum(a, b).astype(np.int64), np.maximum(a, b).astype(np.int64)
     key = (region * num_points + lo) * num_points + hi
-    unique, inverse = np.unique(key, return_inverse=True)
-    net = np.bincount(inverse, weights=np.where(a < b, 1.0, -1.0), minlength=len(unique))
-    net = np.rint(net).astype(np.int64)
+    if len(key) and int(key.max()) < 2**61:
+        # One plain sort of (key, direction) codes; each key's run splits into its two
+        # directions, and the net use is their difference.
+        code = np.sort(key * 2 + (a < b))
+        key, forward = code >> 1, (code & 1).astype(np.int64)
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        unique = key[starts]
+        net = 2 * np.add.reduceat(forward, starts) - np.diff(np.r_[starts, len(key)])
+    else:
+        unique, inverse = np.unique(key, return_inverse=True)
+        net = np.bincount(inverse, weights=np.where(a < b, 1.0, -1.0), minlength=len(unique))
+        net = np.rint(net).astype(np.int64)
     keep = net != 0
     unique, net = unique[keep], net[keep]
     times = np.abs(net)
