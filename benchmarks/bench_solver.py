@@ -2,13 +2,16 @@
 
 Run: ``/work/venv/bin/python benchmarks/bench_solver.py [--points 100000] [--frames 6]``.
 Prints the precompute time once, then per frame the native ``UsdSkel.SkinPoints`` time, the
-correction time (default options) and their ratio. Only this benchmark imports ``pxr``.
+correction time (default options) and their ratio, then the wall time per frame when the
+frames are corrected on one and on two threads, as the bake does. Only this benchmark imports
+``pxr``.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from pxr import Gf, UsdSkel, Vt
@@ -95,12 +98,13 @@ def main() -> None:
                        joint_bind_xforms=binds, joint_parents=parents)
     print(f"precompute: {time.perf_counter() - start:.3f} s, {pre.num_regions} regions")
 
-    ratios = []
+    ratios, frames = [], []
     options = SolveOptions()
     for frame in range(args.frames):
         xforms = pose(binds, parents, 0.05 + 0.04 * frame)
         skinned, native = min((skin_native(points, idx, w, xforms) for _ in range(5)),
                               key=lambda r: r[1])
+        frames.append(skinned)
         start = time.perf_counter()
         _, diag = correct_frame(pre, skinned, options=options)
         cost = time.perf_counter() - start
@@ -110,6 +114,13 @@ def main() -> None:
               f"  ratio {cost / native:6.1f}x  newton {diag.iterations}"
               f"  max |dV/V| {worst:.2e} -> {diag.max_rel_error_after:.1e}")
     print(f"median ratio correction / SkinPoints: {np.median(ratios):.1f}x")
+    # The bake corrects several frames at once on a thread pool (volskin_cli/bake.py).
+    for workers in (1, 2):
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            start = time.perf_counter()
+            list(pool.map(lambda p: correct_frame(pre, p, options=options), frames * 4))
+            cost = (time.perf_counter() - start) / (4 * len(frames))
+        print(f"{workers} thread(s): {cost * 1e3:.2f} ms per frame (wall)")
 
 
 if __name__ == "__main__":
