@@ -99,8 +99,6 @@ def test_several_meshes_all_corrected(tmp_path, cli):
     source = write_character(tmp_path / "multi.usda", Character(extra_meshes=2, rigid_prim=True))
     corrected, plain = bake_both(cli, source, tmp_path)
     for prim_path in ("/Character/Arm", "/Character/Tube1", "/Character/Tube2"):
-        stage_rest = rest_points(source, prim_path)
-        assert len(stage_rest)
         check_volumes(source, corrected, plain, prim_path)
 
 

@@ -95,18 +95,23 @@ def split_cylinder(n_regions=3):
     return mesh, tris, face_regions, tri_face
 
 
-def test_capped_region_volumes_match_reference_and_add_up():
-    mesh, tris, face_regions, tri_face = split_cylinder()
-    rng = np.random.default_rng(3)
-    pts = mesh.points + rng.normal(scale=0.05, size=mesh.points.shape)
+def assert_capped_volumes_exact_additive_intrinsic(mesh, tris, face_regions, tri_face, pts):
+    """Against the loop reference; summing to the closed volume; unchanged by a far
+    translation and a rotation."""
     caps = CappedVolumes.build(tris, face_regions[tri_face], 3, len(pts))
     vols = caps.volumes(pts)
     np.testing.assert_allclose(
         vols, meshgen.reference_region_volumes(pts, mesh, face_regions, 3), rtol=1e-12)
     assert vols.sum() == pytest.approx(compute_volume(pts, tris), rel=1e-12)
-    # Intrinsic: a far translation and a rotation change nothing.
     rot = meshgen.rotation((1, 2, 3), 0.7)
     np.testing.assert_allclose(caps.volumes(pts @ rot + 1e4), vols, rtol=1e-9)
+
+
+def test_capped_region_volumes_match_reference_and_add_up():
+    mesh, tris, face_regions, tri_face = split_cylinder()
+    rng = np.random.default_rng(3)
+    pts = mesh.points + rng.normal(scale=0.05, size=mesh.points.shape)
+    assert_capped_volumes_exact_additive_intrinsic(mesh, tris, face_regions, tri_face, pts)
 
 
 def test_capped_region_gradients_match_finite_differences():
@@ -149,12 +154,7 @@ def test_region_volumes_add_up_where_three_regions_meet():
                     .astype(int) % 3)
     rng = np.random.default_rng(5)
     pts = mesh.points + rng.normal(scale=0.02, size=mesh.points.shape)
-    caps = CappedVolumes.build(tris, face_regions[tri_face], 3, len(pts))
-    vols = caps.volumes(pts)
-    np.testing.assert_allclose(
-        vols, meshgen.reference_region_volumes(pts, mesh, face_regions, 3), rtol=1e-12)
-    assert vols.sum() == pytest.approx(compute_volume(pts, tris), rel=1e-12)
-    np.testing.assert_allclose(caps.volumes(pts + 100.0), vols, rtol=1e-9)
+    assert_capped_volumes_exact_additive_intrinsic(mesh, tris, face_regions, tri_face, pts)
 
 
 def test_paired_units_give_every_triangle_normal_and_vertex_sum():
