@@ -228,31 +228,43 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
               step: Callable[[], None]) -> tuple[MeshCache, MeshReport]:
     """Skin one mesh at every frame with the native kernel, correcting it when ``pre`` is set."""
     if pre is not None:
+        from .normals import rotate_between, vertex_normals
         from .solver import correct_frame
 
-    skinner = NativeSkinner(mesh)
+    settings = options.settings
+    skinner = NativeSkinner(mesh, settings.skinning_method(mesh.skinning_method))
     frames = len(mesh.times)
     points = np.empty((frames, mesh.num_points, 3), np.float32)
     extents = np.empty((frames, 2, 3), np.float32)
     normals = (None if mesh.normals is None
                else np.empty((frames, len(mesh.normals), 3), np.float32))
+    follow = normals is not None and pre is not None and settings.normals == "follow"
     report = MeshReport(prim_path=mesh.prim_path, kind=mesh.kind, points=mesh.num_points,
                         faces=len(mesh.face_vertex_counts), frames=frames,
-                        skinning_method=mesh.skinning_method, corrected=pre is not None)
-    solve_options = options.settings.solve_options()
+                        skinning_method=skinner.method, corrected=pre is not None)
+    solve_options = settings.solve_options()
 
     def bake_frame(frame: int) -> dict | None:
         skinned = skinner.skin_points(frame)
-        diagnostics = None
+        diagnostics, turn = None, None
         if pre is not None:
+            plain = skinned.astype(np.float64)
             skinned, solved = correct_frame(
-                pre, skinned.astype(np.float64), options=solve_options,
+                pre, plain, options=solve_options,
                 root_rotation=mesh.root_motion[frame, :3, :3])
             diagnostics = {"time": float(mesh.times[frame]), **solved.to_dict()}
+            if follow and not np.array_equal(skinned, plain):
+                welded = pre.weld_map[skinner.normal_points]
+                before, after = (vertex_normals(pre.weld_average @ p, pre.triangles,
+                                                pre.num_welded)[welded]
+                                 for p in (plain, skinned))
+
+                def turn(values):
+                    return rotate_between(values, before, after)
         points[frame] = skinner.to_mesh_space(skinned, frame)
         extents[frame] = compute_extent(points[frame])
         if normals is not None:
-            normals[frame] = skinner.skin_normals(frame)
+            normals[frame] = skinner.skin_normals(frame, turn)
         return diagnostics
 
     # Frames are independent (farm.md §2), so corrected ones share the cores; numpy releases
@@ -267,9 +279,13 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
         return MeshCache(mesh=mesh, points=points, extents=extents, normals=normals), report
     report.regions = [
         {"region": r, "joint": joint, "faces": int((pre.face_regions == r).sum()),
-         "rest_volume": float(pre.rest_volumes[r]), "pinned": bool(pre.region_pinned[r]),
-         "gamma_fallback": bool(pre.region_fallback[r])}
+         "pinned": bool(pre.region_pinned[r])}
         for r, joint in enumerate(pre.region_joints)]
+    report.constraints = [
+        {"constraint": c, "joint": joint, "faces": int((pre.face_constraints == c).sum()),
+         "rest_volume": float(pre.rest_volumes[c]), "pinned": bool(pre.constraint_pinned[c]),
+         "gamma_fallback": bool(pre.constraint_fallback[c])}
+        for c, joint in enumerate(pre.constraint_joints)]
     return MeshCache(mesh=mesh, points=points, extents=extents, normals=normals,
                      face_regions=pre.face_regions, point_gamma=pre.gamma.astype(np.float32),
                      point_colors=debug_colors(pre, options.debug_colors)), report

@@ -14,7 +14,7 @@ from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, 
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
 from .frames import FrameSpecError, parse_frames
-from .options import DIRECTIONS, METRICS
+from .options import DIRECTIONS, METRICS, NORMALS, SKINNING
 
 EXIT_SOFTWARE = 70
 EXIT_IOERR = 74
@@ -108,6 +108,15 @@ def settings_options(command):
         click.option("--direction", type=click.Choice(DIRECTIONS),
                      help="Where points move: along skinned normals (default, Newton to "
                           "machine precision) or along the root frame's axes (exact 3-step)."),
+        click.option("--skinning", type=click.Choice(SKINNING),
+                     help="Skinning under the correction: auto (the default: dual quaternions "
+                          "when correcting, which keep twists round; the prim's own method with "
+                          "--method none), input (skel:skinningMethod; glTF is linear), lbs or "
+                          "dqs."),
+        click.option("--normals", type=click.Choice(NORMALS),
+                     help="Authored normals: follow (the default: turned with the corrected "
+                          "surface) or skinned (as UsdSkel.BakeSkinning skins them). Prims "
+                          "without authored normals get none."),
         click.option("--metric", type=click.Choice(METRICS),
                      help="area (default: resolution-independent) or uniform (plain norm)."),
         click.option("--smoothing", type=click.IntRange(min=0), metavar="N",
@@ -131,10 +140,11 @@ def settings_options(command):
     return command
 
 
-def _options(preset, config_path, method, direction, metric, smoothing, animation, fps,
-             weights, frames, **extra) -> BakeOptions:
+def _options(preset, config_path, method, skinning, normals, direction, metric, smoothing,
+             animation, fps, weights, frames, **extra) -> BakeOptions:
     settings = load_settings(preset=preset, config=config_path)
-    flags = {"method": method, "direction": direction, "metric": metric,
+    flags = {"method": method, "skinning": skinning, "normals": normals,
+             "direction": direction, "metric": metric,
              "smoothing": smoothing, "fps": fps, "weights": weights}
     settings = replace(settings, **{k: v for k, v in flags.items() if v is not None})
     if animation is not None and animation.isdigit():

@@ -23,10 +23,14 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from .errors import ConfigError
+from .model import DUAL_QUATERNION, HYBRID, LINEAR
 from .options import (
+    CONSTRAINTS,
     DEFAULT_MIX,
     DIRECTIONS,
     METRICS,
+    NORMALS,
+    SKINNING,
     GammaMix,
     JointOverride,
     RegionOptions,
@@ -58,12 +62,15 @@ class Settings:
     """Every choice of the correction, as configs and flags set it."""
 
     method: str = "local"
+    skinning: str = "auto"
+    normals: str = "follow"
     direction: str = "normal"
     metric: str = "area"
     smoothing: int = 0
     gamma: GammaMix = DEFAULT_MIX
     min_region_faces: int = 8
     weld_tolerance: float = 1e-6
+    constraints: str = "zones"
     joints: tuple[JointRule, ...] = ()
     fps: float = 24.0
     weights: str = "normalize"
@@ -88,7 +95,19 @@ class Settings:
                         exclude=rule.exclude or current.exclude,
                         merge_into=self._resolve(rule, joint_names) or current.merge_into)
         return RegionOptions(mix=self.gamma, min_region_faces=self.min_region_faces,
-                             weld_tolerance=self.weld_tolerance, overrides=overrides)
+                             weld_tolerance=self.weld_tolerance, overrides=overrides,
+                             constraints=self.constraints)
+
+    def skinning_method(self, prim_method: str) -> str:
+        """The kernel under the correction (or the plain bake) for a prim skinned by
+        ``prim_method``: ``auto`` corrects on top of dual quaternions, which keep a twisted
+        limb round (linear blending pinches it to a line that no volume correction along the
+        normals can reopen), and leaves plain bakes as the prim asks."""
+        choice = self.skinning
+        if choice == "auto":
+            choice = "input" if self.method == "none" else "hybrid"
+        return {"input": prim_method, "lbs": LINEAR, "dqs": DUAL_QUATERNION,
+                "hybrid": HYBRID}[choice]
 
     @staticmethod
     def _resolve(rule: JointRule, joint_names: tuple[str, ...]) -> str | None:
@@ -106,10 +125,11 @@ class Settings:
 
 
 _SCHEMA = {
-    "correction": {"method": METHODS, "direction": DIRECTIONS, "metric": METRICS,
-                   "smoothing": int},
+    "correction": {"method": METHODS, "skinning": SKINNING, "normals": NORMALS,
+                   "direction": DIRECTIONS, "metric": METRICS, "smoothing": int},
     "gamma": {"uniform": float, "joint": float, "bulge": float},
-    "regions": {"min_region_faces": int, "weld_tolerance": float},
+    "regions": {"min_region_faces": int, "weld_tolerance": float,
+                "constraints": CONSTRAINTS},
     "input": {"fps": float, "weights": ("normalize", "keep")},
 }
 _JOINT_KEYS = {"match": str, "pin": bool, "exclude": bool, "merge_into": str, "gamma": dict}

@@ -14,6 +14,9 @@ import numpy as np
 DIRECTIONS = ("normal", "axes")
 SCOPES = ("local", "global")
 METRICS = ("area", "uniform")
+CONSTRAINTS = ("zones", "regions")
+SKINNING = ("auto", "input", "lbs", "dqs", "hybrid")
+NORMALS = ("follow", "skinned")
 
 
 @dataclass(frozen=True)
@@ -79,9 +82,14 @@ class RegionOptions:
     min_region_faces: int = 8
     weld_tolerance: float = 1e-6
     overrides: Mapping[str, JointOverride] = field(default_factory=dict)
+    constraints: str = "zones"
+
+    def __post_init__(self) -> None:
+        if self.constraints not in CONSTRAINTS:
+            raise ValueError(f"{self.constraints!r} is not one of {CONSTRAINTS}")
 
     def describe(self) -> dict:
         """A canonical JSON-able form (sorted overrides), used by the fingerprint."""
         return {"mix": asdict(self.mix), "min_region_faces": int(self.min_region_faces),
-                "weld_tolerance": float(self.weld_tolerance),
+                "weld_tolerance": float(self.weld_tolerance), "constraints": self.constraints,
                 "overrides": {k: asdict(v) for k, v in sorted(self.overrides.items())}}

@@ -36,11 +36,11 @@ class PreviewData:
     plain: np.ndarray
     corrected: np.ndarray
     face_regions: np.ndarray
-    region_joints: tuple[str, ...]
+    constraint_joints: tuple[str, ...]
     times: np.ndarray
-    volumes_plain: np.ndarray      # (T, R)
-    volumes_corrected: np.ndarray  # (T, R)
-    rest_volumes: np.ndarray       # (R,)
+    volumes_plain: np.ndarray      # (T, C) per volume constraint
+    volumes_corrected: np.ndarray  # (T, C)
+    rest_volumes: np.ndarray       # (C,)
 
 
 def preview(source: Path, frame: float, out: Path, options: BakeOptions = BakeOptions()) -> None:
@@ -70,8 +70,8 @@ def compute_preview(source: Path, frame: float, options: BakeOptions = BakeOptio
     skinner = NativeSkinner(mesh)
     f = int(index[0])
     plain = skinner.to_mesh_space(skinner.skin_points(f), f)
-    before = np.array([[r["volume_before"] for r in fr["regions"]] for fr in report.per_frame])
-    after = np.array([[r["volume_after"] for r in fr["regions"]] for fr in report.per_frame])
+    before = np.array([[r["volume_before"] for r in fr["constraints"]] for fr in report.per_frame])
+    after = np.array([[r["volume_after"] for r in fr["constraints"]] for fr in report.per_frame])
     counts, indices = mesh.face_vertex_counts, mesh.face_vertex_indices
     fans = np.maximum(counts - 2, 0)
     face_of_triangle = np.repeat(np.arange(len(counts)), fans)
@@ -81,7 +81,8 @@ def compute_preview(source: Path, frame: float, options: BakeOptions = BakeOptio
     return PreviewData(
         prim_path=mesh.prim_path, time=float(mesh.times[f]), triangles=indices[corners],
         plain=plain.astype(np.float64), corrected=cache.points[f].astype(np.float64),
-        face_regions=pre.face_regions[face_of_triangle], region_joints=pre.region_joints,
+        face_regions=pre.face_regions[face_of_triangle],
+        constraint_joints=pre.constraint_joints,
         times=mesh.times, volumes_plain=before, volumes_corrected=after,
         rest_volumes=np.asarray(pre.rest_volumes))
 
@@ -122,7 +123,7 @@ def render_preview(data: PreviewData, target: Path) -> None:
         axes.set_axis_off()
         axes.set_title(title)
     plot = figure.add_subplot(2, 2, 4)
-    for r, joint in enumerate(data.region_joints):
+    for r, joint in enumerate(data.constraint_joints):
         color = region_cmap(r % 20)
         rest = data.rest_volumes[r]
         plot.plot(data.times, data.volumes_plain[:, r] / rest, "--", color=color,
@@ -131,8 +132,8 @@ def render_preview(data: PreviewData, target: Path) -> None:
                   label=f"{joint} volskin")
     plot.axvline(data.time, color="grey", linewidth=0.8)
     plot.set_xlabel("frame")
-    plot.set_ylabel("region volume / rest volume")
-    plot.set_title("region volumes over the frames")
+    plot.set_ylabel("constraint volume / rest volume")
+    plot.set_title("joint-zone volumes over the frames")
     plot.legend(fontsize=7, ncol=2)
     figure.suptitle(f"{data.prim_path} at frame {data.time:g}: max displacement "
                     f"{moved.max():.4g}")

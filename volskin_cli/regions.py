@@ -54,7 +54,7 @@ from scipy.sparse.csgraph import connected_components
 from volskin_cli.options import RegionOptions
 from volskin_cli.volume import CappedVolumes, cross_rows
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
@@ -64,7 +64,8 @@ def _readonly(array: np.ndarray) -> np.ndarray:
 
 
 _STORED = ("weld_map", "welded_points", "triangles", "triangle_face", "face_regions",
-           "region_pinned", "region_fallback", "welded_gamma", "vertex_area", "edge_length")
+           "region_pinned", "face_constraints", "constraint_pinned", "constraint_fallback",
+           "welded_gamma", "vertex_area", "edge_length")
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,20 +73,23 @@ class Precomputed:
     """Everything the per-frame correction needs about one mesh, computed once from rest data.
 
     Stored fields (saved by :meth:`to_bytes`); V input points, W welded vertices, F polygons,
-    T triangles, R regions:
+    T triangles, R regions, C constraints:
 
     - ``weld_map`` (V,) int64: welded vertex of each input point; ``welded_points`` (W, 3)
       float64 their rest positions.
     - ``triangles`` (T,) × 3 int64 welded indices; ``triangle_face`` (T,) int64 its polygon.
     - ``face_regions`` (F,) int32: region of each input polygon, -1 for none.
-    - ``region_joints``: joint name of each region; ``region_pinned`` (R,) bool;
-      ``region_fallback`` (R,) bool: γ came from the hard-skinning fallback.
+    - ``region_joints``: joint name of each region; ``region_pinned`` (R,) bool.
+    - ``face_constraints`` (F,) int32: the volume constraint each polygon belongs to (a joint
+      zone, or its region with ``constraints = "regions"``), -1 for none;
+      ``constraint_joints``: each constraint's joint; ``constraint_pinned`` (C,) bool;
+      ``constraint_fallback`` (C,) bool: γ came from the hard-skinning fallback.
     - ``scale``: bind bounding-box diagonal.
     - ``welded_gamma`` (W,), ``vertex_area`` (W,) lumped rest area, ``edge_length`` (W,) mean
       incident rest edge length, all float64.
 
-    Derived on construction (not saved): ``gamma`` (V,); ``rest_volumes`` (R,) float64, the
-    capped region volumes; the local scope's sparse operators. On first use:
+    Derived on construction (not saved): ``gamma`` (V,); ``rest_volumes`` (C,) float64, the
+    capped constraint volumes; the local scope's sparse operators. On first use:
     ``total_rest_volume``, the whole mesh's (holes capped), the global scope's operators
     (``global_volumes``) and ``neighbour_average``.
     """
@@ -98,7 +102,10 @@ class Precomputed:
     face_regions: np.ndarray
     region_joints: tuple[str, ...]
     region_pinned: np.ndarray
-    region_fallback: np.ndarray
+    face_constraints: np.ndarray
+    constraint_joints: tuple[str, ...]
+    constraint_pinned: np.ndarray
+    constraint_fallback: np.ndarray
     scale: float
     welded_gamma: np.ndarray
     vertex_area: np.ndarray
@@ -121,9 +128,9 @@ class Precomputed:
             (1.0 / counts[self.weld_map], (self.weld_map, np.arange(self.num_points))),
             shape=(welded, self.num_points)))
         fix(self, "weld_is_identity", bool(np.array_equal(self.weld_map, np.arange(welded))))
-        tri_region = self.face_regions[self.triangle_face].astype(np.int64)
+        tri_constraint = self.face_constraints[self.triangle_face].astype(np.int64)
         fix(self, "local_volumes", CappedVolumes.build(
-            self.triangles, tri_region, len(self.region_joints), welded))
+            self.triangles, tri_constraint, len(self.constraint_joints), welded))
         fix(self, "rest_volumes", _readonly(self.local_volumes.volumes(self.welded_points)))
 
     @cached_property
@@ -167,13 +174,18 @@ class Precomputed:
         return len(self.region_joints)
 
     @property
+    def num_constraints(self) -> int:
+        return len(self.constraint_joints)
+
+    @property
     def num_welded(self) -> int:
         return len(self.welded_gamma)
 
     def to_bytes(self) -> bytes:
         """An ``.npz`` image (no pickles) with a format version; see :meth:`from_bytes`."""
         meta = {"format_version": FORMAT_VERSION, "num_points": self.num_points,
-                "region_joints": list(self.region_joints), "scale": self.scale,
+                "region_joints": list(self.region_joints),
+                "constraint_joints": list(self.constraint_joints), "scale": self.scale,
                 "fingerprint": self.fingerprint}
         buffer = io.BytesIO()
         np.savez_compressed(buffer, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
@@ -191,6 +203,7 @@ class Precomputed:
             arrays = {name: npz[name] for name in _STORED}
         return cls(num_points=int(meta["num_points"]),
                    region_joints=tuple(meta["region_joints"]),
+                   constraint_joints=tuple(meta["constraint_joints"]),
                    scale=float(meta["scale"]), fingerprint=meta["fingerprint"], **arrays)
 
 
@@ -307,7 +320,7 @@ def _majority(group: np.ndarray, label: np.ndarray, num_groups: int,
 
 
 def _dominant_joints(joint_indices, joint_weights, weld_map, num_welded, num_joints):
-    """Dominant joint (-1 if unweighted) and its normalised weight for every welded vertex."""
+    """Dominant joint (-1 if unweighted), its normalised weight and ``Σ w²`` per welded vertex."""
     idx = np.asarray(joint_indices, dtype=np.int64)
     w = np.asarray(joint_weights, dtype=np.float64)
     total = w.sum(axis=1, keepdims=True)
@@ -331,7 +344,9 @@ def _dominant_joints(joint_indices, joint_weights, weld_map, num_welded, num_joi
         row = np.repeat(np.arange(num_welded), np.diff(matrix.indptr))
         column = np.where(matrix.data == best[row], matrix.indices, num_joints)
         dominant[filled] = np.minimum.reduceat(column, starts)
-    return np.where(best > 0, dominant, -1).astype(np.int64), best
+    squares = np.bincount(np.repeat(np.arange(num_welded), np.diff(matrix.indptr)),
+                          weights=matrix.data**2, minlength=num_welded)
+    return np.where(best > 0, dominant, -1).astype(np.int64), best, squares
 
 
 def _joint_table(names: Sequence[str], options: RegionOptions):
@@ -435,6 +450,91 @@ def _bulge(points, members, closure, joint, positions, parents, scale) -> np.nda
     return np.where((t > 0) & (t < 1), (4 * t * (1 - t)) ** 2, 0.0)
 
 
+@dataclass(frozen=True)
+class _Segmentation:
+    """Faces and vertices labelled by a compact id; ``joints`` holds each id's joint."""
+
+    faces: np.ndarray   # (F,) int32, -1 for none
+    vertex: np.ndarray  # (W,) int64, -1 for none
+    joints: np.ndarray  # (R,) int64
+
+
+def _segments(face_joint, vertex_joint, tris, tri_face, num_joints, num_welded, exclude,
+              min_faces) -> _Segmentation:
+    """Merge small groups of a per-face joint labelling (module docstring) and compact it.
+
+    A vertex keeps its own label's group when that survives, else takes the majority of its
+    triangles'; excluded and unused vertices get none.
+    """
+    adjacency = _region_adjacency(tris, face_joint[tri_face], num_joints, num_welded)
+    survivor = _merge_small(face_joint, adjacency, min_faces)
+    face_joint = np.where(face_joint >= 0, survivor[np.maximum(face_joint, 0)], -1)
+    joints = np.unique(face_joint[face_joint >= 0])
+    compact = np.full(num_joints + 1, -1, np.int64)  # slot num_joints: no joint
+    compact[joints] = np.arange(len(joints))
+    faces = compact[face_joint].astype(np.int32)
+    tri_group = faces[tri_face].astype(np.int64)
+    vertex = compact[np.where(vertex_joint >= 0, survivor[np.maximum(vertex_joint, 0)], -1)]
+    incident = _majority(tris.ravel(), np.repeat(tri_group, 3), num_welded)
+    vertex = np.where(vertex >= 0, vertex, incident)
+    vertex[(vertex_joint >= 0) & exclude[np.maximum(vertex_joint, 0)]] = -1
+    vertex[np.bincount(tris.ravel(), minlength=num_welded) == 0] = -1
+    return _Segmentation(faces, vertex, joints)
+
+
+def _joint_zones(points, dominant, parents, positions) -> tuple[np.ndarray, np.ndarray]:
+    """Zone joint of every welded vertex and its place ``s`` in the zone (0 at the joint).
+
+    A vertex of bone ``d`` (its dominant joint) belongs to whichever of ``d`` and ``d``'s
+    children is nearest at rest, so every zone is centred on a joint and bounded half-way along
+    the bones beside it, where the skin moves rigidly. ``s = 2 r / (r + r')``, with ``r`` the
+    distance to the zone's joint and ``r'`` to the nearest other candidate (the parent for a
+    leaf), is 1 on the zone's boundary; fields that vanish at ``s = 1`` are continuous across
+    zones.
+    """
+    n_joints = len(parents)
+    children = [[] for _ in range(n_joints)]
+    for j, parent in enumerate(parents):
+        if parent >= 0:
+            children[parent].append(j)
+    width = 1 + max((len(c) for c in children), default=0)
+    table = np.full((n_joints + 1, width + 1), -1, np.int64)
+    for j in range(n_joints):
+        table[j, :1 + len(children[j])] = [j, *children[j]]
+        if not children[j] and parents[j] >= 0:
+            table[j, width] = parents[j]  # a leaf's other side, for ``s`` only
+    candidates = table[np.where(dominant >= 0, dominant, n_joints)]
+    gap = points[:, None, :] - positions[np.maximum(candidates, 0)]
+    distance = np.sqrt(np.einsum("ijk,ijk->ij", gap, gap))
+    distance[candidates < 0] = np.inf
+    own = distance[:, :width]
+    nearest = np.argmin(own, axis=1)
+    rows = np.arange(len(points))
+    zone = np.where(dominant >= 0, candidates[rows, nearest], -1)
+    r = own[rows, nearest]
+    distance[rows, nearest] = np.inf
+    other = distance.min(axis=1)
+    s = np.divide(2.0 * r, r + other, out=np.zeros(len(points)),
+                  where=np.isfinite(other) & (r + other > 0))
+    return zone, np.clip(s, 0.0, 1.0)
+
+
+def _region_bulges(points, group, n_groups, closure_group, closure_vertex, group_joint,
+                   positions, parents, scale) -> np.ndarray:
+    """The ``bulge`` field of every dominant-bone region along its bone (``_bulge``)."""
+    bulge = np.zeros(len(points))
+    # Each region's vertices and closure in one stable sort (ascending, like flatnonzero).
+    by_group = np.argsort(group, kind="stable")
+    member_start = np.searchsorted(group[by_group], np.arange(n_groups + 1))
+    closure_start = np.searchsorted(closure_group, np.arange(n_groups + 1))  # sorted keys
+    for r, joint in enumerate(group_joint):
+        members = by_group[member_start[r]:member_start[r + 1]]
+        bulge[members] = _bulge(points, members,
+                                closure_vertex[closure_start[r]:closure_start[r + 1]], joint,
+                                positions, parents, scale)
+    return bulge
+
+
 def _lumped_area_and_edge_length(points, triangles, counts, indices, weld_map):
     """Rest lumped vertex area (a third of incident triangle areas) and mean incident edge."""
     n = len(points)
@@ -500,7 +600,8 @@ def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
 
     n_joints = len(names)
     target, exclude, pin, mix = _joint_table(names, options)
-    dominant, best = _dominant_joints(joint_indices, joint_weights, weld_map, n_welded, n_joints)
+    dominant, best, squares = _dominant_joints(joint_indices, joint_weights, weld_map, n_welded,
+                                               n_joints)
     merged = np.where(dominant >= 0, target[np.maximum(dominant, 0)], -1)
 
     corner_face = np.repeat(np.arange(len(counts)), counts)
@@ -508,64 +609,63 @@ def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
     face_joint = _majority(corner_face, merged[corner_vertex], len(counts), best[corner_vertex])
     face_joint[counts < 3] = -1
     face_joint[(face_joint >= 0) & exclude[np.maximum(face_joint, 0)]] = -1
-    adjacency = _region_adjacency(tris, face_joint[tri_face], n_joints, n_welded)
-    survivor = _merge_small(face_joint, adjacency, options.min_region_faces)
-    face_joint = np.where(face_joint >= 0, survivor[np.maximum(face_joint, 0)], -1)
+    regions = _segments(face_joint, merged, tris, tri_face, n_joints, n_welded, exclude,
+                        options.min_region_faces)
+    if options.constraints == "regions":
+        constraints, along = regions, None
+    else:
+        zone, along = _joint_zones(welded, merged, parents, positions)
+        zone[merged < 0] = -1
+        face_zone = _majority(corner_face, zone[corner_vertex], len(counts), best[corner_vertex])
+        face_zone[face_joint < 0] = -1
+        constraints = _segments(face_zone, zone, tris, tri_face, n_joints, n_welded,
+                                exclude, options.min_region_faces)
+    group, n_groups = constraints.vertex, len(constraints.joints)
 
-    region_joint = np.unique(face_joint[face_joint >= 0])
-    region_of_joint = np.full(n_joints + 1, -1, np.int64)  # slot n_joints: no joint
-    region_of_joint[region_joint] = np.arange(len(region_joint))
-    face_regions = region_of_joint[face_joint].astype(np.int32)
-    n_regions = len(region_joint)
-
-    tri_region = face_regions[tri_face].astype(np.int64)
-    vertex_region = region_of_joint[np.where(merged >= 0, survivor[np.maximum(merged, 0)], -1)]
-    incident = _majority(tris.ravel(), np.repeat(tri_region, 3), n_welded)
-    vertex_region = np.where(vertex_region >= 0, vertex_region, incident)
-    vertex_region[(merged >= 0) & exclude[np.maximum(merged, 0)]] = -1
-    vertex_region[np.bincount(tris.ravel(), minlength=n_welded) == 0] = -1
-
-    in_region = vertex_region >= 0
-    closure = _sorted_unique(np.repeat(tri_region, 3) * n_welded + tris.ravel())
+    in_group = group >= 0
+    tri_group = constraints.faces[tri_face].astype(np.int64)
+    closure = _sorted_unique(np.repeat(tri_group, 3) * n_welded + tris.ravel())
     closure = closure[closure >= 0]
-    closure_region, closure_vertex = closure // n_welded, closure % n_welded
-    joint_field = np.where(dominant >= 0, 1.0 - best, 0.0)
-    peak = np.zeros(n_regions)
-    np.maximum.at(peak, closure_region, joint_field[closure_vertex])
-    region_peak = np.r_[peak, 0.0][vertex_region]
-    joint_field = np.divide(joint_field, region_peak, out=np.zeros(n_welded),
-                            where=region_peak > 0)
-    bulge = np.zeros(n_welded)
-    # Each region's vertices and closure in one stable sort (ascending, like flatnonzero).
-    by_region = np.argsort(vertex_region, kind="stable")
-    member_start = np.searchsorted(vertex_region[by_region], np.arange(n_regions + 1))
-    closure_start = np.searchsorted(closure_region, np.arange(n_regions + 1))  # sorted keys
-    for r, joint in enumerate(region_joint):
-        members = by_region[member_start[r]:member_start[r + 1]]
-        bulge[members] = _bulge(welded, members,
-                                closure_vertex[closure_start[r]:closure_start[r + 1]], joint,
-                                positions, parents, scale)
+    closure_group, closure_vertex = closure // n_welded, closure % n_welded
+    # The joint field 1 − Σ w² (squared) is smooth in the weights: no crease at 50/50 lines.
+    joint_field = np.where(dominant >= 0, (1.0 - squares) ** 2, 0.0)
+    if along is None:
+        window = in_group.astype(np.float64)
+        bulge = _region_bulges(welded, group, n_groups, closure_group, closure_vertex,
+                               constraints.joints, positions, parents, scale)
+    else:
+        window = np.where(in_group, (1.0 - along**2) ** 2, 0.0)
+        bulge = np.where(in_group, (4.0 * along * (1.0 - along)) ** 2, 0.0)
+    joint_field = joint_field * window
+    peak = np.zeros(n_groups)
+    np.maximum.at(peak, closure_group, joint_field[closure_vertex])
+    group_peak = np.r_[peak, 0.0][group]
+    joint_field = np.divide(joint_field, group_peak, out=np.zeros(n_welded),
+                            where=group_peak > 0)
     mu = mix[np.where(dominant >= 0, dominant, n_joints)]
-    gamma = mu[:, 0] * in_region + mu[:, 1] * joint_field + mu[:, 2] * bulge
+    gamma = mu[:, 0] * window + mu[:, 1] * joint_field + mu[:, 2] * bulge
     pinned = (dominant >= 0) & pin[np.maximum(dominant, 0)]
-    gamma = np.where(in_region & ~pinned, np.clip(gamma, 0.0, 1.0), 0.0)
+    gamma = np.where(in_group & ~pinned, np.clip(gamma, 0.0, 1.0), 0.0)
 
-    free = in_region & ~pinned
-    region_max = np.zeros(n_regions)
-    np.maximum.at(region_max, vertex_region[in_region], gamma[in_region])
-    has_free = np.bincount(vertex_region[free], minlength=n_regions) > 0
-    fallback = has_free & (region_max <= 0)
-    bulge_max = np.zeros(n_regions)
-    np.maximum.at(bulge_max, vertex_region[free], bulge[free])
-    use = free & np.r_[fallback, False][vertex_region]
-    gamma[use] = np.where(bulge_max[vertex_region[use]] > 0, bulge[use], 1.0)
+    free = in_group & ~pinned
+    group_max = np.zeros(n_groups)
+    np.maximum.at(group_max, group[in_group], gamma[in_group])
+    has_free = np.bincount(group[free], minlength=n_groups) > 0
+    fallback = has_free & (group_max <= 0)
+    bulge_max = np.zeros(n_groups)
+    np.maximum.at(bulge_max, group[free], bulge[free])
+    use = free & np.r_[fallback, False][group]
+    gamma[use] = np.where(bulge_max[group[use]] > 0, bulge[use], window[use])
 
     area, edge_length = _lumped_area_and_edge_length(welded, tris, counts, indices, weld_map)
     return Precomputed(
         num_points=n_points, weld_map=weld_map, welded_points=welded, triangles=tris,
-        triangle_face=tri_face, face_regions=face_regions,
-        region_joints=tuple(names[j] for j in region_joint), region_pinned=pin[region_joint],
-        region_fallback=fallback, scale=scale, welded_gamma=gamma, vertex_area=area,
+        triangle_face=tri_face, face_regions=regions.faces,
+        region_joints=tuple(names[j] for j in regions.joints),
+        region_pinned=pin[regions.joints], face_constraints=constraints.faces,
+        constraint_joints=tuple(names[j] for j in constraints.joints),
+        constraint_pinned=pin[constraints.joints], constraint_fallback=fallback,
+        scale=scale, welded_gamma=gamma, vertex_area=area,
         edge_length=edge_length,
         fingerprint=compute_fingerprint(
             points, counts, indices, joint_indices, joint_weights, joint_names=names,

@@ -16,6 +16,7 @@ class MeshReport:
     skinning_method: str
     corrected: bool = False
     regions: list[dict] = field(default_factory=list)
+    constraints: list[dict] = field(default_factory=list)
     per_frame: list[dict] = field(default_factory=list)
 
 
@@ -43,7 +44,7 @@ class BakeReport:
         for mesh in self.meshes:
             for frame in mesh.per_frame:
                 flipped += frame.get("flipped_faces", 0)
-                for region in frame.get("regions", []):
+                for region in frame.get("constraints", []):
                     where = {"prim_path": mesh.prim_path, "time": frame["time"],
                              "joint": region["joint"]}
                     if not region["corrected"]:
@@ -59,7 +60,7 @@ class BakeReport:
             "meshes": len(self.meshes), "rigid_prims": len(self.rigid_prims),
             "frames": self.frames, "worst_volume_error_before": worst_before,
             "worst_volume_error_after": worst_after,
-            "uncorrected_region_frames": len(uncorrected), "uncorrected": uncorrected[:20],
+            "uncorrected_constraint_frames": len(uncorrected), "uncorrected": uncorrected[:20],
             "flipped_faces": flipped, "seconds": round(self.seconds, 3),
         }
 
@@ -68,11 +69,11 @@ class BakeReport:
         line = (f"volskin: baked {s['meshes']} mesh(es), {s['rigid_prims']} rigid prim(s), "
                 f"{s['frames']} mesh-frames in {s['seconds']:.2f} s -> {self.target}")
         if self.method != "none":
-            line += (f"; worst region volume error "
+            line += (f"; worst constraint volume error "
                      f"{s['worst_volume_error_before']['rel_error']:.2%} before, "
                      f"{s['worst_volume_error_after']['rel_error']:.1e} after")
-            if s["uncorrected_region_frames"]:
-                line += f"; {s['uncorrected_region_frames']} region-frames left uncorrected"
+            if s["uncorrected_constraint_frames"]:
+                line += f"; {s['uncorrected_region_frames']} constraint-frames left uncorrected"
         return line
 
     def to_dict(self) -> dict:

@@ -10,12 +10,15 @@ from __future__ import annotations
 import numpy as np
 from pxr import Gf, UsdGeom, UsdSkel, Vt
 
-from .model import DUAL_QUATERNION, SkinnedMesh
+from .model import DUAL_QUATERNION, HYBRID, LINEAR, SkinnedMesh
 
 _METHOD_TOKENS = {
-    "classicLinear": UsdSkel.Tokens.classicLinear,
+    LINEAR: UsdSkel.Tokens.classicLinear,
     DUAL_QUATERNION: UsdSkel.Tokens.dualQuaternion,
 }
+# Relative rotations smaller than this (as 1 − cos φ) count as no twist: both kernels agree
+# there, and it keeps the blend a smooth function of the pose through the rest pose.
+_TWIST_SOFTENING = 2e-3
 
 
 IDENTITY = np.eye(4)
@@ -64,9 +67,12 @@ def compute_extent(points: np.ndarray) -> np.ndarray:
 class NativeSkinner:
     """Skins one mesh frame by frame with ``UsdSkel.SkinPoints``; influences converted once."""
 
-    def __init__(self, mesh: SkinnedMesh):
+    def __init__(self, mesh: SkinnedMesh, method: str | None = None):
+        """``method``: a kernel other than the prim's own (``skel:skinningMethod``)."""
         self.mesh = mesh
-        self._method = _METHOD_TOKENS[mesh.skinning_method]
+        self.method = method or mesh.skinning_method
+        self._method = _METHOD_TOKENS.get(self.method)
+        self._twist = TwistBlend(mesh) if self.method == HYBRID else None
         self._indices = Vt.IntArray.FromNumpy(np.ascontiguousarray(mesh.joint_indices.ravel()))
         self._weights = Vt.FloatArray.FromNumpy(np.ascontiguousarray(mesh.joint_weights.ravel()))
         self._rest = Vt.Vec3fArray.FromNumpy(mesh.rest_points)
@@ -88,10 +94,23 @@ class NativeSkinner:
         source = mesh.posed_rest_points
         if not self.deforms:
             return (source[frame] if source is not None else mesh.rest_points).copy()
+        if self._twist is None:
+            return self._skin(self._method, frame)
+        linear = self._skin(_METHOD_TOKENS[LINEAR], frame)
+        dual = self._skin(_METHOD_TOKENS[DUAL_QUATERNION], frame)
+        beta = self._twist.weights(frame)
+        twisted = beta > 0
+        linear[twisted] = (linear[twisted] + beta[twisted, None]
+                           * (dual[twisted].astype(np.float64) - linear[twisted]))
+        return linear
+
+    def _skin(self, method, frame: int) -> np.ndarray:
+        mesh = self.mesh
+        source = mesh.posed_rest_points
         points = (Vt.Vec3fArray.FromNumpy(source[frame]) if source is not None
                   else Vt.Vec3fArray(self._rest))
         ok = UsdSkel.SkinPoints(
-            self._method, Gf.Matrix4d(*mesh.geom_bind[frame].ravel()),
+            method, Gf.Matrix4d(*mesh.geom_bind[frame].ravel()),
             Vt.Matrix4dArray.FromNumpy(mesh.skinning_xforms[frame]),
             self._indices, self._weights, mesh.influences_per_point, points, False)
         if not ok:
@@ -108,8 +127,22 @@ class NativeSkinner:
             return skel_points.astype(np.float32)
         return transform_points_f32(skel_points, self.mesh.skel_to_mesh[frame])
 
-    def skin_normals(self, frame: int) -> np.ndarray | None:
-        """(N, 3) float32 normals in the mesh's own space, as the bake skins them, or None."""
+    @property
+    def normal_points(self) -> np.ndarray | None:
+        """(N,) the point each normal belongs to (a face-vertex's point for faceVarying)."""
+        mesh = self.mesh
+        if mesh.normals is None:
+            return None
+        if mesh.normals_interpolation == "faceVarying":
+            return mesh.face_vertex_indices
+        return np.arange(len(mesh.normals))
+
+    def skin_normals(self, frame: int, turn=None) -> np.ndarray | None:
+        """(N, 3) float32 normals in the mesh's own space, as the bake skins them, or None.
+
+        ``turn``, if given, maps the (N, 3) skeleton-space normals to new ones before they go
+        to the mesh's space (the corrected surface's tilt, :mod:`volskin_cli.normals`).
+        """
         mesh = self.mesh
         if mesh.normals is None:
             return None
@@ -117,16 +150,100 @@ class NativeSkinner:
         normals = source[frame] if source is not None else mesh.normals
         if not self.deforms:
             return normals.copy()
+        if self._twist is None:
+            skinned = self._skin_normals(self._method, normals, frame)
+        else:
+            skinned = self._skin_normals(_METHOD_TOKENS[LINEAR], normals, frame)
+            beta = self._twist.weights(frame)[self.normal_points]
+            if np.any(beta > 0):
+                dual = self._skin_normals(_METHOD_TOKENS[DUAL_QUATERNION], normals, frame)
+                blend = skinned + beta[:, None] * (dual.astype(np.float64) - skinned)
+                length = np.sqrt(np.einsum("ij,ij->i", blend, blend))
+                skinned = np.where(length[:, None] > 0, blend / np.where(
+                    length > 0, length, 1.0)[:, None], skinned)
+        if turn is not None:
+            skinned = turn(skinned.astype(np.float64))
+        s2g = _inverse_transpose(mesh.skel_to_mesh[frame])
+        return transform_directions(skinned,
+                                    np.array(s2g, np.float64).reshape(3, 3)).astype(np.float32)
+
+
+    def _skin_normals(self, method, normals: np.ndarray, frame: int) -> np.ndarray:
+        mesh = self.mesh
         values = Vt.Vec3fArray.FromNumpy(normals)
         ok = UsdSkel.SkinNormals(
-            self._method, _inverse_transpose(mesh.geom_bind[frame]),
+            method, _inverse_transpose(mesh.geom_bind[frame]),
             Vt.Matrix3dArray([_inverse_transpose(m) for m in mesh.skinning_xforms[frame]]),
             self._normal_indices, self._normal_weights, mesh.influences_per_point, values, False)
         if not ok:
             raise ValueError(f"{mesh.prim_path}: native normal skinning failed at frame {frame}")
-        s2g = _inverse_transpose(mesh.skel_to_mesh[frame])
-        return transform_directions(np.array(values, np.float32),
-                                    np.array(s2g, np.float64).reshape(3, 3)).astype(np.float32)
+        return np.array(values, np.float32)
+
+
+class TwistBlend:
+    """Per point, how much of its skin twists rather than bends, from 0 (bend) to 1 (twist).
+
+    Linear blending pinches a twisted limb to a line (the candy wrapper), which no volume
+    correction along the normals can reopen; dual quaternions keep it round but bend an elbow
+    into a thin, inward-folding crease. The hybrid kernel blends the two per point by this
+    weight, so a bend is skinned linearly (and its lost volume comes back as an outward bulge)
+    and a twist by dual quaternions.
+
+    For two influences a, b with rotations ``R_a``, ``R_b`` and the bone direction ``l`` between
+    their joints at bind time, the relative rotation's twist share about ``l`` is
+    ``(q_v · l)² / |q_v|²`` for its quaternion's vector part ``q_v``; with ``c = cos φ`` that is
+    ``((l R_a) · (l R_b) − c) / (1 − c)``, smooth in the pose and free of sign choices. A point's
+    weight averages its influence pairs by ``w_a w_b``, so it is smooth in the weights too.
+    """
+
+    def __init__(self, mesh: SkinnedMesh):
+        idx = mesh.joint_indices.astype(np.int64)
+        w = mesh.joint_weights.astype(np.float64)
+        total = w.sum(axis=1, keepdims=True)
+        w = np.divide(w, total, out=np.zeros_like(w), where=total > 0)
+        slots = [(k, m) for k in range(idx.shape[1]) for m in range(k + 1, idx.shape[1])]
+        n_joints = len(mesh.joint_names)
+        if not slots or n_joints < 2:
+            self._pair_weight = np.zeros((len(idx), 0))
+            self._pairs = np.zeros((0, 2), np.int64)
+            self._point_pair = np.zeros((len(idx), 0), np.int64)
+            self._norm = np.zeros(len(idx))
+            self._mesh = mesh
+            return
+        a = np.stack([idx[:, k] for k, _ in slots], axis=1)
+        b = np.stack([idx[:, m] for _, m in slots], axis=1)
+        weight = np.stack([w[:, k] * w[:, m] for k, m in slots], axis=1)
+        valid = (weight > 0) & (a != b) & (a >= 0) & (b >= 0) & (a < n_joints) & (b < n_joints)
+        weight = np.where(valid, weight, 0.0)
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        key = np.where(valid, lo * n_joints + hi, 0)
+        unique, inverse = np.unique(key, return_inverse=True)
+        self._pairs = np.stack([unique // n_joints, unique % n_joints], axis=1)
+        self._point_pair = inverse.reshape(key.shape)
+        self._pair_weight = weight
+        self._norm = weight.sum(axis=1)
+        positions = mesh.joint_bind_xforms[:, 3, :3]
+        bone = positions[self._pairs[:, 1]] - positions[self._pairs[:, 0]]
+        length = np.linalg.norm(bone, axis=1)
+        self._bone = bone / np.where(length > 0, length, 1.0)[:, None]
+        self._has_bone = length > 0
+        self._mesh = mesh
+
+    def weights(self, frame: int) -> np.ndarray:
+        """(V,) float64 twist weight of every point at ``frame``."""
+        if self._pair_weight.shape[1] == 0:
+            return np.zeros(len(self._norm))
+        u, _, vt = np.linalg.svd(self._mesh.skinning_xforms[frame][:, :3, :3])
+        rotations = u @ vt  # the rotation part of each joint's motion, scale removed
+        ra, rb = rotations[self._pairs[:, 0]], rotations[self._pairs[:, 1]]
+        cos = (np.einsum("pij,pij->p", ra, rb) - 1.0) / 2.0
+        la = np.einsum("pi,pij->pj", self._bone, ra)
+        lb = np.einsum("pi,pij->pj", self._bone, rb)
+        along = np.einsum("pj,pj->p", la, lb)
+        twist = np.clip((along - cos) / (1.0 - cos + _TWIST_SOFTENING), 0.0, 1.0)
+        twist = np.where(self._has_bone, twist, 0.0)
+        mixed = np.einsum("vp,vp->v", self._pair_weight, twist[self._point_pair])
+        return np.divide(mixed, self._norm, out=np.zeros_like(mixed), where=self._norm > 0)
 
 
 def _inverse_transpose(matrix: np.ndarray) -> Gf.Matrix3d:

@@ -36,7 +36,7 @@ WHOLE_MESH = "(whole mesh)"
 
 
 @dataclass(frozen=True)
-class RegionDiagnostics:
+class ConstraintDiagnostics:
     """One constraint's volumes; ``rel_error_*`` is ``(V − V̄) / |V̄|`` (NaN for V̄ = 0)."""
 
     joint: str
@@ -55,7 +55,7 @@ class FrameDiagnostics:
 
     direction: str
     scope: str
-    regions: tuple[RegionDiagnostics, ...]
+    constraints: tuple[ConstraintDiagnostics, ...]
     iterations: int
     converged: bool
     max_displacement_ratio: float
@@ -64,11 +64,11 @@ class FrameDiagnostics:
     @property
     def uncorrected(self) -> dict[str, str]:
         """Joint name → reason, for every constraint left as skinned."""
-        return {r.joint: r.reason for r in self.regions if not r.corrected}
+        return {r.joint: r.reason for r in self.constraints if not r.corrected}
 
     @property
     def max_rel_error_after(self) -> float:
-        errors = [abs(r.rel_error_after) for r in self.regions
+        errors = [abs(r.rel_error_after) for r in self.constraints
                   if r.corrected and math.isfinite(r.rel_error_after)]
         return max(errors, default=0.0)
 
@@ -79,7 +79,8 @@ class FrameDiagnostics:
             return value
 
         out = asdict(self)
-        out["regions"] = [{k: clean(v) for k, v in r.items()} for r in out["regions"]]
+        out["constraints"] = [{k: clean(v) for k, v in r.items()}
+                              for r in out["constraints"]]
         out["uncorrected"] = self.uncorrected
         return out
 
@@ -302,8 +303,8 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
         raise ValueError(f"skinned_points: expected ({pre.num_points}, 3), got {skinned.shape}")
     points = skinned if pre.weld_is_identity else pre.weld_average @ skinned
     if options.scope == "local":
-        caps, target, names = pre.local_volumes, pre.rest_volumes, pre.region_joints
-        pinned = pre.region_pinned
+        caps, target, names = pre.local_volumes, pre.rest_volumes, pre.constraint_joints
+        pinned = pre.constraint_pinned
     else:
         caps, target, names = pre.global_volumes, np.array([pre.total_rest_volume]), (WHOLE_MESH,)
         pinned = np.zeros(1, bool)
@@ -365,14 +366,14 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
     flipped = caps.flipped_triangles(normals_before, normals_after)
     flipped_faces = len(np.unique(pre.triangle_face[flipped[flipped >= 0]]))
     before, after = _relative(vols_before, target), _relative(vols_after, target)
-    regions = tuple(
-        RegionDiagnostics(
+    constraints = tuple(
+        ConstraintDiagnostics(
             joint=names[r], rest_volume=float(target[r]), volume_before=float(vols_before[r]),
             volume_after=float(vols_after[r]), rel_error_before=float(before[r]),
             rel_error_after=float(after[r]), corrected=reasons[r] is None, reason=reasons[r])
         for r in range(len(target)))
     return out, FrameDiagnostics(
-        direction=options.direction, scope=options.scope, regions=regions,
+        direction=options.direction, scope=options.scope, constraints=constraints,
         iterations=iterations,
         converged=_worst(vols_after, target, active) <= options.tolerance,
         max_displacement_ratio=float(ratio.max()) if len(ratio) else 0.0,
