@@ -29,7 +29,7 @@ from .formats import (
     write_rig,
     write_scene,
 )
-from .model import MESH, BakedScene, MeshCache, Scene, SkinnedMesh
+from .model import HYBRID, MESH, BakedScene, MeshCache, Scene, SkinnedMesh
 from .report import BakeReport, MeshReport
 from .skinning import NativeSkinner, compute_extent
 
@@ -228,7 +228,6 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
               step: Callable[[], None]) -> tuple[MeshCache, MeshReport]:
     """Skin one mesh at every frame with the native kernel, correcting it when ``pre`` is set."""
     if pre is not None:
-        from .normals import rotate_between, vertex_normals
         from .solver import correct_frame
 
     settings = options.settings
@@ -238,26 +237,33 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
     extents = np.empty((frames, 2, 3), np.float32)
     normals = (None if mesh.normals is None
                else np.empty((frames, len(mesh.normals), 3), np.float32))
-    follow = normals is not None and pre is not None and settings.normals == "follow"
+    follow = normals is not None and settings.normals == "follow" and (
+        pre is not None or skinner.method == HYBRID)
+    if follow:
+        from .normals import fan_triangles, rotate_between, vertex_normals
+
+        # Per input point, as a renderer sees the surface: faceted and split-seam meshes turn
+        # each side's normals with that side's faces.
+        triangles = fan_triangles(mesh.face_vertex_counts, mesh.face_vertex_indices)
+        owners = skinner.normal_points
     report = MeshReport(prim_path=mesh.prim_path, kind=mesh.kind, points=mesh.num_points,
                         faces=len(mesh.face_vertex_counts), frames=frames,
                         skinning_method=skinner.method, corrected=pre is not None)
     solve_options = settings.solve_options()
 
     def bake_frame(frame: int) -> dict | None:
-        skinned = skinner.skin_points(frame)
+        skinned, reference = skinner.skin_with_reference(frame)
         diagnostics, turn = None, None
         if pre is not None:
-            plain = skinned.astype(np.float64)
+            base = skinned.astype(np.float64)
             skinned, solved = correct_frame(
-                pre, plain, options=solve_options,
+                pre, base, options=solve_options,
                 root_rotation=mesh.root_motion[frame, :3, :3])
             diagnostics = {"time": float(mesh.times[frame]), **solved.to_dict()}
-            if follow and not np.array_equal(skinned, plain):
-                welded = pre.weld_map[skinner.normal_points]
-                before, after = (vertex_normals(pre.weld_average @ p, pre.triangles,
-                                                pre.num_welded)[welded]
-                                 for p in (plain, skinned))
+            if follow and not np.array_equal(skinned, reference):
+                before, after = (vertex_normals(np.asarray(p, np.float64), triangles,
+                                                mesh.num_points)[owners]
+                                 for p in (reference, skinned))
 
                 def turn(values):
                     return rotate_between(values, before, after)

@@ -28,6 +28,7 @@ from .options import (
     CONSTRAINTS,
     DEFAULT_MIX,
     DIRECTIONS,
+    HOLDS,
     METRICS,
     NORMALS,
     SKINNING,
@@ -64,6 +65,7 @@ class Settings:
     method: str = "local"
     skinning: str = "auto"
     normals: str = "follow"
+    hold: str = "shells"
     direction: str = "normal"
     metric: str = "area"
     smoothing: int = 0
@@ -80,7 +82,7 @@ class Settings:
         skinning) are left exactly as skinned; all others are solved to 1e-12."""
         return SolveOptions(direction=self.direction,
                             scope="global" if self.method == "global" else "local",
-                            metric=self.metric, smoothing=self.smoothing,
+                            metric=self.metric, smoothing=self.smoothing, hold=self.hold,
                             skip_below=FLOAT32_NOISE)
 
     def region_options(self, joint_names: tuple[str, ...]) -> RegionOptions:
@@ -125,7 +127,7 @@ class Settings:
 
 
 _SCHEMA = {
-    "correction": {"method": METHODS, "skinning": SKINNING, "normals": NORMALS,
+    "correction": {"method": METHODS, "skinning": SKINNING, "normals": NORMALS, "hold": HOLDS,
                    "direction": DIRECTIONS, "metric": METRICS, "smoothing": int},
     "gamma": {"uniform": float, "joint": float, "bulge": float},
     "regions": {"min_region_faces": int, "weld_tolerance": float,

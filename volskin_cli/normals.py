@@ -15,6 +15,16 @@ import numpy as np
 from volskin_cli.volume import cross_rows
 
 
+def fan_triangles(counts: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """(T, 3) int64 fan triangles ``(first, i, i + 1)`` of every polygon, in input indices."""
+    counts = np.asarray(counts, np.int64)
+    indices = np.asarray(indices, np.int64)
+    per_face = np.maximum(counts - 2, 0)
+    base = np.repeat(np.cumsum(counts) - counts, per_face)
+    local = np.arange(per_face.sum()) - np.repeat(np.cumsum(per_face) - per_face, per_face)
+    return np.stack([indices[base], indices[base + local + 1], indices[base + local + 2]], 1)
+
+
 def vertex_normals(points: np.ndarray, triangles: np.ndarray, num_points: int) -> np.ndarray:
     """(W, 3) unit area-weighted vertex normals (zero where a vertex has no area)."""
     a, b, c = (points[triangles[:, k]] for k in range(3))

@@ -17,6 +17,7 @@ METRICS = ("area", "uniform")
 CONSTRAINTS = ("zones", "regions")
 SKINNING = ("auto", "input", "lbs", "dqs", "hybrid")
 NORMALS = ("follow", "skinned")
+HOLDS = ("shells", "each")
 
 
 @dataclass(frozen=True)
@@ -27,6 +28,9 @@ class SolveOptions:
     scope: str = "local"
     metric: str = "area"
     smoothing: int = 0
+    # shells: each connected piece of the mesh keeps its volume, which goes back where the
+    # constraints (joint zones) lost it; each: every constraint keeps its own volume.
+    hold: str = "shells"
     tolerance: float = 1e-12
     max_iterations: int = 50
     # A frame whose worst relative region error is at most this is left exactly as skinned:
@@ -35,7 +39,7 @@ class SolveOptions:
 
     def __post_init__(self) -> None:
         for value, allowed in ((self.direction, DIRECTIONS), (self.scope, SCOPES),
-                               (self.metric, METRICS)):
+                               (self.metric, METRICS), (self.hold, HOLDS)):
             if value not in allowed:
                 raise ValueError(f"{value!r} is not one of {allowed}")
         if self.smoothing < 0 or self.max_iterations < 1 or not self.tolerance > 0:

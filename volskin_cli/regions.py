@@ -69,6 +69,24 @@ _STORED = ("weld_map", "welded_points", "triangles", "triangle_face", "face_regi
 
 
 @dataclass(frozen=True, eq=False)
+class Shells:
+    """The connected pieces of a mesh, each a closed volume the default correction holds.
+
+    ``vertex_shell`` (W,) int64 and ``constraint_shell`` (C,) int64 (the shell most of a
+    constraint's triangles lie in) are -1 where there is none.
+    """
+
+    volumes: CappedVolumes
+    rest_volumes: np.ndarray
+    vertex_shell: np.ndarray
+    constraint_shell: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return self.volumes.num_regions
+
+
+@dataclass(frozen=True, eq=False)
 class Precomputed:
     """Everything the per-frame correction needs about one mesh, computed once from rest data.
 
@@ -140,11 +158,44 @@ class Precomputed:
                                    self.num_welded)
 
     @cached_property
+    def shells(self) -> Shells:
+        """The mesh's connected shells (welded, triangles sharing a vertex), built on first use."""
+        n = self.num_welded
+        tris = self.triangles
+        graph = sp.csr_matrix((np.ones(2 * len(tris)), (np.r_[tris[:, 0], tris[:, 1]],
+                                                        np.r_[tris[:, 1], tris[:, 2]])),
+                              shape=(n, n))
+        count, vertex_shell = connected_components(graph, directed=False)
+        used = np.bincount(tris.ravel(), minlength=n) > 0
+        # Compact to the shells that have triangles, numbered by their lowest vertex.
+        present = np.unique(vertex_shell[used])
+        compact = np.full(count, -1, np.int64)
+        compact[present] = np.arange(len(present))
+        vertex_shell = np.where(used, compact[vertex_shell], -1)
+        tri_shell = vertex_shell[tris[:, 0]]
+        caps = CappedVolumes.build(tris, tri_shell, len(present), n)
+        tri_constraint = self.face_constraints[self.triangle_face].astype(np.int64)
+        held = tri_constraint >= 0
+        constraint_shell = _majority(tri_constraint[held], tri_shell[held],
+                                     self.num_constraints)
+        return Shells(caps, _readonly(caps.volumes(self.welded_points)),
+                      _readonly(vertex_shell), _readonly(constraint_shell))
+
+    @cached_property
     def area_weight(self) -> np.ndarray:
-        """(W,) ``γ / m`` with the lumped rest area ``m`` (0 where a vertex has no area)."""
+        """(W,) ``γ min(1, e / ē) / m`` with the lumped rest area ``m`` (0 where it has none).
+
+        ``e / ē``, the vertex's mean edge length over the mesh's median, lets finely meshed
+        detail (fingers, a face) move in proportion to its own size, so that a small triangle
+        never moves by a large share of its edges and folds over. Refining the whole mesh
+        leaves the ratio, and so the bulge, as it was.
+        """
         inverse = np.divide(1.0, self.vertex_area, out=np.zeros(self.num_welded),
                             where=self.vertex_area > 0)
-        return _readonly(self.welded_gamma * inverse)
+        _, lengths = self.has_edge
+        typical = float(np.median(lengths)) if len(lengths) else 1.0
+        detail = np.minimum(self.edge_length / typical, 1.0)
+        return _readonly(self.welded_gamma * inverse * detail)
 
     @cached_property
     def has_edge(self) -> tuple[np.ndarray, np.ndarray]:
@@ -490,7 +541,8 @@ def _joint_zones(points, dominant, parents, positions) -> tuple[np.ndarray, np.n
     the bones beside it, where the skin moves rigidly. ``s = 2 r / (r + r')``, with ``r`` the
     distance to the zone's joint and ``r'`` to the nearest other candidate (the parent for a
     leaf), is 1 on the zone's boundary; fields that vanish at ``s = 1`` are continuous across
-    zones.
+    zones. A leaf zone (a hand, a head) has no far joint: there ``s = 2 r / L`` with ``L`` the
+    bone to the parent, so its fields fade out half a parent bone beyond the joint.
     """
     n_joints = len(parents)
     children = [[] for _ in range(n_joints)]
@@ -516,6 +568,13 @@ def _joint_zones(points, dominant, parents, positions) -> tuple[np.ndarray, np.n
     other = distance.min(axis=1)
     s = np.divide(2.0 * r, r + other, out=np.zeros(len(points)),
                   where=np.isfinite(other) & (r + other > 0))
+    leaf_bone = np.zeros(n_joints + 1)
+    for j in range(n_joints):
+        if not children[j] and parents[j] >= 0:
+            leaf_bone[j] = np.linalg.norm(positions[j] - positions[parents[j]])
+    bone = leaf_bone[np.where(zone >= 0, zone, n_joints)]
+    leaf = (bone > 0) & (zone == dominant)
+    s[leaf] = 2.0 * r[leaf] / bone[leaf]
     return zone, np.clip(s, 0.0, 1.0)
 
 

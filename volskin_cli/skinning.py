@@ -90,19 +90,32 @@ class NativeSkinner:
 
     def skin_points(self, frame: int) -> np.ndarray:
         """(V, 3) float32 skinned points in skeleton space at ``mesh.times[frame]``."""
+        return self.skin_with_reference(frame)[0]
+
+    def skin_with_reference(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """The skinned points and the points of the kernel that skins the normals.
+
+        They are the same array except for the hybrid kernel, whose normals are skinned
+        linearly (a blend of two kernels' normals would not match either surface).
+        """
         mesh = self.mesh
         source = mesh.posed_rest_points
         if not self.deforms:
-            return (source[frame] if source is not None else mesh.rest_points).copy()
+            points = (source[frame] if source is not None else mesh.rest_points).copy()
+            return points, points
         if self._twist is None:
-            return self._skin(self._method, frame)
+            points = self._skin(self._method, frame)
+            return points, points
         linear = self._skin(_METHOD_TOKENS[LINEAR], frame)
-        dual = self._skin(_METHOD_TOKENS[DUAL_QUATERNION], frame)
         beta = self._twist.weights(frame)
         twisted = beta > 0
-        linear[twisted] = (linear[twisted] + beta[twisted, None]
-                           * (dual[twisted].astype(np.float64) - linear[twisted]))
-        return linear
+        if not twisted.any():
+            return linear, linear
+        dual = self._skin(_METHOD_TOKENS[DUAL_QUATERNION], frame)
+        blended = linear.copy()
+        blended[twisted] = (linear[twisted] + beta[twisted, None]
+                            * (dual[twisted].astype(np.float64) - linear[twisted]))
+        return blended, linear
 
     def _skin(self, method, frame: int) -> np.ndarray:
         mesh = self.mesh
@@ -140,6 +153,7 @@ class NativeSkinner:
     def skin_normals(self, frame: int, turn=None) -> np.ndarray | None:
         """(N, 3) float32 normals in the mesh's own space, as the bake skins them, or None.
 
+        The hybrid kernel skins normals linearly: ``turn`` carries them onto the surface.
         ``turn``, if given, maps the (N, 3) skeleton-space normals to new ones before they go
         to the mesh's space (the corrected surface's tilt, :mod:`volskin_cli.normals`).
         """
@@ -150,17 +164,8 @@ class NativeSkinner:
         normals = source[frame] if source is not None else mesh.normals
         if not self.deforms:
             return normals.copy()
-        if self._twist is None:
-            skinned = self._skin_normals(self._method, normals, frame)
-        else:
-            skinned = self._skin_normals(_METHOD_TOKENS[LINEAR], normals, frame)
-            beta = self._twist.weights(frame)[self.normal_points]
-            if np.any(beta > 0):
-                dual = self._skin_normals(_METHOD_TOKENS[DUAL_QUATERNION], normals, frame)
-                blend = skinned + beta[:, None] * (dual.astype(np.float64) - skinned)
-                length = np.sqrt(np.einsum("ij,ij->i", blend, blend))
-                skinned = np.where(length[:, None] > 0, blend / np.where(
-                    length > 0, length, 1.0)[:, None], skinned)
+        method = self._method if self._twist is None else _METHOD_TOKENS[LINEAR]
+        skinned = self._skin_normals(method, normals, frame)
         if turn is not None:
             skinned = turn(skinned.astype(np.float64))
         s2g = _inverse_transpose(mesh.skel_to_mesh[frame])

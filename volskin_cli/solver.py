@@ -60,6 +60,8 @@ class FrameDiagnostics:
     converged: bool
     max_displacement_ratio: float
     flipped_faces: int
+    # With ``hold = "shells"``: the joint zones' volumes, which steer where volume goes back.
+    zones: tuple[ConstraintDiagnostics, ...] = ()
 
     @property
     def uncorrected(self) -> dict[str, str]:
@@ -79,8 +81,8 @@ class FrameDiagnostics:
             return value
 
         out = asdict(self)
-        out["constraints"] = [{k: clean(v) for k, v in r.items()}
-                              for r in out["constraints"]]
+        for key in ("constraints", "zones"):
+            out[key] = [{k: clean(v) for k, v in r.items()} for r in out[key]]
         out["uncorrected"] = self.uncorrected
         return out
 
@@ -302,6 +304,8 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
     if skinned.shape != (pre.num_points, 3):
         raise ValueError(f"skinned_points: expected ({pre.num_points}, 3), got {skinned.shape}")
     points = skinned if pre.weld_is_identity else pre.weld_average @ skinned
+    if options.scope == "local" and options.hold == "shells" and options.direction == "normal":
+        return _correct_shells(pre, skinned, points, options)
     if options.scope == "local":
         caps, target, names = pre.local_volumes, pre.rest_volumes, pre.constraint_joints
         pinned = pre.constraint_pinned
@@ -352,29 +356,149 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
             for r in np.flatnonzero(active):
                 reasons[r] = "singular system (the regions' direction fields are dependent)"
 
-    if move is None:
-        out, ratio = skinned.copy(), np.zeros(0)
-    else:
-        x = points + move.T
-        if pre.weld_is_identity:
-            out = x  # a vertex that does not move gets back its own input, p + 0 = p
-        else:
-            moved = np.any(x != points, axis=1)[pre.weld_map]
-            out = np.where(moved[:, None], x[pre.weld_map], skinned)
-        has_edge, edge_length = pre.has_edge
-        ratio = np.sqrt(np.einsum("ij,ij->j", move, move)[has_edge]) / edge_length
+    out, ratio = _moved_points(pre, skinned, points, move)
     flipped = caps.flipped_triangles(normals_before, normals_after)
-    flipped_faces = len(np.unique(pre.triangle_face[flipped[flipped >= 0]]))
-    before, after = _relative(vols_before, target), _relative(vols_after, target)
-    constraints = tuple(
-        ConstraintDiagnostics(
-            joint=names[r], rest_volume=float(target[r]), volume_before=float(vols_before[r]),
-            volume_after=float(vols_after[r]), rel_error_before=float(before[r]),
-            rel_error_after=float(after[r]), corrected=reasons[r] is None, reason=reasons[r])
-        for r in range(len(target)))
     return out, FrameDiagnostics(
-        direction=options.direction, scope=options.scope, constraints=constraints,
+        direction=options.direction, scope=options.scope,
+        constraints=_diagnostics(names, target, vols_before, vols_after, reasons),
         iterations=iterations,
         converged=_worst(vols_after, target, active) <= options.tolerance,
         max_displacement_ratio=float(ratio.max()) if len(ratio) else 0.0,
-        flipped_faces=flipped_faces)
+        flipped_faces=len(np.unique(pre.triangle_face[flipped[flipped >= 0]])))
+
+
+def _moved_points(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
+                  move: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The corrected input points, and each moved vertex's displacement per edge length."""
+    if move is None:
+        return skinned.copy(), np.zeros(0)
+    x = points + move.T
+    if pre.weld_is_identity:
+        out = x  # a vertex that does not move gets back its own input, p + 0 = p
+    else:
+        moved = np.any(x != points, axis=1)[pre.weld_map]
+        out = np.where(moved[:, None], x[pre.weld_map], skinned)
+    has_edge, edge_length = pre.has_edge
+    return out, np.sqrt(np.einsum("ij,ij->j", move, move)[has_edge]) / edge_length
+
+
+def _diagnostics(names, target, before_volumes, after_volumes, reasons):
+    before, after = _relative(before_volumes, target), _relative(after_volumes, target)
+    return tuple(
+        ConstraintDiagnostics(
+            joint=names[r], rest_volume=float(target[r]),
+            volume_before=float(before_volumes[r]), volume_after=float(after_volumes[r]),
+            rel_error_before=float(before[r]), rel_error_after=float(after[r]),
+            corrected=reasons[r] is None, reason=reasons[r])
+        for r in range(len(target)))
+
+
+def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
+                    options: SolveOptions) -> tuple[np.ndarray, FrameDiagnostics]:
+    """Hold every shell's volume exactly, putting it back in the zones that lost it.
+
+    A joint zone's capped volume changes both when the skin collapses and when volume merely
+    slides across a cap that tilts with the joint; the second is no loss. So the zones only
+    steer: each zone that changed the way its shell did (lost, when the shell lost) gets the
+    step that alone would restore it to first order, ``α⁰_s = ΔV_s / J_ss``; zones that
+    changed the other way get none. One scale per shell, ``λ_c``, then makes the shell's
+    volume exact (Newton on ``V_c(P + λ_c β⁰_c u) = V̄_c``, cubic in λ). Displacements point
+    outward where volume was lost and vanish where a cap only tilted.
+    """
+    shells = pre.shells
+    zone_caps, zone_target = pre.local_volumes, pre.rest_volumes
+    shell_caps, shell_target = shells.volumes, shells.rest_volumes
+    zone_frame = _Frame(zone_caps, points)
+    zone_before, zone_normals = zone_frame.evaluate(zone_frame.base)
+    frame = _Frame(shell_caps, points)
+    vols_before, normals_before = frame.evaluate(frame.base)
+    n_shells = shells.count
+    names = tuple(f"(shell {c})" for c in range(n_shells))
+    reasons: list[str | None] = [None] * n_shells
+    tiny = 1e-12 * pre.scale**3
+    for c in range(n_shells):
+        if not abs(shell_target[c]) > tiny:
+            reasons[c] = "zero rest volume"
+        elif not np.isfinite(vols_before[c]):
+            reasons[c] = "non-finite skinned volume"
+    active = np.array([reason is None for reason in reasons], dtype=bool)
+
+    move, vols_after, normals_after, iterations = None, vols_before, normals_before, 0
+    zone_after = zone_before
+    if _worst(vols_before, shell_target, active) > max(options.tolerance, options.skip_below):
+        sums = zone_caps.normal_sums(zone_normals)
+        length = np.sqrt(np.einsum("ij,ij->j", sums, sums))
+        u = sums * np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)
+        border = zone_caps.border_gradients(zone_normals)
+        along = (length / 6.0, np.einsum("ij,ij->j", u[:, zone_caps.border_vertex], border))
+        weight = pre.area_weight if options.metric == "area" else pre.welded_gamma
+        fields = _Fields.build(zone_caps, u, *along, weight, pre, options.smoothing)
+        stiffness = np.diag(fields.jacobian(*along))
+        sign = np.sign(shell_target - vols_before)[np.maximum(shells.constraint_shell, 0)]
+        change = (zone_target - zone_before) * sign
+        usable = (shells.constraint_shell >= 0) & ~pre.constraint_pinned & (stiffness > 0)
+        alpha = np.divide(np.maximum(change, 0.0) * sign, stiffness,
+                          out=np.zeros_like(change), where=usable)
+        beta = fields.displacement(alpha)
+        shell_of = np.where(shells.vertex_shell >= 0, shells.vertex_shell, n_shells)
+        steered = np.bincount(shell_of, weights=np.abs(beta),
+                              minlength=n_shells + 1)[:n_shells] > 0
+        for c in np.flatnonzero(active & ~steered):
+            reasons[c] = "no zone that changed volume can move (γ = 0)"
+        active &= steered
+        if active.any():
+            move, vols_after, normals_after, iterations = _solve_scales(
+                frame, shells, shell_target, active, vols_before, normals_before, u, beta,
+                options)
+            if move is not None:
+                zone_after = zone_caps.volumes(points + move.T)
+    out, ratio = _moved_points(pre, skinned, points, move)
+    flipped = shell_caps.flipped_triangles(normals_before, normals_after)
+    zone_reasons = [None] * len(zone_target)
+    return out, FrameDiagnostics(
+        direction=options.direction, scope=options.scope,
+        constraints=_diagnostics(names, shell_target, vols_before, vols_after, reasons),
+        iterations=iterations,
+        converged=_worst(vols_after, shell_target, active) <= options.tolerance,
+        max_displacement_ratio=float(ratio.max()) if len(ratio) else 0.0,
+        flipped_faces=len(np.unique(pre.triangle_face[flipped[flipped >= 0]])),
+        zones=_diagnostics(pre.constraint_joints, zone_target, zone_before, zone_after,
+                           zone_reasons))
+
+
+def _solve_scales(frame, shells, target, active, vols, normals, u, beta, options):
+    """Newton on one scale per shell along the fixed field ``β u``; see :func:`_correct_shells`.
+
+    Returns the displacement (3, V), volumes, normals and iterations.
+    """
+    caps = frame.caps
+    n = shells.count
+    vertex_shell = np.where(shells.vertex_shell >= 0, shells.vertex_shell, n)
+    scale = np.zeros(n)
+    step_beta = np.zeros_like(beta)
+    error = _worst(vols, target, active)
+    iterations = 0
+    while error > options.tolerance and iterations < options.max_iterations:
+        interior, border = frame.along(normals, u)
+        jacobian = np.bincount(caps.vertex_region, weights=interior * beta, minlength=n + 1)[:n]
+        jacobian += np.bincount(caps.border_region, weights=border * beta[caps.border_vertex],
+                                minlength=n)
+        solvable = active & (jacobian != 0)
+        if not solvable.any():
+            break
+        step = np.divide(target - vols, jacobian, out=np.zeros(n), where=solvable)
+        for halving in range(8):
+            trial = scale + step * 0.5**halving
+            beta_trial = np.r_[trial, 0.0][vertex_shell] * beta
+            vols_trial, normals_trial = frame.evaluate(frame.base, u, beta_trial, keep=normals)
+            error_trial = _worst(vols_trial, target, active)
+            if error_trial < error:
+                break
+        if not error_trial < error:
+            break  # at the rounding floor: no step improves any more
+        scale, step_beta, error = trial, beta_trial, error_trial
+        vols, normals = vols_trial, normals_trial
+        iterations += 1
+    if iterations == 0:
+        return None, vols, normals, 0
+    return step_beta[None, :] * u, vols, normals, iterations
