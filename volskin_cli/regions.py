@@ -183,18 +183,29 @@ class Precomputed:
 
     @cached_property
     def area_weight(self) -> np.ndarray:
-        """(W,) ``γ min(1, e / ē) / m`` with the lumped rest area ``m`` (0 where it has none).
+        """(W,) ``γ min(1, h / h̃) / m`` with the lumped rest area ``m`` (0 where it has none).
 
-        ``e / ē``, the vertex's mean edge length over the mesh's median, lets finely meshed
-        detail (fingers, a face) move in proportion to its own size, so that a small triangle
-        never moves by a large share of its edges and folds over. Refining the whole mesh
-        leaves the ratio, and so the bulge, as it was.
+        ``h`` is the lowest altitude of a vertex's triangles and ``h̃`` its median over the
+        mesh: finely meshed detail and sliver triangles, which fold over when their corners
+        move by a share of their small height, move in proportion to it. Refining the whole
+        mesh leaves the ratio, and so the bulge, as it was.
         """
         inverse = np.divide(1.0, self.vertex_area, out=np.zeros(self.num_welded),
                             where=self.vertex_area > 0)
-        _, lengths = self.has_edge
-        typical = float(np.median(lengths)) if len(lengths) else 1.0
-        detail = np.minimum(self.edge_length / typical, 1.0)
+        p = self.welded_points
+        a, b, c = (p[self.triangles[:, k]] for k in range(3))
+        twice_area = np.linalg.norm(cross_rows(b - a, c - a), axis=1)
+        longest = np.max([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
+                          np.linalg.norm(a - c, axis=1)], axis=0)
+        altitude = np.divide(twice_area, longest, out=np.zeros_like(longest), where=longest > 0)
+        lowest = np.full(self.num_welded, np.inf)
+        for k in range(3):
+            np.minimum.at(lowest, self.triangles[:, k], altitude)
+        finite = np.isfinite(lowest)
+        typical = float(np.median(lowest[finite])) if finite.any() else 0.0
+        detail = np.ones(self.num_welded)
+        if typical > 0:
+            detail = np.where(finite, np.minimum(lowest / typical, 1.0), 0.0)
         return _readonly(self.welded_gamma * inverse * detail)
 
     @cached_property

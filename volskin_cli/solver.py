@@ -33,6 +33,9 @@ from volskin_cli.regions import Precomputed
 from volskin_cli.volume import CappedVolumes
 
 WHOLE_MESH = "(whole mesh)"
+# Neighbour-averaging passes over the shells' steering field: a sliver triangle's corners then
+# move together instead of each along its own normal, which could fold it over.
+FIELD_PASSES = 2
 
 
 @dataclass(frozen=True)
@@ -447,8 +450,13 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
             reasons[c] = "no zone that changed volume can move (γ = 0)"
         active &= steered
         if active.any():
+            field = (beta[None, :] * u).T
+            average = pre.neighbour_average
+            for _ in range(FIELD_PASSES):
+                field = 0.5 * field + 0.5 * (average @ field)
+            field = np.ascontiguousarray(field.T * (weight > 0))  # γ = 0 stays still
             move, vols_after, normals_after, iterations = _solve_scales(
-                frame, shells, shell_target, active, vols_before, normals_before, u, beta,
+                frame, shells, shell_target, active, vols_before, normals_before, field,
                 options)
             if move is not None:
                 zone_after = zone_caps.volumes(points + move.T)
@@ -466,8 +474,9 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
                            zone_reasons))
 
 
-def _solve_scales(frame, shells, target, active, vols, normals, u, beta, options):
-    """Newton on one scale per shell along the fixed field ``β u``; see :func:`_correct_shells`.
+def _solve_scales(frame, shells, target, active, vols, normals, field, options):
+    """Newton on one scale per shell along the fixed (3, V) ``field``; see
+    :func:`_correct_shells`.
 
     Returns the displacement (3, V), volumes, normals and iterations.
     """
@@ -475,22 +484,22 @@ def _solve_scales(frame, shells, target, active, vols, normals, u, beta, options
     n = shells.count
     vertex_shell = np.where(shells.vertex_shell >= 0, shells.vertex_shell, n)
     scale = np.zeros(n)
-    step_beta = np.zeros_like(beta)
+    step_beta = np.zeros(field.shape[1])
     error = _worst(vols, target, active)
     iterations = 0
     while error > options.tolerance and iterations < options.max_iterations:
-        interior, border = frame.along(normals, u)
-        jacobian = np.bincount(caps.vertex_region, weights=interior * beta, minlength=n + 1)[:n]
-        jacobian += np.bincount(caps.border_region, weights=border * beta[caps.border_vertex],
-                                minlength=n)
+        interior, border = frame.along(normals, field)
+        jacobian = np.bincount(caps.vertex_region, weights=interior, minlength=n + 1)[:n]
+        jacobian += np.bincount(caps.border_region, weights=border, minlength=n)
         solvable = active & (jacobian != 0)
         if not solvable.any():
             break
         step = np.divide(target - vols, jacobian, out=np.zeros(n), where=solvable)
         for halving in range(8):
             trial = scale + step * 0.5**halving
-            beta_trial = np.r_[trial, 0.0][vertex_shell] * beta
-            vols_trial, normals_trial = frame.evaluate(frame.base, u, beta_trial, keep=normals)
+            beta_trial = np.r_[trial, 0.0][vertex_shell]
+            vols_trial, normals_trial = frame.evaluate(frame.base, field, beta_trial,
+                                                       keep=normals)
             error_trial = _worst(vols_trial, target, active)
             if error_trial < error:
                 break
@@ -501,4 +510,4 @@ def _solve_scales(frame, shells, target, active, vols, normals, u, beta, options
         iterations += 1
     if iterations == 0:
         return None, vols, normals, 0
-    return step_beta[None, :] * u, vols, normals, iterations
+    return step_beta[None, :] * field, vols, normals, iterations
