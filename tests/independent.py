@@ -75,3 +75,25 @@ def region_volumes(points: np.ndarray, counts, indices, face_regions, welded) ->
             total += np.dot(position[b], np.cross(position[a], centre[find(a)]))
         volumes[region] = total / 6.0
     return volumes
+
+
+def shell_labels(counts, indices, welded) -> np.ndarray:
+    """(F,) label of every polygon's connected piece (polygons sharing a welded vertex)."""
+    parent: dict[int, int] = {}
+
+    def find(v):
+        while parent.setdefault(v, v) != v:
+            parent[v] = parent[parent[v]]
+            v = parent[v]
+        return v
+
+    faces = []
+    offset = 0
+    for count in counts:
+        corners = [int(welded[i]) for i in indices[offset:offset + count]]
+        offset += count
+        faces.append(corners)
+        for v in corners[1:]:
+            parent[find(v)] = find(corners[0])
+    roots = {}
+    return np.array([roots.setdefault(find(c[0]), len(roots)) if c else -1 for c in faces])

@@ -1,5 +1,6 @@
-"""The corrected bake through the CLI: every region back to its rest volume, checked from the
-written file alone with an independent volume computation."""
+"""The corrected bake through the CLI: every shell (by default) or every joint zone (``--hold
+each``) back to its rest volume, checked from the written file alone with an independent
+volume computation."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import json
 import numpy as np
 import pytest
 from conftest import OPENUSD, SAMPLES, USD_WG
-from independent import region_volumes, weld
+from independent import region_volumes, shell_labels, weld
 from make_samples import Character, write_character
 from pxr import Usd, UsdGeom
 
@@ -22,6 +23,7 @@ def read_mesh(path, prim_path):
     frames = np.array([np.array(mesh.GetPointsAttr().Get(t), np.float64) for t in times])
     primvars = UsdGeom.PrimvarsAPI(mesh)
     regions = primvars.GetPrimvar("volskin:region")
+    zones = primvars.GetPrimvar("volskin:zone")
     gamma = primvars.GetPrimvar("volskin:gamma")
     return {
         "times": times, "frames": frames,
@@ -29,6 +31,8 @@ def read_mesh(path, prim_path):
         "indices": np.array(mesh.GetFaceVertexIndicesAttr().Get()),
         "regions": np.array(regions.Get()) if regions else None,
         "region_interpolation": regions.GetInterpolation() if regions else None,
+        "zones": np.array(zones.Get()) if zones else None,
+        "zone_interpolation": zones.GetInterpolation() if zones else None,
         "gamma": np.array(gamma.Get()) if gamma else None,
         "gamma_interpolation": gamma.GetInterpolation() if gamma else None,
     }
@@ -41,14 +45,20 @@ def rest_points(source, prim_path):
     return np.array(UsdGeom.Mesh.Get(stage, prim_path).GetPointsAttr().Get(), np.float64)
 
 
-def check_volumes(source, corrected, plain, prim_path, *, tol=FLOAT32_TOL, min_loss=0.03):
+def check_volumes(source, corrected, plain, prim_path, *, tol=FLOAT32_TOL, min_loss=0.03,
+                  held="shells"):
+    """Every held volume (each shell, or each joint zone of ``volskin:zone``) is the rest one
+    at every frame, where plain skinning loses at least ``min_loss`` of one of them."""
     ours = read_mesh(corrected, prim_path)
     skinned = read_mesh(plain, prim_path)
     rest = rest_points(source, prim_path)
     welded = weld(rest, 1e-6 * np.linalg.norm(np.ptp(rest, axis=0)))
-    args = (ours["counts"], ours["indices"], ours["regions"], welded)
+    labels = (shell_labels(ours["counts"], ours["indices"], welded) if held == "shells"
+              else ours["zones"])
+    args = (ours["counts"], ours["indices"], labels, welded)
     target = region_volumes(rest, *args)
     assert ours["region_interpolation"] == "uniform" and len(ours["regions"]) == len(args[0])
+    assert ours["zone_interpolation"] == "uniform" and len(ours["zones"]) == len(args[0])
     assert ours["gamma_interpolation"] == "vertex" and len(ours["gamma"]) == len(rest)
     worst_plain = 0.0
     for frame, points in enumerate(ours["frames"]):
@@ -75,9 +85,16 @@ def bake_both(cli, source, tmp_path, *extra):
 
 
 @pytest.mark.parametrize("sample", ["elbow.usda", "candy_wrapper.usda"])
-def test_bundled_samples_keep_region_volumes(sample, tmp_path, cli):
+def test_bundled_samples_keep_their_volume(sample, tmp_path, cli):
     corrected, plain = bake_both(cli, SAMPLES / sample, tmp_path)
     check_volumes(SAMPLES / sample, corrected, plain, "/Character/Arm")
+
+
+@pytest.mark.parametrize("sample", ["elbow.usda", "candy_wrapper.usda"])
+def test_hold_each_keeps_every_joint_zone_volume(sample, tmp_path, cli):
+    corrected, plain = bake_both(cli, SAMPLES / sample, tmp_path, "--hold", "each",
+                                 "--skinning", "lbs")
+    check_volumes(SAMPLES / sample, corrected, plain, "/Character/Arm", held="zones")
 
 
 VARIANTS = {
@@ -89,10 +106,12 @@ VARIANTS = {
 
 
 @pytest.mark.parametrize("name", sorted(VARIANTS))
-def test_generated_variants_keep_region_volumes(name, tmp_path, cli):
+def test_generated_variants_keep_their_volume(name, tmp_path, cli):
     source = write_character(tmp_path / f"{name}.usda", VARIANTS[name])
     corrected, plain = bake_both(cli, source, tmp_path)
-    check_volumes(source, corrected, plain, "/Character/Arm")
+    # Three short bones bend 60° each: the whole arm loses less than one sharp elbow does.
+    check_volumes(source, corrected, plain, "/Character/Arm",
+                  min_loss=0.02 if name == "three_bones_moving" else 0.03)
 
 
 def test_several_meshes_all_corrected(tmp_path, cli):
@@ -124,8 +143,9 @@ def test_global_method_restores_total_volume(tmp_path, cli):
 
 def test_axes_direction_is_exact_too(tmp_path, cli):
     corrected, plain = bake_both(cli, SAMPLES / "candy_wrapper.usda", tmp_path,
-                                 "--direction", "axes")
-    check_volumes(SAMPLES / "candy_wrapper.usda", corrected, plain, "/Character/Arm")
+                                 "--direction", "axes", "--skinning", "lbs")
+    check_volumes(SAMPLES / "candy_wrapper.usda", corrected, plain, "/Character/Arm",
+                  held="zones")
 
 
 @pytest.mark.parametrize("source", [
@@ -143,7 +163,7 @@ def test_real_assets(source, tmp_path, cli):
         for t in points.GetTimeSamples():
             assert np.isfinite(np.array(points.Get(t))).all()
         for frame in mesh["per_frame"]:
-            for region in frame["regions"]:
+            for region in frame["constraints"]:
                 if region["corrected"]:
                     assert abs(region["rel_error_after"]) < 1e-5, (mesh["prim_path"], region)
                 else:
@@ -160,7 +180,7 @@ def test_pinned_joint_never_moves(tmp_path, cli):
     assert still.sum() > 50
     np.testing.assert_array_equal(ours["frames"][:, still], skinned["frames"][:, still])
     report = json.loads((tmp_path / "report.json").read_text())
-    reasons = {r["joint"]: r["reason"] for r in report["meshes"][0]["per_frame"][-1]["regions"]}
+    reasons = {r["joint"]: r["reason"] for r in report["meshes"][0]["per_frame"][-1]["zones"]}
     assert reasons["j0/j1"] == "pinned"
 
 

@@ -293,7 +293,8 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
          "gamma_fallback": bool(pre.constraint_fallback[c])}
         for c, joint in enumerate(pre.constraint_joints)]
     return MeshCache(mesh=mesh, points=points, extents=extents, normals=normals,
-                     face_regions=pre.face_regions, point_gamma=pre.gamma.astype(np.float32),
+                     face_regions=pre.face_regions, face_zones=pre.face_constraints,
+                     point_gamma=pre.gamma.astype(np.float32),
                      point_colors=debug_colors(pre, options.debug_colors)), report
 
 

@@ -14,7 +14,7 @@ from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, 
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
 from .frames import FrameSpecError, parse_frames
-from .options import DIRECTIONS, METRICS, NORMALS, SKINNING
+from .options import DIRECTIONS, HOLDS, METRICS, NORMALS, SKINNING
 
 EXIT_SOFTWARE = 70
 EXIT_IOERR = 74
@@ -102,17 +102,22 @@ def settings_options(command):
                      metavar="FILE.toml", help="TOML config; it can set every option, and "
                                                "command-line flags override it."),
         click.option("--method", type=click.Choice(METHODS),
-                     help="Volume correction: local (per body region, the default), global "
-                          "(whole mesh) or none (plain skinning, identical to "
-                          "UsdSkel.BakeSkinning)."),
+                     help="Volume correction: local (the volume goes back in the joint zones "
+                          "that lost it, the default), global (spread over the whole mesh) or "
+                          "none (plain skinning, identical to UsdSkel.BakeSkinning)."),
+        click.option("--hold", type=click.Choice(HOLDS),
+                     help="What stays exact: shells (the default: each connected piece of the "
+                          "mesh keeps its volume, put back in the joint zones that lost it) or "
+                          "each (every joint zone keeps its own volume)."),
         click.option("--direction", type=click.Choice(DIRECTIONS),
                      help="Where points move: along skinned normals (default, Newton to "
                           "machine precision) or along the root frame's axes (exact 3-step)."),
         click.option("--skinning", type=click.Choice(SKINNING),
-                     help="Skinning under the correction: auto (the default: dual quaternions "
-                          "when correcting, which keep twists round; the prim's own method with "
-                          "--method none), input (skel:skinningMethod; glTF is linear), lbs or "
-                          "dqs."),
+                     help="Skinning under the correction: auto (the default: hybrid when "
+                          "correcting; the prim's own method with --method none), input "
+                          "(skel:skinningMethod; glTF is linear), lbs, dqs, or hybrid (linear "
+                          "where joints bend, dual quaternions where they twist, so a twisted "
+                          "limb stays round)."),
         click.option("--normals", type=click.Choice(NORMALS),
                      help="Authored normals: follow (the default: turned with the corrected "
                           "surface) or skinned (as UsdSkel.BakeSkinning skins them). Prims "
@@ -140,10 +145,10 @@ def settings_options(command):
     return command
 
 
-def _options(preset, config_path, method, skinning, normals, direction, metric, smoothing,
-             animation, fps, weights, frames, **extra) -> BakeOptions:
+def _options(preset, config_path, method, skinning, normals, hold, direction, metric,
+             smoothing, animation, fps, weights, frames, **extra) -> BakeOptions:
     settings = load_settings(preset=preset, config=config_path)
-    flags = {"method": method, "skinning": skinning, "normals": normals,
+    flags = {"method": method, "skinning": skinning, "normals": normals, "hold": hold,
              "direction": direction, "metric": metric,
              "smoothing": smoothing, "fps": fps, "weights": weights}
     settings = replace(settings, **{k: v for k, v in flags.items() if v is not None})
@@ -172,8 +177,8 @@ def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mo
                  report_path: Path | None, quiet: bool, debug: bool, **settings) -> None:
     """Bake SOURCE (USD or glTF) into a point cache TARGET (.usda, .usdc, .usd, .glb, .gltf).
 
-    Every frame is skinned with the native UsdSkel kernel, then corrected so that every body
-    region keeps its rest volume. The output is written to a temporary file beside TARGET and
+    Every frame is skinned with the native UsdSkel kernel, then corrected so that the body
+    keeps its rest volume, put back around the joints that lost it. The output is written to a temporary file beside TARGET and
     renamed into place only when the whole bake succeeded; SOURCE is never modified.
     """
     options = _run(lambda: _options(**settings, rig=rig_path, debug_colors=debug_colors), debug)

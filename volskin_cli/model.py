@@ -199,8 +199,9 @@ class MeshCache:
     """Baked result for one ``SkinnedMesh``: what a writer stores as a point cache.
 
     ``points`` (T, V, 3) float32 in the mesh's own space; ``extents`` (T, 2, 3) float32;
-    ``normals`` (T, N, 3) float32 or None. ``face_regions`` (F,) int32 and ``point_gamma``
-    (V,) float32 are the correction's segmentation and γ map, when a correction ran.
+    ``normals`` (T, N, 3) float32 or None. ``face_regions`` (F,) int32, ``face_zones`` (F,)
+    int32 and ``point_gamma`` (V,) float32 are the correction's segmentation, the volume
+    constraints (joint zones) whose losses it restores, and its γ map, when a correction ran.
     ``point_colors`` (V, 3) float32: optional display colours for viewers.
     """
 
@@ -209,6 +210,7 @@ class MeshCache:
     extents: np.ndarray
     normals: np.ndarray | None = None
     face_regions: np.ndarray | None = None
+    face_zones: np.ndarray | None = None
     point_gamma: np.ndarray | None = None
     point_colors: np.ndarray | None = None
 

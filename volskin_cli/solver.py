@@ -462,7 +462,7 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
                 zone_after = zone_caps.volumes(points + move.T)
     out, ratio = _moved_points(pre, skinned, points, move)
     flipped = shell_caps.flipped_triangles(normals_before, normals_after)
-    zone_reasons = [None] * len(zone_target)
+    zone_reasons = ["pinned" if pinned else None for pinned in pre.constraint_pinned]
     return out, FrameDiagnostics(
         direction=options.direction, scope=options.scope,
         constraints=_diagnostics(names, shell_target, vols_before, vols_after, reasons),

@@ -160,6 +160,10 @@ def _add_cache(doc: dict, builder: BufferBuilder, cache: MeshCache, settings: di
         regions = np.repeat(np.asarray(cache.face_regions, np.uint32),
                             np.maximum(mesh.face_vertex_counts - 2, 0))
         record["faceRegionsAccessor"] = builder.add_accessor(regions)
+    if cache.face_zones is not None and mesh.kind == MESH:
+        zones = np.repeat(np.asarray(cache.face_zones, np.uint32),
+                          np.maximum(mesh.face_vertex_counts - 2, 0))
+        record["faceZonesAccessor"] = builder.add_accessor(zones)
     name = mesh.prim_path.strip("/").replace("/", "_") + "_volskin"
     doc.setdefault("meshes", []).append({
         "name": name, "primitives": [primitive],

@@ -18,6 +18,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 
 REGION_PRIMVAR = "volskin:region"
+ZONE_PRIMVAR = "volskin:zone"
 GAMMA_PRIMVAR = "volskin:gamma"
 
 
@@ -145,6 +146,10 @@ def _write_primvars(prim: Usd.Prim, cache: MeshCache) -> None:
         primvars.CreatePrimvar(REGION_PRIMVAR, Sdf.ValueTypeNames.IntArray,
                                UsdGeom.Tokens.uniform).Set(
             Vt.IntArray.FromNumpy(np.ascontiguousarray(cache.face_regions, np.int32)))
+    if cache.face_zones is not None:
+        primvars.CreatePrimvar(ZONE_PRIMVAR, Sdf.ValueTypeNames.IntArray,
+                               UsdGeom.Tokens.uniform).Set(
+            Vt.IntArray.FromNumpy(np.ascontiguousarray(cache.face_zones, np.int32)))
     if cache.point_gamma is not None:
         primvars.CreatePrimvar(GAMMA_PRIMVAR, Sdf.ValueTypeNames.FloatArray,
                                UsdGeom.Tokens.vertex).Set(
