@@ -1,4 +1,4 @@
-"""Shared test fixtures: paths into ../shared and a subprocess runner for the real CLI."""
+"""Test fixtures: paths to the bundled third-party assets and a subprocess runner for the CLI."""
 
 from __future__ import annotations
 
@@ -11,12 +11,11 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "samples"))  # make_samples: the generator of bundled assets
-SHARED = REPO.parent / "shared"
-EXTERNAL = SHARED / "samples-external"
-OPENUSD = EXTERNAL / "usd" / "openusd"
-USD_WG = EXTERNAL / "usd" / "usd-wg"
-KHRONOS = EXTERNAL / "gltf" / "khronos"
-ASSET_GENERATOR = EXTERNAL / "gltf" / "asset-generator"
+DATA = REPO / "tests" / "data"  # third-party assets, byte for byte; see tests/data/SOURCES.md
+OPENUSD = DATA / "usd" / "openusd"
+USD_WG = DATA / "usd" / "usd-wg"
+KHRONOS = DATA / "gltf" / "khronos"
+ASSET_GENERATOR = DATA / "gltf" / "asset-generator"
 SAMPLES = REPO / "samples"
 
 
@@ -40,3 +39,4 @@ def run_cli(*args: str | os.PathLike, check: bool = False, **kwargs) -> subproce
 @pytest.fixture
 def cli():
     return run_cli
+
