@@ -40,3 +40,17 @@ def run_cli(*args: str | os.PathLike, check: bool = False, **kwargs) -> subproce
 def cli():
     return run_cli
 
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A test that passed but could not run the glTF validator is reported as skipped, with why."""
+    import gltf_reference
+
+    if call.when == "setup":
+        gltf_reference.skipped_validations.clear()
+    report = yield
+    if call.when == "call" and report.passed and gltf_reference.skipped_validations:
+        report.outcome = "skipped"
+        report.longrepr = (str(item.path), item.location[1] + 1,
+                           f"Skipped: {gltf_reference.skipped_validations[0]}")
+    return report

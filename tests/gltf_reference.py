@@ -177,25 +177,47 @@ def glb_chunks(path: Path) -> tuple[dict, bytes]:
 
 VALIDATOR_SCRIPT = Path(__file__).with_name("gltf_validate.mjs")
 VALIDATOR_MODULES = Path(__file__).resolve().parents[1] / ".ci" / "node" / "node_modules"
+VALIDATOR_INSTALL = "npm install --prefix .ci/node gltf-validator@2.0.0-dev.3.10"
+# Reasons validations were skipped in the running test; conftest turns a test that otherwise
+# passed into a skip with this reason, so that its other checks still run without a validator.
+skipped_validations: list[str] = []
 
 
-def validator_report(path: Path) -> dict:
-    """The Khronos glTF validator's report for ``path`` (skips only where Node.js is absent)."""
+def validator_missing() -> str | None:
+    """Why the Khronos glTF validator cannot run here, or None when it can."""
+    if shutil.which("node") is None:
+        return "Node.js is not on PATH"
+    if not (VALIDATOR_MODULES / "gltf-validator").is_dir():
+        return f"the gltf-validator npm package is not installed ({VALIDATOR_INSTALL})"
+    return None
+
+
+def validator_report(path: Path) -> dict | None:
+    """The Khronos glTF validator's report for ``path``; None where the validator is missing.
+
+    A missing validator fails the test under ``VOLSKIN_REQUIRE_VALIDATOR=1`` (CI) and otherwise
+    marks it skipped, with the reason, once its other checks have passed.
+    """
     import pytest
 
-    node = shutil.which("node")
-    if node is None:
-        pytest.skip("Node.js is not installed: the Khronos glTF validator cannot run")
-    assert (VALIDATOR_MODULES / "gltf-validator").is_dir(), (
-        "gltf-validator missing: npm install --prefix .ci/node gltf-validator")
-    result = subprocess.run([node, str(VALIDATOR_SCRIPT), str(path)], capture_output=True,
-                            text=True, env={**os.environ, "NODE_PATH": str(VALIDATOR_MODULES)},
+    missing = validator_missing()
+    if missing is not None:
+        reason = f"Khronos glTF validator not run: {missing}"
+        if os.environ.get("VOLSKIN_REQUIRE_VALIDATOR") == "1":
+            pytest.fail(f"{reason}, and VOLSKIN_REQUIRE_VALIDATOR=1 requires it")
+        skipped_validations.append(reason)
+        return None
+    result = subprocess.run([shutil.which("node"), str(VALIDATOR_SCRIPT), str(path)],
+                            capture_output=True, text=True,
+                            env={**os.environ, "NODE_PATH": str(VALIDATOR_MODULES)},
                             timeout=120, check=True)
     return json.loads(result.stdout)
 
 
 def validator_errors(path: Path) -> list[str]:
-    """Error messages only (severity 0), as 'CODE pointer: message'."""
+    """Error messages only (severity 0), as 'CODE pointer: message' (none if not validated)."""
     report = validator_report(path)
+    if report is None:
+        return []
     return [f"{m['code']} {m.get('pointer', '')}: {m['message']}"
             for m in report["issues"]["messages"] if m["severity"] == 0]
