@@ -29,16 +29,45 @@ def one_hot(mesh: meshgen.PolyMesh, joint: np.ndarray, n_joints: int) -> meshgen
         parents=np.arange(n_joints) - 1)
 
 
-def test_region_volumes_are_capped_and_add_up_to_the_mesh():
+@pytest.mark.parametrize("constraints", ["zones", "regions"])
+def test_constraint_volumes_are_capped_and_add_up_to_the_mesh(constraints):
     mesh = meshgen.cylinder(10, 12, n_joints=3, blend=0.8, jitter=0.2)
-    pre = prepare(mesh)
+    pre = prepare(mesh, constraints=constraints)
     assert pre.region_joints == ("j0", "j1", "j2")
-    reference = meshgen.reference_region_volumes(mesh.points, mesh, pre.face_regions, 3)
+    if constraints == "regions":
+        np.testing.assert_array_equal(pre.face_constraints, pre.face_regions)
+    reference = meshgen.reference_region_volumes(mesh.points, mesh, pre.face_constraints,
+                                                 pre.num_constraints)
     np.testing.assert_allclose(pre.rest_volumes, reference, rtol=1e-12)
     tris = np.array([t[1:] for t in meshgen.fan_triangles(mesh)])
     whole = compute_volume(mesh.points, tris)
     assert pre.total_rest_volume == pytest.approx(whole, rel=1e-12)
     assert pre.rest_volumes.sum() == pytest.approx(whole, rel=1e-12)
+    assert pre.shells.count == 1
+    assert pre.shells.rest_volumes[0] == pytest.approx(whole, rel=1e-12)
+
+
+def test_joint_zones_are_centred_on_joints_and_bounded_half_way_along_the_bones():
+    """A point of bone k (from joint k at y = 2k) lies at t = y/2 − k along it: zone k while
+    t < ½ with s = 2|t|, zone k + 1 beyond with s = 2|1 − t|; the leaf's s grows by 2/L per unit
+    past its joint along the parent bone (L = 2). Checked through ``bulge = (4 s (1 − s))²``,
+    on a tube as thick as its bones are long (projections, not distances)."""
+    mesh = meshgen.cylinder(8, 32, n_joints=3, length=6.0, blend=0.0)
+    pre = prepare(mesh, mix=GammaMix(0, 0, 1), min_region_faces=1)
+    assert pre.constraint_joints == ("j0", "j1", "j2")
+    y = mesh.points[:, 1]
+    bone = np.minimum(np.floor(y / 2.0 + 1e-9).astype(int), 2)  # the dominant joint
+    t = y / 2.0 - bone
+    beyond = (bone < 2) & (t >= 0.5)
+    zone = np.where(beyond, bone + 1, bone)
+    s = np.where(beyond, 2 * np.abs(1 - t), 2 * np.abs(t))
+    s[bone == 2] = 2 * np.abs(y[bone == 2] - 4.0) / 2.0
+    s = np.clip(s, 0, 1)
+    np.testing.assert_allclose(pre.gamma, (4 * s * (1 - s)) ** 2, atol=1e-12)
+    # A face takes the zone most of its corners have; a 2/2 tie goes to the lower joint.
+    expected = [min(set(zone[f]), key=lambda z: (-list(zone[f]).count(z), z))
+                for f in mesh.polygons()]
+    np.testing.assert_array_equal(pre.face_constraints, expected)
 
 
 def test_seam_duplicates_are_welded_and_share_gamma():
@@ -111,10 +140,14 @@ def test_overrides_pin_exclude_merge_and_mix():
     mesh = meshgen.cylinder(8, 12, n_joints=3, blend=0.8)
     dominant = mesh.joint_indices[np.arange(len(mesh.points)),
                                   np.argmax(mesh.joint_weights, axis=1)]
-    pinned = prepare(mesh, overrides={"j2": JointOverride(pin=True)})
+    pinned = prepare(mesh, overrides={"j2": JointOverride(pin=True)}, constraints="regions")
     assert np.all(pinned.gamma[dominant == 2] == 0)
     assert np.all(pinned.gamma[dominant != 2] > 0)
     np.testing.assert_array_equal(pinned.region_pinned, [False, False, True])
+    zones = prepare(mesh, overrides={"j2": JointOverride(pin=True)})
+    assert np.all(zones.gamma[dominant == 2] == 0) and zones.gamma.max() > 0
+    np.testing.assert_array_equal(zones.constraint_pinned,
+                                  [j == "j2" for j in zones.constraint_joints])
 
     excluded = prepare(mesh, overrides={"j0": JointOverride(exclude=True)})
     assert excluded.region_joints == ("j1", "j2")
@@ -126,9 +159,12 @@ def test_overrides_pin_exclude_merge_and_mix():
     assert merged.region_joints == ("j0", "j2")
     np.testing.assert_allclose(merged.rest_volumes.sum(), base.rest_volumes.sum(), rtol=1e-12)
 
-    uniform = prepare(mesh, overrides={"j0": JointOverride(mix=GammaMix(1, 0, 0))})
+    uniform = prepare(mesh, overrides={"j0": JointOverride(mix=GammaMix(1, 0, 0))},
+                      constraints="regions")
+    base_regions = prepare(mesh, constraints="regions")
     np.testing.assert_array_equal(uniform.gamma[dominant == 0], 1.0)
-    np.testing.assert_array_equal(uniform.gamma[dominant == 1], base.gamma[dominant == 1])
+    np.testing.assert_array_equal(uniform.gamma[dominant == 1],
+                                  base_regions.gamma[dominant == 1])
 
     with pytest.raises(ValueError, match="unknown joint"):
         prepare(mesh, overrides={"nope": JointOverride(pin=True)})
@@ -139,21 +175,24 @@ def test_overrides_pin_exclude_merge_and_mix():
         GammaMix(0, 0, 0)
 
 
-def test_joint_field_is_one_minus_max_weight_peaking_at_one_per_region():
+def test_joint_field_is_smooth_in_the_weights_peaking_at_one_per_region():
+    """``(1 − Σ w²)²``: zero where one bone owns the skin, peaked at the 50/50 line with no
+    kink there (``1 − max w`` creased the surface along it), flat where blending starts."""
     mesh = meshgen.cylinder(8, 24, n_joints=3, blend=0.9)
-    pre = prepare(mesh, mix=GammaMix(0, 1, 0))
-    field = 1 - mesh.joint_weights.max(axis=1)
+    pre = prepare(mesh, mix=GammaMix(0, 1, 0), constraints="regions")
+    w = mesh.joint_weights / mesh.joint_weights.sum(axis=1, keepdims=True)
+    field = (1 - (w**2).sum(axis=1)) ** 2
     dominant = mesh.joint_indices[np.arange(len(field)), np.argmax(mesh.joint_weights, axis=1)]
     for j in range(3):
         faces = [p for p, r in zip(mesh.polygons(), pre.face_regions) if r == j]
         peak = field[sorted({i for p in faces for i in p})].max()  # border included
         np.testing.assert_allclose(pre.gamma[dominant == j], field[dominant == j] / peak)
-    assert not pre.region_fallback.any()
+    assert not pre.constraint_fallback.any()
 
 
 def test_bulge_follows_the_bone_and_the_leaf_extent():
     mesh = meshgen.cylinder(8, 16, n_joints=2, length=4.0, blend=0.0)
-    pre = prepare(mesh, mix=GammaMix(0, 0, 1))
+    pre = prepare(mesh, mix=GammaMix(0, 0, 1), constraints="regions")
     y = mesh.points[:, 1]
     lower = y < 2.0 - 1e-9
     t = y[lower] / 2.0  # j0 at y = 0, its child j1 at y = 2
@@ -164,14 +203,16 @@ def test_bulge_follows_the_bone_and_the_leaf_extent():
 
 def test_hard_skinned_gamma_is_never_all_zero_on_a_region():
     mesh = meshgen.cylinder(8, 12, n_joints=3, blend=0.0)
-    default = prepare(mesh)
+    default = prepare(mesh, constraints="regions")
     assert np.all(default.gamma >= 0.1 - 1e-12)
-    assert not default.region_fallback.any()
-    joint_only = prepare(mesh, mix=GammaMix(0, 1, 0))
-    assert joint_only.region_fallback.all()
-    for r in range(3):
-        corners = np.unique(mesh.indices[np.repeat(joint_only.face_regions, mesh.counts) == r])
-        assert joint_only.gamma[corners].max() > 0
+    assert not default.constraint_fallback.any()
+    for constraints in ("regions", "zones"):
+        joint_only = prepare(mesh, mix=GammaMix(0, 1, 0), constraints=constraints)
+        assert joint_only.constraint_fallback.all()
+        for r in range(joint_only.num_constraints):
+            corners = np.unique(mesh.indices[np.repeat(joint_only.face_constraints,
+                                                       mesh.counts) == r])
+            assert joint_only.gamma[corners].max() > 0
 
 
 def test_save_load_round_trip_and_fingerprint():

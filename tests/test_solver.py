@@ -16,6 +16,12 @@ from volskin_cli.regions import prepare_mesh
 from volskin_cli.solver import correct_frame
 
 PROPERTY = settings(max_examples=25, deadline=None)
+EACH = SolveOptions(hold="each")  # every constraint (region or zone) keeps its own volume
+
+
+def whole_volume(points, mesh):
+    """The (one-shell) mesh's volume, by the independent reference."""
+    return meshgen.reference_region_volumes(points, mesh, np.zeros(len(mesh.counts), int), 1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,16 +62,30 @@ def size(mesh):
 
 
 @PROPERTY
-@given(cases())
-def test_every_region_volume_is_restored(case):
-    pre = case.prepare()
-    for options in (SolveOptions(), SolveOptions(metric="uniform", smoothing=2)):
+@given(cases(), st.sampled_from(["zones", "regions"]))
+def test_every_constraint_volume_is_restored_when_each_is_held(case, constraints):
+    pre = case.prepare(constraints=constraints)
+    for options in (EACH, SolveOptions(hold="each", metric="uniform", smoothing=2)):
         out, diag = correct_frame(pre, case.skinned, options=options)
-        volumes = meshgen.reference_region_volumes(out, case.mesh, pre.face_regions,
-                                                   pre.num_regions)
+        volumes = meshgen.reference_region_volumes(out, case.mesh, pre.face_constraints,
+                                                   pre.num_constraints)
         np.testing.assert_allclose(volumes, pre.rest_volumes, rtol=1e-9)
         assert diag.converged and not diag.uncorrected
         assert diag.iterations <= 10
+
+
+@PROPERTY
+@given(cases())
+def test_the_shell_volume_is_restored_by_default(case):
+    pre = case.prepare()
+    rest = whole_volume(case.mesh.points, case.mesh)
+    np.testing.assert_allclose(pre.shells.rest_volumes, rest, rtol=1e-12)
+    for options in (SolveOptions(), SolveOptions(metric="uniform", smoothing=2)):
+        out, diag = correct_frame(pre, case.skinned, options=options)
+        np.testing.assert_allclose(whole_volume(out, case.mesh), rest, rtol=1e-9)
+        assert diag.converged and not diag.uncorrected
+        assert diag.iterations <= 10
+        assert [z.joint for z in diag.zones] == list(pre.constraint_joints)
 
 
 @PROPERTY
@@ -149,8 +169,14 @@ def test_welded_duplicates_stay_coincident(case):
     out, diag = correct_frame(pre, case.skinned)
     first = np.zeros(pre.num_welded, int)
     first[pre.weld_map[::-1]] = np.arange(pre.num_points)[::-1]
-    np.testing.assert_array_equal(out, out[first[pre.weld_map]])
-    assert diag.converged
+    # Duplicates of a vertex that moved share its corrected position; a vertex the correction
+    # leaves alone (γ = 0 where two zones meet) keeps each duplicate's own input point.
+    moved = np.zeros(pre.num_welded, bool)
+    np.logical_or.at(moved, pre.weld_map, np.any(out != case.skinned, axis=1))
+    shared = moved[pre.weld_map]
+    np.testing.assert_array_equal(out[shared], out[first[pre.weld_map]][shared])
+    np.testing.assert_array_equal(out[~shared], case.skinned[~shared])
+    assert moved.any() and diag.converged
 
 
 def bent(n_seg, n_rings, angle=1.2, blend=1.0, n_joints=2, grade=0.0):
@@ -164,7 +190,7 @@ def bent(n_seg, n_rings, angle=1.2, blend=1.0, n_joints=2, grade=0.0):
 
 def test_axes_solve_is_exact_after_one_pass_in_the_root_frame():
     case = bent(12, 16, n_joints=3)
-    pre = case.prepare()
+    pre = case.prepare(constraints="regions")
     root = meshgen.rotation((1, 1, 0), 0.8)
     out, diag = correct_frame(pre, case.skinned, options=SolveOptions(direction="axes"),
                               root_rotation=root)
@@ -182,7 +208,13 @@ def test_hard_skinned_rig_is_corrected_by_the_defaults():
     for mix in (RegionOptions().mix, GammaMix(0, 1, 0)):
         pre = case.prepare(mix=mix)
         out, diag = correct_frame(pre, case.skinned)
-        before = np.array([abs(r.rel_error_before) for r in diag.regions])
+        assert abs(diag.constraints[0].rel_error_before) > 1e-3
+        np.testing.assert_allclose(whole_volume(out, case.mesh),
+                                   whole_volume(case.mesh.points, case.mesh), rtol=1e-9)
+        assert not diag.uncorrected
+        pre = case.prepare(mix=mix, constraints="regions")
+        out, diag = correct_frame(pre, case.skinned, options=EACH)
+        before = np.array([abs(r.rel_error_before) for r in diag.constraints])
         assert before.max() > 1e-3
         volumes = meshgen.reference_region_volumes(out, case.mesh, pre.face_regions, 3)
         np.testing.assert_allclose(volumes, pre.rest_volumes, rtol=1e-9)
@@ -193,8 +225,21 @@ def test_diagnostics_match_an_independent_recomputation():
     case = bent(10, 12, angle=1.5, n_joints=3)
     pre = case.prepare()
     out, diag = correct_frame(pre, case.skinned)
+    (shell,) = diag.constraints
+    assert shell.volume_before == pytest.approx(whole_volume(case.skinned, case.mesh), rel=1e-12)
+    assert shell.volume_after == pytest.approx(whole_volume(out, case.mesh), rel=1e-12)
+    zones = meshgen.reference_region_volumes(case.skinned, case.mesh, pre.face_constraints,
+                                             pre.num_constraints)
+    zones_after = meshgen.reference_region_volumes(out, case.mesh, pre.face_constraints,
+                                                   pre.num_constraints)
+    for z, zone in enumerate(diag.zones):
+        assert zone.volume_before == pytest.approx(zones[z], rel=1e-12)
+        assert zone.volume_after == pytest.approx(zones_after[z], rel=1e-12)
+
+    pre = case.prepare(constraints="regions")
+    out, diag = correct_frame(pre, case.skinned, options=EACH)
     volumes = meshgen.reference_region_volumes(case.skinned, case.mesh, pre.face_regions, 3)
-    for r, region in enumerate(diag.regions):
+    for r, region in enumerate(diag.constraints):
         assert region.joint == pre.region_joints[r]
         assert region.volume_before == pytest.approx(volumes[r], rel=1e-12)
         assert region.rel_error_before == pytest.approx(volumes[r] / pre.rest_volumes[r] - 1)
@@ -217,7 +262,7 @@ def test_diagnostics_match_an_independent_recomputation():
         flips += n0 @ n1 < 0
     assert diag.flipped_faces == flips
     json.dumps(diag.to_dict())
-    assert diag.to_dict()["regions"][0]["joint"] == "j0"
+    assert diag.to_dict()["constraints"][0]["joint"] == "j0"
 
 
 def test_crushing_a_region_flips_faces_and_reports_them():
@@ -236,11 +281,11 @@ def test_crushing_a_region_flips_faces_and_reports_them():
 
 def test_unsolvable_regions_are_left_as_skinned_with_a_reason():
     case = bent(8, 8, n_joints=3)
-    pinned = case.prepare(overrides={"j2": JointOverride(pin=True)})
-    out, diag = correct_frame(pinned, case.skinned)
+    pinned = case.prepare(overrides={"j2": JointOverride(pin=True)}, constraints="regions")
+    out, diag = correct_frame(pinned, case.skinned, options=EACH)
     assert diag.uncorrected == {"j2": "pinned"}
-    assert diag.regions[2].rel_error_after != 0
-    assert all(abs(r.rel_error_after) < 1e-12 for r in diag.regions[:2])
+    assert diag.constraints[2].rel_error_after != 0
+    assert all(abs(r.rel_error_after) < 1e-12 for r in diag.constraints[:2])
 
     # j0 dominates nothing but receives j1, which is pinned: region j0 has no free vertex.
     mesh = case.mesh
@@ -249,26 +294,29 @@ def test_unsolvable_regions_are_left_as_skinned_with_a_reason():
     captive = prepare_mesh(**hard.prepare_args(), options=RegionOptions(
         overrides={"j1": JointOverride(pin=True, merge_into="j0")}))
     assert captive.region_joints == ("j0",) and not captive.region_pinned.any()
-    out, diag = correct_frame(captive, mesh.points * 0.9)
+    out, diag = correct_frame(captive, mesh.points * 0.9, options=EACH)
     assert "γ = 0" in diag.uncorrected["j0"]
+    np.testing.assert_array_equal(out, mesh.points * 0.9)
+    out, diag = correct_frame(captive, mesh.points * 0.9)
+    assert "γ = 0" in diag.uncorrected["(shell 0)"]
     np.testing.assert_array_equal(out, mesh.points * 0.9)
 
     flat = meshgen.PolyMesh(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.0]]),
                             np.array([4]), np.arange(4), np.zeros((4, 1), int), np.ones((4, 1)),
                             ("root",), np.eye(4)[None], np.array([-1]))
     pre = prepare_mesh(**flat.prepare_args())
-    for scope in ("local", "global"):
+    for options in (SolveOptions(), EACH, SolveOptions(scope="global")):
         out, diag = correct_frame(pre, flat.points + [0, 0, 0.1] * flat.points[:, :1],
-                                  options=SolveOptions(scope=scope))
+                                  options=options)
         assert list(diag.uncorrected.values()) == ["zero rest volume"]
-        assert diag.to_dict()["regions"][0]["rel_error_after"] is None
+        assert diag.to_dict()["constraints"][0]["rel_error_after"] is None
 
     empty = prepare_mesh(np.zeros((2, 3)), np.zeros(0, int), np.zeros(0, int),
                          np.zeros((2, 1), int), np.ones((2, 1)), joint_names=("a",),
                          joint_bind_xforms=np.eye(4)[None], joint_parents=[-1])
     out, diag = correct_frame(empty, np.ones((2, 3)))
     np.testing.assert_array_equal(out, np.ones((2, 3)))
-    assert diag.regions == () and diag.converged
+    assert diag.constraints == () and diag.converged
 
 
 def test_inputs_are_not_mutated_and_shapes_are_checked():
@@ -297,13 +345,14 @@ def ring_profile(case, options):
     return heights, np.array([moved[side & (np.abs(y - h) < 1e-9)].mean() for h in heights])
 
 
-@pytest.mark.parametrize(("metric", "grade", "agrees"),
-                         [("area", 0.0, True), ("area", 0.5, True), ("uniform", 0.5, False)])
-def test_area_metric_makes_the_displacement_resolution_independent(metric, grade, agrees):
+@pytest.mark.parametrize(("metric", "grade", "hold", "agrees"), [
+    ("area", 0.0, "each", True), ("area", 0.5, "each", True), ("uniform", 0.5, "each", False),
+    ("area", 0.0, "shells", True), ("area", 0.5, "shells", True)])
+def test_area_metric_makes_the_displacement_resolution_independent(metric, grade, hold, agrees):
     """Default γ; the fine tube has 4× the points, optionally with unevenly spaced rings."""
     coarse, fine = bent(24, 40, angle=1.3), bent(48, 80, angle=1.3, grade=grade)
     assert len(fine.mesh.points) / len(coarse.mesh.points) == pytest.approx(4, rel=0.05)
-    options = SolveOptions(metric=metric)
+    options = SolveOptions(metric=metric, hold=hold)
     heights, reference = ring_profile(coarse, options)
     fine_heights, profile = ring_profile(fine, options)
     gap = np.abs(np.interp(heights, fine_heights, profile) - reference).max() / reference.max()
@@ -313,13 +362,14 @@ def test_area_metric_makes_the_displacement_resolution_independent(metric, grade
 @pytest.mark.parametrize("direction", ["normal", "axes"])
 def test_a_singular_system_leaves_the_frame_as_skinned_and_says_why(direction, monkeypatch):
     case = bent(12, 16, n_joints=3)
-    pre = case.prepare()
+    pre = case.prepare(constraints="regions")
 
     def singular(*args):
         raise np.linalg.LinAlgError("Singular matrix")
 
     monkeypatch.setattr(np.linalg, "solve", singular)
-    out, diag = correct_frame(pre, case.skinned, options=SolveOptions(direction=direction))
+    out, diag = correct_frame(pre, case.skinned, options=SolveOptions(direction=direction,
+                                                                     hold="each"))
     np.testing.assert_array_equal(out, case.skinned)
     assert all(reason.startswith("singular system") for reason in diag.uncorrected.values())
     assert len(diag.uncorrected) == 3

@@ -178,7 +178,8 @@ def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mo
     """Bake SOURCE (USD or glTF) into a point cache TARGET (.usda, .usdc, .usd, .glb, .gltf).
 
     Every frame is skinned with the native UsdSkel kernel, then corrected so that the body
-    keeps its rest volume, put back around the joints that lost it. The output is written to a temporary file beside TARGET and
+    keeps its rest volume, put back around the joints that lost it. The output is written to
+    a temporary file beside TARGET and
     renamed into place only when the whole bake succeeded; SOURCE is never modified.
     """
     options = _run(lambda: _options(**settings, rig=rig_path, debug_colors=debug_colors), debug)

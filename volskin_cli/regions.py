@@ -521,7 +521,7 @@ class _Segmentation:
     joints: np.ndarray  # (R,) int64
 
 
-def _segments(face_joint, vertex_joint, tris, tri_face, num_joints, num_welded, exclude,
+def _segments(face_joint, vertex_joint, tris, tri_face, num_joints, num_welded, excluded,
               min_faces) -> _Segmentation:
     """Merge small groups of a per-face joint labelling (module docstring) and compact it.
 
@@ -539,7 +539,7 @@ def _segments(face_joint, vertex_joint, tris, tri_face, num_joints, num_welded, 
     vertex = compact[np.where(vertex_joint >= 0, survivor[np.maximum(vertex_joint, 0)], -1)]
     incident = _majority(tris.ravel(), np.repeat(tri_group, 3), num_welded)
     vertex = np.where(vertex >= 0, vertex, incident)
-    vertex[(vertex_joint >= 0) & exclude[np.maximum(vertex_joint, 0)]] = -1
+    vertex[excluded] = -1
     vertex[np.bincount(tris.ravel(), minlength=num_welded) == 0] = -1
     return _Segmentation(faces, vertex, joints)
 
@@ -547,46 +547,46 @@ def _segments(face_joint, vertex_joint, tris, tri_face, num_joints, num_welded, 
 def _joint_zones(points, dominant, parents, positions) -> tuple[np.ndarray, np.ndarray]:
     """Zone joint of every welded vertex and its place ``s`` in the zone (0 at the joint).
 
-    A vertex of bone ``d`` (its dominant joint) belongs to whichever of ``d`` and ``d``'s
-    children is nearest at rest, so every zone is centred on a joint and bounded half-way along
-    the bones beside it, where the skin moves rigidly. ``s = 2 r / (r + r')``, with ``r`` the
-    distance to the zone's joint and ``r'`` to the nearest other candidate (the parent for a
-    leaf), is 1 on the zone's boundary; fields that vanish at ``s = 1`` are continuous across
-    zones. A leaf zone (a hand, a head) has no far joint: there ``s = 2 r / L`` with ``L`` the
-    bone to the parent, so its fields fade out half a parent bone beyond the joint.
+    A vertex of bone ``d`` (its dominant joint) lies at ``t`` along the bone from ``d`` to the
+    child it projects farthest towards (``t = (p − p_d) · b / |b|²``). It belongs to the zone
+    of ``d`` while ``t < ½`` (``s = 2|t|``) and to the child's beyond (``s = 2|1 − t|``), so every
+    zone is centred on a joint and bounded half-way along the bones beside it, where the skin
+    moves rigidly; fields that vanish at ``s = 1`` are continuous across zones. Projections,
+    not distances, so a limb's thickness does not count. A leaf bone (a hand, a head) has no
+    child: its ``s`` is twice the distance past the joint along the parent bone over that
+    bone's length, so its fields fade out half a parent bone beyond the joint.
     """
     n_joints = len(parents)
     children = [[] for _ in range(n_joints)]
     for j, parent in enumerate(parents):
         if parent >= 0:
             children[parent].append(j)
-    width = 1 + max((len(c) for c in children), default=0)
-    table = np.full((n_joints + 1, width + 1), -1, np.int64)
+    width = max((len(c) for c in children), default=0)
+    table = np.full((n_joints + 1, max(width, 1)), -1, np.int64)
     for j in range(n_joints):
-        table[j, :1 + len(children[j])] = [j, *children[j]]
-        if not children[j] and parents[j] >= 0:
-            table[j, width] = parents[j]  # a leaf's other side, for ``s`` only
-    candidates = table[np.where(dominant >= 0, dominant, n_joints)]
-    gap = points[:, None, :] - positions[np.maximum(candidates, 0)]
-    distance = np.sqrt(np.einsum("ijk,ijk->ij", gap, gap))
-    distance[candidates < 0] = np.inf
-    own = distance[:, :width]
-    nearest = np.argmin(own, axis=1)
+        table[j, :len(children[j])] = children[j]
     rows = np.arange(len(points))
-    zone = np.where(dominant >= 0, candidates[rows, nearest], -1)
-    r = own[rows, nearest]
-    distance[rows, nearest] = np.inf
-    other = distance.min(axis=1)
-    s = np.divide(2.0 * r, r + other, out=np.zeros(len(points)),
-                  where=np.isfinite(other) & (r + other > 0))
-    leaf_bone = np.zeros(n_joints + 1)
-    for j in range(n_joints):
-        if not children[j] and parents[j] >= 0:
-            leaf_bone[j] = np.linalg.norm(positions[j] - positions[parents[j]])
-    bone = leaf_bone[np.where(zone >= 0, zone, n_joints)]
-    leaf = (bone > 0) & (zone == dominant)
-    s[leaf] = 2.0 * r[leaf] / bone[leaf]
-    return zone, np.clip(s, 0.0, 1.0)
+    home = np.where(dominant >= 0, dominant, n_joints)
+    start = np.r_[positions, np.zeros((1, 3))][home]
+    offset = points - start
+    candidates = table[home]
+    bone = positions[np.maximum(candidates, 0)] - start[:, None, :]
+    length2 = np.einsum("ijk,ijk->ij", bone, bone)
+    t = np.divide(np.einsum("ijk,ik->ij", bone, offset), length2,
+                  out=np.full(length2.shape, -np.inf), where=(candidates >= 0) & (length2 > 0))
+    best = np.argmax(t, axis=1)
+    along = t[rows, best]
+    has_child = np.isfinite(along)
+    beyond = has_child & (along >= 0.5)
+    zone = np.where(beyond, candidates[rows, best], dominant)
+    s = np.where(beyond, 2.0 * np.abs(1.0 - along), 2.0 * np.abs(np.where(has_child, along, 0)))
+    parent = np.r_[parents, -1][home]
+    leaf = ~has_child & (parent >= 0) & (dominant >= 0)
+    up = start[leaf] - positions[parent[leaf]]
+    up_length = np.linalg.norm(up, axis=1)
+    s[leaf] = np.divide(2.0 * np.abs(np.einsum("ij,ij->i", offset[leaf], up)), up_length**2,
+                        out=np.zeros(len(up)), where=up_length > 0)
+    return np.where(dominant >= 0, zone, -1), np.clip(s, 0.0, 1.0)
 
 
 def _region_bulges(points, group, n_groups, closure_group, closure_vertex, group_joint,
@@ -679,7 +679,8 @@ def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
     face_joint = _majority(corner_face, merged[corner_vertex], len(counts), best[corner_vertex])
     face_joint[counts < 3] = -1
     face_joint[(face_joint >= 0) & exclude[np.maximum(face_joint, 0)]] = -1
-    regions = _segments(face_joint, merged, tris, tri_face, n_joints, n_welded, exclude,
+    excluded = (merged >= 0) & exclude[np.maximum(merged, 0)]
+    regions = _segments(face_joint, merged, tris, tri_face, n_joints, n_welded, excluded,
                         options.min_region_faces)
     if options.constraints == "regions":
         constraints, along = regions, None
@@ -689,7 +690,7 @@ def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
         face_zone = _majority(corner_face, zone[corner_vertex], len(counts), best[corner_vertex])
         face_zone[face_joint < 0] = -1
         constraints = _segments(face_zone, zone, tris, tri_face, n_joints, n_welded,
-                                exclude, options.min_region_faces)
+                                excluded, options.min_region_faces)
     group, n_groups = constraints.vertex, len(constraints.joints)
 
     in_group = group >= 0
