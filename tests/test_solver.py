@@ -335,7 +335,7 @@ def test_inputs_are_not_mutated_and_shapes_are_checked():
 
 def ring_profile(case, options):
     """Rest height of every side ring of the tube and its mean displacement magnitude."""
-    pre = case.prepare()
+    pre = case.prepare(constraints="zones" if options.hold == "shells" else "regions")
     out, diag = correct_frame(pre, case.skinned, options=options)
     assert diag.converged
     moved = np.linalg.norm(out - case.skinned, axis=1)

@@ -258,7 +258,8 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
             base = skinned.astype(np.float64)
             skinned, solved = correct_frame(
                 pre, base, options=solve_options,
-                root_rotation=mesh.root_motion[frame, :3, :3])
+                root_rotation=mesh.root_motion[frame, :3, :3],
+                joint_bends=skinner.joint_bends(frame))
             diagnostics = {"time": float(mesh.times[frame]), **solved.to_dict()}
             if follow and not np.array_equal(skinned, reference):
                 before, after = (vertex_normals(np.asarray(p, np.float64), triangles,

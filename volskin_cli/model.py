@@ -24,7 +24,7 @@ import numpy as np
 LINEAR = "classicLinear"
 DUAL_QUATERNION = "dualQuaternion"
 SKINNING_METHODS = (LINEAR, DUAL_QUATERNION)
-HYBRID = "hybrid"  # volskin's twist-aware blend of the two (skinning.TwistBlend)
+HYBRID = "hybrid"  # volskin's twist-aware blend of the two (skinning.JointPairs)
 
 MESH = "mesh"
 CURVES = "curves"

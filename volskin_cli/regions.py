@@ -65,6 +65,8 @@ def _readonly(array: np.ndarray) -> np.ndarray:
 
 _STORED = ("weld_map", "welded_points", "triangles", "triangle_face", "face_regions",
            "region_pinned", "face_constraints", "constraint_pinned", "constraint_fallback",
+           "constraint_joint_index", "constraint_centres", "constraint_axes",
+           "welded_constraint",
            "welded_gamma", "vertex_area", "edge_length")
 
 
@@ -101,7 +103,12 @@ class Precomputed:
     - ``face_constraints`` (F,) int32: the volume constraint each polygon belongs to (a joint
       zone, or its region with ``constraints = "regions"``), -1 for none;
       ``constraint_joints``: each constraint's joint; ``constraint_pinned`` (C,) bool;
-      ``constraint_fallback`` (C,) bool: γ came from the hard-skinning fallback.
+      ``constraint_fallback`` (C,) bool: γ came from the hard-skinning fallback;
+      ``constraint_joint_index`` (C,) int64 each constraint's joint in the mesh's joint order,
+      ``constraint_centres`` (C, 3) float64 its bind position and ``constraint_axes`` (C, 3)
+      the unit direction of its own bone (on to its children, or on from its parent for a
+      leaf), which tells a joint's two sides apart; ``welded_constraint`` (W,)
+      int64 the constraint of each welded vertex, -1 for none.
     - ``scale``: bind bounding-box diagonal.
     - ``welded_gamma`` (W,), ``vertex_area`` (W,) lumped rest area, ``edge_length`` (W,) mean
       incident rest edge length, all float64.
@@ -124,6 +131,10 @@ class Precomputed:
     constraint_joints: tuple[str, ...]
     constraint_pinned: np.ndarray
     constraint_fallback: np.ndarray
+    constraint_joint_index: np.ndarray
+    constraint_centres: np.ndarray
+    constraint_axes: np.ndarray
+    welded_constraint: np.ndarray
     scale: float
     welded_gamma: np.ndarray
     vertex_area: np.ndarray
@@ -181,32 +192,26 @@ class Precomputed:
         return Shells(caps, _readonly(caps.volumes(self.welded_points)),
                       _readonly(vertex_shell), _readonly(constraint_shell))
 
+
+    @cached_property
+    def zone_sides(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Welded vertices in a zone; their unit bind direction from the zone's joint; the
+        joint's index; 0 on the parent's side of it, 1 on its own bone's side."""
+        zone = self.welded_constraint
+        has = zone >= 0
+        towards = self.welded_points[has] - self.constraint_centres[zone[has]]
+        length = np.linalg.norm(towards, axis=1, keepdims=True)
+        towards = np.divide(towards, length, out=np.zeros_like(towards), where=length > 0)
+        side = np.einsum("ij,ij->i", towards, self.constraint_axes[zone[has]]) >= 0
+        return (_readonly(has), _readonly(towards),
+                _readonly(self.constraint_joint_index[zone[has]]), _readonly(side.astype(np.intp)))
+
     @cached_property
     def area_weight(self) -> np.ndarray:
-        """(W,) ``γ min(1, h / h̃) / m`` with the lumped rest area ``m`` (0 where it has none).
-
-        ``h`` is the lowest altitude of a vertex's triangles and ``h̃`` its median over the
-        mesh: finely meshed detail and sliver triangles, which fold over when their corners
-        move by a share of their small height, move in proportion to it. Refining the whole
-        mesh leaves the ratio, and so the bulge, as it was.
-        """
+        """(W,) ``γ / m`` with the lumped rest area ``m`` (0 where a vertex has no area)."""
         inverse = np.divide(1.0, self.vertex_area, out=np.zeros(self.num_welded),
                             where=self.vertex_area > 0)
-        p = self.welded_points
-        a, b, c = (p[self.triangles[:, k]] for k in range(3))
-        twice_area = np.linalg.norm(cross_rows(b - a, c - a), axis=1)
-        longest = np.max([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
-                          np.linalg.norm(a - c, axis=1)], axis=0)
-        altitude = np.divide(twice_area, longest, out=np.zeros_like(longest), where=longest > 0)
-        lowest = np.full(self.num_welded, np.inf)
-        for k in range(3):
-            np.minimum.at(lowest, self.triangles[:, k], altitude)
-        finite = np.isfinite(lowest)
-        typical = float(np.median(lowest[finite])) if finite.any() else 0.0
-        detail = np.ones(self.num_welded)
-        if typical > 0:
-            detail = np.where(finite, np.minimum(lowest / typical, 1.0), 0.0)
-        return _readonly(self.welded_gamma * inverse * detail)
+        return _readonly(self.welded_gamma * inverse)
 
     @cached_property
     def has_edge(self) -> tuple[np.ndarray, np.ndarray]:
@@ -589,6 +594,20 @@ def _joint_zones(points, dominant, parents, positions) -> tuple[np.ndarray, np.n
     return np.where(dominant >= 0, zone, -1), np.clip(s, 0.0, 1.0)
 
 
+def _bone_axes(positions: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """(J, 3) unit direction of each joint's bone: to its children's mean, or for a leaf on
+    from its parent (zero where neither exists)."""
+    axes = np.zeros_like(positions)
+    for j in range(len(parents)):
+        kids = np.flatnonzero(parents == j)
+        if len(kids):
+            axes[j] = positions[kids].mean(axis=0) - positions[j]
+        elif parents[j] >= 0:
+            axes[j] = positions[j] - positions[parents[j]]
+    length = np.linalg.norm(axes, axis=1, keepdims=True)
+    return np.divide(axes, length, out=np.zeros_like(axes), where=length > 0)
+
+
 def _region_bulges(points, group, n_groups, closure_group, closure_vertex, group_joint,
                    positions, parents, scale) -> np.ndarray:
     """The ``bulge`` field of every dominant-bone region along its bone (``_bulge``)."""
@@ -736,6 +755,9 @@ def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
         region_pinned=pin[regions.joints], face_constraints=constraints.faces,
         constraint_joints=tuple(names[j] for j in constraints.joints),
         constraint_pinned=pin[constraints.joints], constraint_fallback=fallback,
+        constraint_joint_index=constraints.joints, constraint_centres=positions[constraints.joints],
+        constraint_axes=_bone_axes(positions, parents)[constraints.joints],
+        welded_constraint=group,
         scale=scale, welded_gamma=gamma, vertex_area=area,
         edge_length=edge_length,
         fingerprint=compute_fingerprint(

@@ -72,7 +72,8 @@ class NativeSkinner:
         self.mesh = mesh
         self.method = method or mesh.skinning_method
         self._method = _METHOD_TOKENS.get(self.method)
-        self._twist = TwistBlend(mesh) if self.method == HYBRID else None
+        self._pairs: JointPairs | None = None
+        self._twist = self.pairs if self.method == HYBRID else None
         self._indices = Vt.IntArray.FromNumpy(np.ascontiguousarray(mesh.joint_indices.ravel()))
         self._weights = Vt.FloatArray.FromNumpy(np.ascontiguousarray(mesh.joint_weights.ravel()))
         self._rest = Vt.Vec3fArray.FromNumpy(mesh.rest_points)
@@ -82,6 +83,17 @@ class NativeSkinner:
             corners = mesh.face_vertex_indices
             self._normal_indices = Vt.IntArray.FromNumpy(mesh.joint_indices[corners].ravel())
             self._normal_weights = Vt.FloatArray.FromNumpy(mesh.joint_weights[corners].ravel())
+
+    @property
+    def pairs(self) -> JointPairs:
+        """The influence pairs' twist and bend sides (built on first use)."""
+        if self._pairs is None:
+            self._pairs = JointPairs(self.mesh)
+        return self._pairs
+
+    def joint_bends(self, frame: int) -> np.ndarray:
+        """(J, 2, 3) into which side each joint bends (:meth:`JointPairs.bends`)."""
+        return self.pairs.bends(frame)
 
     @property
     def deforms(self) -> bool:
@@ -107,7 +119,7 @@ class NativeSkinner:
             points = self._skin(self._method, frame)
             return points, points
         linear = self._skin(_METHOD_TOKENS[LINEAR], frame)
-        beta = self._twist.weights(frame)
+        beta = self._twist.twist(frame)
         twisted = beta > 0
         if not twisted.any():
             return linear, linear
@@ -185,23 +197,37 @@ class NativeSkinner:
         return np.array(values, np.float32)
 
 
-class TwistBlend:
-    """Per point, how much of its skin twists rather than bends, from 0 (bend) to 1 (twist).
+class JointPairs:
+    """What each point's pairs of influences do at a frame: twist, and where a bend's inside is.
 
+    A point's value averages its influence pairs ``(a, b)`` by ``w_a w_b``, so it is smooth in
+    the weights as well as in the pose.
+
+    ``twist``: how much of the skin twists rather than bends, from 0 (bend) to 1 (twist).
     Linear blending pinches a twisted limb to a line (the candy wrapper), which no volume
-    correction along the normals can reopen; dual quaternions keep it round but bend an elbow
-    into a thin, inward-folding crease. The hybrid kernel blends the two per point by this
-    weight, so a bend is skinned linearly (and its lost volume comes back as an outward bulge)
-    and a twist by dual quaternions.
-
-    For two influences a, b with rotations ``R_a``, ``R_b`` and the bone direction ``l`` between
-    their joints at bind time, the relative rotation's twist share about ``l`` is
+    correction along the normals can reopen; dual quaternions keep it round but fold an elbow
+    into a thin crease. The hybrid kernel blends the two per point by this weight, so a bend is
+    skinned linearly (its lost volume then comes back as an outward bulge) and a twist by dual
+    quaternions. For rotations ``R_a``, ``R_b`` and the bone direction ``l`` between the two
+    joints at bind time, the relative rotation's twist share about ``l`` is
     ``(q_v · l)² / |q_v|²`` for its quaternion's vector part ``q_v``; with ``c = cos φ`` that is
-    ``((l R_a) · (l R_b) − c) / (1 − c)``, smooth in the pose and free of sign choices. A point's
-    weight averages its influence pairs by ``w_a w_b``, so it is smooth in the weights too.
+    ``((l R_a) · (l R_b) − c) / (1 − c)``, smooth in the pose and free of sign choices.
+
+    :meth:`bends` gives, per joint, where the inside of its bend is (see there).
     """
 
     def __init__(self, mesh: SkinnedMesh):
+        self._mesh = mesh
+        positions = mesh.joint_bind_xforms[:, 3, :3]
+        parents = mesh.joint_parents
+        self._joint_back = _unit(positions[np.maximum(parents, 0)] - positions)
+        on = np.zeros_like(positions)
+        for j in range(len(parents)):
+            kids = np.flatnonzero(parents == j)
+            if len(kids):
+                on[j] = (positions[kids] - positions[j]).mean(axis=0)
+        leaf = np.linalg.norm(on, axis=1) == 0
+        self._joint_on = np.where(leaf[:, None], -self._joint_back, _unit(on))
         idx = mesh.joint_indices.astype(np.int64)
         w = mesh.joint_weights.astype(np.float64)
         total = w.sum(axis=1, keepdims=True)
@@ -209,46 +235,72 @@ class TwistBlend:
         slots = [(k, m) for k in range(idx.shape[1]) for m in range(k + 1, idx.shape[1])]
         n_joints = len(mesh.joint_names)
         if not slots or n_joints < 2:
-            self._pair_weight = np.zeros((len(idx), 0))
             self._pairs = np.zeros((0, 2), np.int64)
+            self._pair_weight = np.zeros((len(idx), 0))
             self._point_pair = np.zeros((len(idx), 0), np.int64)
             self._norm = np.zeros(len(idx))
-            self._mesh = mesh
             return
         a = np.stack([idx[:, k] for k, _ in slots], axis=1)
         b = np.stack([idx[:, m] for _, m in slots], axis=1)
         weight = np.stack([w[:, k] * w[:, m] for k, m in slots], axis=1)
         valid = (weight > 0) & (a != b) & (a >= 0) & (b >= 0) & (a < n_joints) & (b < n_joints)
-        weight = np.where(valid, weight, 0.0)
         lo, hi = np.minimum(a, b), np.maximum(a, b)
-        key = np.where(valid, lo * n_joints + hi, 0)
-        unique, inverse = np.unique(key, return_inverse=True)
+        unique, inverse = np.unique(np.where(valid, lo * n_joints + hi, 0), return_inverse=True)
         self._pairs = np.stack([unique // n_joints, unique % n_joints], axis=1)
-        self._point_pair = inverse.reshape(key.shape)
-        self._pair_weight = weight
-        self._norm = weight.sum(axis=1)
-        positions = mesh.joint_bind_xforms[:, 3, :3]
-        bone = positions[self._pairs[:, 1]] - positions[self._pairs[:, 0]]
-        length = np.linalg.norm(bone, axis=1)
-        self._bone = bone / np.where(length > 0, length, 1.0)[:, None]
-        self._has_bone = length > 0
-        self._mesh = mesh
+        self._point_pair = inverse.reshape(a.shape)
+        self._pair_weight = np.where(valid, weight, 0.0)
+        self._norm = self._pair_weight.sum(axis=1)
+        first, second = self._pairs[:, 0], self._pairs[:, 1]
+        self._bone = _unit(positions[second] - positions[first])
 
-    def weights(self, frame: int) -> np.ndarray:
-        """(V,) float64 twist weight of every point at ``frame``."""
-        if self._pair_weight.shape[1] == 0:
-            return np.zeros(len(self._norm))
+    def bends(self, frame: int) -> np.ndarray:
+        """(J, 2, 3) float64: into which side, at bind time, each joint bends at ``frame``.
+
+        For a joint ``c`` with parent ``q``: the sum of the two posed unit bone directions
+        leaving ``c`` (back to ``q``, and on along ``c``'s own bone, or straight on for a leaf)
+        is zero for a straight limb and points into the bend, with length ``2 cos(θ/2)`` for
+        bones at angle θ. Row 0 brings it back to bind time by ``q``'s rotation (for points on
+        the parent's side of the joint), row 1 by ``c``'s (the child's side). Its dot product
+        with the unit direction from ``c`` to a point at bind time says how far the point sits
+        on the inside of that bend (up to 2 at a sharp inner crease, negative outside).
+        """
+        mesh = self._mesh
+        parents = mesh.joint_parents
+        out = np.zeros((len(parents), 2, 3))
+        has = np.flatnonzero(parents >= 0)
+        if len(has) == 0:
+            return out
+        rotations = self._rotations(frame)
+        parent, own = rotations[parents[has]], rotations[has]
+        bend = (np.einsum("pi,pij->pj", self._joint_back[has], parent)
+                + np.einsum("pi,pij->pj", self._joint_on[has], own))
+        out[has, 0] = np.einsum("pj,pij->pi", bend, parent)  # s @ R_q^T
+        out[has, 1] = np.einsum("pj,pij->pi", bend, own)
+        return out
+
+    def _rotations(self, frame: int) -> np.ndarray:
         u, _, vt = np.linalg.svd(self._mesh.skinning_xforms[frame][:, :3, :3])
-        rotations = u @ vt  # the rotation part of each joint's motion, scale removed
+        return u @ vt  # the rotation part of each joint's motion, scale removed
+
+    def _average(self, per_pair: np.ndarray) -> np.ndarray:
+        mixed = np.einsum("vp,vp->v", self._pair_weight, per_pair[self._point_pair])
+        return np.divide(mixed, self._norm, out=np.zeros_like(mixed), where=self._norm > 0)
+
+    def twist(self, frame: int) -> np.ndarray:
+        """(V,) float64 twist weight of every point at ``frame``."""
+        if len(self._pairs) == 0:
+            return np.zeros(len(self._norm))
+        rotations = self._rotations(frame)
         ra, rb = rotations[self._pairs[:, 0]], rotations[self._pairs[:, 1]]
         cos = (np.einsum("pij,pij->p", ra, rb) - 1.0) / 2.0
-        la = np.einsum("pi,pij->pj", self._bone, ra)
-        lb = np.einsum("pi,pij->pj", self._bone, rb)
-        along = np.einsum("pj,pj->p", la, lb)
+        along = np.einsum("pj,pj->p", np.einsum("pi,pij->pj", self._bone, ra),
+                          np.einsum("pi,pij->pj", self._bone, rb))
         twist = np.clip((along - cos) / (1.0 - cos + _TWIST_SOFTENING), 0.0, 1.0)
-        twist = np.where(self._has_bone, twist, 0.0)
-        mixed = np.einsum("vp,vp->v", self._pair_weight, twist[self._point_pair])
-        return np.divide(mixed, self._norm, out=np.zeros_like(mixed), where=self._norm > 0)
+        return self._average(np.where(np.linalg.norm(self._bone, axis=1) > 0, twist, 0.0))
+
+def _unit(vectors: np.ndarray) -> np.ndarray:
+    length = np.linalg.norm(vectors, axis=-1, keepdims=True)
+    return np.divide(vectors, length, out=np.zeros_like(vectors), where=length > 0)
 
 
 def _inverse_transpose(matrix: np.ndarray) -> Gf.Matrix3d:

@@ -35,7 +35,10 @@ from volskin_cli.volume import CappedVolumes
 WHOLE_MESH = "(whole mesh)"
 # Neighbour-averaging passes over the shells' steering field: a sliver triangle's corners then
 # move together instead of each along its own normal, which could fold it over.
-FIELD_PASSES = 2
+FIELD_PASSES = 4
+# How fast the inside of a bend stops taking volume: none at all from an inside measure of 4/3
+# (a bend of about 80° at its inner crease); a steeper cut makes the outer bulge grow faster.
+INSIDE_GAIN = 0.75
 
 
 @dataclass(frozen=True)
@@ -287,6 +290,7 @@ def _root_axes(root_rotation: np.ndarray | None) -> np.ndarray:
 def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
                   options: SolveOptions = SolveOptions(),
                   root_rotation: np.ndarray | None = None,
+                  joint_bends: np.ndarray | None = None,
                   ) -> tuple[np.ndarray, FrameDiagnostics]:
     """Move the skinned points as little as the γ map allows so every region regains V̄_r.
 
@@ -296,6 +300,9 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
     skinned_points : (V, 3) float64, in the same skeleton space as the bind points
     root_rotation : (3, 3), rows are the root frame's axes in skeleton space (row-vector
         convention, e.g. ``root_motion[:3, :3]``); only ``axes`` uses it; identity by default
+    joint_bends : (J, 2, 3), into which side each joint of the mesh bends, at bind time
+        (:meth:`volskin_cli.skinning.JointPairs.bends`); with ``hold = "shells"`` no volume is
+        added on the inside of a joint zone's bend
 
     Returns
     -------
@@ -308,7 +315,7 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
         raise ValueError(f"skinned_points: expected ({pre.num_points}, 3), got {skinned.shape}")
     points = skinned if pre.weld_is_identity else pre.weld_average @ skinned
     if options.scope == "local" and options.hold == "shells" and options.direction == "normal":
-        return _correct_shells(pre, skinned, points, options)
+        return _correct_shells(pre, skinned, points, options, joint_bends)
     if options.scope == "local":
         caps, target, names = pre.local_volumes, pre.rest_volumes, pre.constraint_joints
         pinned = pre.constraint_pinned
@@ -397,7 +404,8 @@ def _diagnostics(names, target, before_volumes, after_volumes, reasons):
 
 
 def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
-                    options: SolveOptions) -> tuple[np.ndarray, FrameDiagnostics]:
+                    options: SolveOptions, joint_bends: np.ndarray | None,
+                    ) -> tuple[np.ndarray, FrameDiagnostics]:
     """Hold every shell's volume exactly, putting it back in the zones that lost it.
 
     A joint zone's capped volume changes both when the skin collapses and when volume merely
@@ -435,6 +443,8 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
         border = zone_caps.border_gradients(zone_normals)
         along = (length / 6.0, np.einsum("ij,ij->j", u[:, zone_caps.border_vertex], border))
         weight = pre.area_weight if options.metric == "area" else pre.welded_gamma
+        squeeze = _bend_squeeze(pre, joint_bends)
+        weight = weight * squeeze
         fields = _Fields.build(zone_caps, u, *along, weight, pre, options.smoothing)
         stiffness = np.diag(fields.jacobian(*along))
         sign = np.sign(shell_target - vols_before)[np.maximum(shells.constraint_shell, 0)]
@@ -454,7 +464,7 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
             average = pre.neighbour_average
             for _ in range(FIELD_PASSES):
                 field = 0.5 * field + 0.5 * (average @ field)
-            field = np.ascontiguousarray(field.T * (weight > 0))  # γ = 0 stays still
+            field = np.ascontiguousarray(field.T * ((weight > 0) * squeeze))  # γ = 0 stays still
             move, vols_after, normals_after, iterations = _solve_scales(
                 frame, shells, shell_target, active, vols_before, normals_before, field,
                 options)
@@ -472,6 +482,21 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
         flipped_faces=len(np.unique(pre.triangle_face[flipped[flipped >= 0]])),
         zones=_diagnostics(pre.constraint_joints, zone_target, zone_before, zone_after,
                            zone_reasons))
+
+
+def _bend_squeeze(pre: Precomputed, joint_bends: np.ndarray | None) -> np.ndarray:
+    """(W,) 1 − INSIDE_GAIN × how far each vertex sits inside its zone's bend, in [0, 1].
+
+    The inside of a bend is squeezed flesh, and its skinned normals may already have folded
+    over: pushing it out along them would fold it into itself.
+    """
+    squeeze = np.ones(pre.num_welded)
+    if joint_bends is None:
+        return squeeze
+    has, towards, joint, side = pre.zone_sides
+    inside = np.einsum("ij,ij->i", towards, joint_bends[joint, side])
+    squeeze[has] = np.clip(1.0 - INSIDE_GAIN * inside, 0.0, 1.0)
+    return squeeze
 
 
 def _solve_scales(frame, shells, target, active, vols, normals, field, options):
