@@ -1,0 +1,520 @@
+"""Issue 8's quality table: plain skinning, DQS and every volskin preset, measured independently.
+
+Run: ``python benchmarks/quality.py [--quick] [--assets twist,bend,...] [--data DIR]
+[--extra NAME=CLIARGS ...] [--json FILE] [--markdown FILE]``.
+
+Each configuration is baked by the real CLI (``python -m volskin_cli bake IN OUT.usdc``) into a
+temporary folder and read back with usd-core. The references are computed here with UsdSkel's
+native kernels on the rig the format readers return: plain skinning (``classicLinear``) and
+dual-quaternion skinning (``dualQuaternion``), called as ``volskin_cli/skinning.py`` calls them.
+Every measure lives in ``quality_measures.py`` and shares no code with volskin's solver, regions
+or volume modules. Everything is measured in skeleton space on the welded mesh (coincident rest
+vertices merged), against the bind pose.
+
+Assets: ``twist`` (tube 48×60, 180° twist), ``twist86`` (86° twist), ``bend`` (120° bend),
+generated with ``samples/make_samples.py``; ``RiggedFigure`` and ``CesiumMan`` (Khronos glTF
+samples, looked up in ``tests/data/gltf/khronos`` or ``--data DIR``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import quality_measures as qm
+from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "samples"))
+from make_samples import Character, write_character  # noqa: E402
+
+from volskin_cli.formats import ReadOptions, read_scene  # noqa: E402
+
+DEFAULT_DATA = REPO / "tests" / "data" / "gltf" / "khronos"
+PRESETS = ("default", "rubber", "organic", "isotropic", "folds")
+TUBE = {"length": 2.0, "radius": 0.25, "joint_x": 1.0}
+SELF_CHECK_TOLERANCE = 1e-6  # of the bounding-box diagonal: --method none vs the LBS reference
+
+
+@dataclass
+class Asset:
+    name: str
+    kind: str  # "tube" or "gltf"
+    twist: float = 0.0
+    bend: float = 0.0
+    file: str = ""
+
+
+ASSETS = {
+    "twist": Asset("twist", "tube", twist=180.0),
+    "twist86": Asset("twist86", "tube", twist=86.0),
+    "bend": Asset("bend", "tube", bend=120.0),
+    "RiggedFigure": Asset("RiggedFigure", "gltf", file="RiggedFigure.gltf"),
+    "CesiumMan": Asset("CesiumMan", "gltf", file="CesiumMan.gltf"),
+}
+
+
+@dataclass
+class Config:
+    """A column of the table: a bake with these CLI arguments, or a reference kernel."""
+
+    name: str
+    cli_args: list[str] | None  # None: computed here (DQS)
+
+
+def configurations(extra: list[str]) -> list[Config]:
+    configs = [Config("plain", ["--method", "none"]), Config("DQS", None),
+               Config("default", [])]
+    configs += [Config(p, ["--preset", p]) for p in PRESETS if p != "default"]
+    for item in extra:
+        name, sep, args = item.partition("=")
+        if not sep or not name:
+            raise SystemExit(f"quality: --extra expects NAME=CLIARGS, got {item!r}")
+        configs.append(Config(name, shlex.split(args)))
+    return configs
+
+
+# ---------------------------------------------------------------------------------------------
+# Inputs: assets, rig, references
+
+
+def resolve_data(data: Path | None) -> Path:
+    """The Khronos sample folder: ``--data`` or the repository's ``tests/data/gltf/khronos``."""
+    folder = data if data is not None else DEFAULT_DATA
+    if not (folder / "CesiumMan.gltf").exists():
+        raise SystemExit(f"quality: no Khronos samples in {folder} (CesiumMan.gltf missing); "
+                         "pass --data DIR")
+    return folder
+
+
+def asset_source(asset: Asset, folder: Path, data: Path, quick: bool) -> Path:
+    if asset.kind == "gltf":
+        return data / asset.file
+    rings, sides, frames = (30, 24, 12) if quick else (60, 48, 24)
+    spec = Character(bones=2, bend_degrees=asset.bend, twist_degrees=asset.twist, rings=rings,
+                     sides=sides, blend=0.5, frames=frames, length=TUBE["length"])
+    return write_character(folder / f"{asset.name}.usda", spec)
+
+
+def _inverse_transpose(matrix: np.ndarray) -> Gf.Matrix3d:
+    return Gf.Matrix4d(*matrix.ravel()).ExtractRotationMatrix().GetInverse().GetTranspose()
+
+
+def reference_skinning(mesh, token) -> tuple[np.ndarray, np.ndarray | None]:
+    """(T, V, 3) points and (T, N, 3) normals or None in skeleton space, by ``UsdSkel``'s
+    native ``SkinPoints``/``SkinNormals`` with ``token`` (the calls of volskin's skinning.py)."""
+    frames = len(mesh.times)
+    indices = Vt.IntArray.FromNumpy(np.ascontiguousarray(mesh.joint_indices.ravel()))
+    weights = Vt.FloatArray.FromNumpy(np.ascontiguousarray(mesh.joint_weights.ravel()))
+    k = mesh.influences_per_point
+    points = np.empty((frames, mesh.num_points, 3))
+    normals = None if mesh.normals is None else np.empty((frames, len(mesh.normals), 3))
+    for t in range(frames):
+        source = mesh.rest_points if mesh.posed_rest_points is None else mesh.posed_rest_points[t]
+        values = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(source))
+        if not UsdSkel.SkinPoints(token, Gf.Matrix4d(*mesh.geom_bind[t].ravel()),
+                                  Vt.Matrix4dArray.FromNumpy(mesh.skinning_xforms[t]),
+                                  indices, weights, k, values, False):
+            raise SystemExit(f"quality: UsdSkel.SkinPoints failed on {mesh.prim_path}")
+        points[t] = np.array(values, np.float64)
+        if normals is not None:
+            rest_n = mesh.normals if mesh.posed_rest_normals is None else mesh.posed_rest_normals[t]
+            values = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(rest_n))
+            if not UsdSkel.SkinNormals(
+                    token, _inverse_transpose(mesh.geom_bind[t]),
+                    Vt.Matrix3dArray([_inverse_transpose(m) for m in mesh.skinning_xforms[t]]),
+                    indices, weights, k, values, False):
+                raise SystemExit(f"quality: UsdSkel.SkinNormals failed on {mesh.prim_path}")
+            normals[t] = np.array(values, np.float64)
+    return points, normals
+
+
+def read_baked(path: Path, mesh) -> tuple[np.ndarray, np.ndarray | None]:
+    """The baked mesh's points and normals at ``mesh.times``, from the output file with usd-core,
+    taken back from the mesh's space to skeleton space (points by the inverse of
+    ``skel_to_mesh``, normals by its transpose)."""
+    stage = Usd.Stage.Open(str(path))
+    indices = np.asarray(mesh.face_vertex_indices)
+    match = None
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh):
+            usd_mesh = UsdGeom.Mesh(prim)
+            found = np.array(usd_mesh.GetFaceVertexIndicesAttr().Get() or [], np.int64)
+            if found.shape == indices.shape and np.array_equal(found, indices):
+                match = usd_mesh
+                break
+    if match is None:
+        raise SystemExit(f"quality: {path}: no mesh matching {mesh.prim_path}")
+    points, normals = [], []
+    normals_attr = match.GetNormalsAttr()
+    has_normals = normals_attr.HasAuthoredValue()
+    for t, time_code in enumerate(mesh.times):
+        M = mesh.skel_to_mesh[t]
+        p = np.array(match.GetPointsAttr().Get(time_code), np.float64)
+        points.append((p - M[3, :3]) @ np.linalg.inv(M[:3, :3]))
+        if has_normals:
+            normals.append(np.array(normals_attr.Get(time_code), np.float64) @ M[:3, :3].T)
+    return np.array(points), (np.array(normals) if has_normals else None)
+
+
+def run_bake(source: Path, target: Path, report: Path, args: list[str], fps: float | None) -> None:
+    command = [sys.executable, "-m", "volskin_cli", "bake", str(source), str(target),
+               "--report", str(report), "--progress", "none", "--quiet", *args]
+    if fps is not None and source.suffix in (".gltf", ".glb"):
+        command += ["--fps", str(fps)]
+    result = subprocess.run(command, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    if result.returncode != 0:
+        raise SystemExit(f"quality: {' '.join(command)} exited {result.returncode}:\n"
+                         f"{result.stderr}")
+
+
+def constraint_error(report: Path) -> float:
+    """Worst |relative volume error after| over every region and frame the bake reports."""
+    data = json.loads(report.read_text())
+    worst = 0.0
+    for mesh in data["meshes"]:
+        for frame in mesh["per_frame"]:
+            for region in frame.get("regions", []):
+                if region.get("corrected") and region.get("rel_error_after") is not None:
+                    worst = max(worst, abs(region["rel_error_after"]))
+    return worst
+
+
+# ---------------------------------------------------------------------------------------------
+# The welded rig the measures see
+
+
+@dataclass
+class Rig:
+    """One asset's mesh as the measures see it: welded, triangulated, in skeleton space."""
+
+    asset: Asset
+    mesh: object
+    weld_map: np.ndarray
+    rep: np.ndarray
+    tris: np.ndarray          # welded triangles
+    rest: np.ndarray          # welded bind-pose points
+    edge: np.ndarray          # rest local edge length per welded vertex
+    diag: float
+    plain: np.ndarray         # (T, W, 3) welded LBS reference
+    plain_full: np.ndarray    # (T, V, 3)
+    plain_normals: np.ndarray | None
+    dqs_full: np.ndarray
+    dqs_normals: np.ndarray | None
+    ring: object = None       # the 1-ring matrix for inverted faces, built on first use
+    normal_weld: tuple | None = None
+    extra: dict = field(default_factory=dict)
+
+    def welded(self, full: np.ndarray) -> np.ndarray:
+        return full[:, self.rep]
+
+
+def build_rig(asset: Asset, source: Path, fps: float | None) -> Rig:
+    options = ReadOptions(fps=fps) if fps is not None else ReadOptions()
+    scene = read_scene(source, options)
+    meshes = [m for m in scene.meshes if len(m.face_vertex_counts) and m.influences_per_point]
+    mesh = meshes[0]
+    bind = mesh.bind_points()
+    diag = float(np.linalg.norm(bind.max(axis=0) - bind.min(axis=0)))
+    weld_map, rep = qm.weld(bind, 1e-6 * diag)
+    tris, _ = qm.triangulate(mesh.face_vertex_counts, mesh.face_vertex_indices)
+    tris = weld_map[tris]
+    tris = tris[(tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2])
+                & (tris[:, 2] != tris[:, 0])]
+    rest = bind[rep]
+    plain_full, plain_normals = reference_skinning(mesh, UsdSkel.Tokens.classicLinear)
+    dqs_full, dqs_normals = reference_skinning(mesh, UsdSkel.Tokens.dualQuaternion)
+    rig = Rig(asset, mesh, weld_map, rep, tris, rest, qm.local_edge_length(rest, tris), diag,
+              plain_full[:, rep], plain_full, plain_normals, dqs_full, dqs_normals)
+    if mesh.normals is not None and mesh.normals_interpolation in ("vertex", "varying"):
+        # Normals' own welding: same position and same authored rest normal (keeps hard edges).
+        key = np.hstack([bind / diag, 1e-3 * np.asarray(mesh.normals, np.float64)])
+        n_map, n_rep = qm.weld(key, 1e-6)
+        n_tris, _ = qm.triangulate(mesh.face_vertex_counts, mesh.face_vertex_indices)
+        rig.normal_weld = (n_map, n_rep, n_map[n_tris])
+    return rig
+
+
+# ---------------------------------------------------------------------------------------------
+# Measures per configuration
+
+
+def measure(rig: Rig, full: np.ndarray, normals: np.ndarray | None, report: Path | None,
+            selfint: bool) -> dict:
+    """Every measure of one configuration's (T, V, 3) skeleton-space points on ``rig``."""
+    X = rig.welded(full)
+    D = X - rig.plain
+    out: dict = {}
+    rest_volume = qm.mesh_volume(rig.rest, rig.tris)
+    out["volume"] = float(np.abs(qm.mesh_volume(X, rig.tris) / rest_volume - 1).max())
+    out["constraint"] = constraint_error(report) if report is not None else None
+    moved = bool(np.abs(D).max() > 0)
+    out["step"] = qm.max_step_per_edge(D, rig.edge) if moved else None
+    out["p99"] = list(qm.displacement_p99(D, rig.edge)) if moved else None
+    name, x = rig.asset.name, rig.rest[:, 0]
+    if rig.asset.kind == "tube":
+        r, L = TUBE["radius"], TUBE["length"]
+        rings = len(np.unique(np.round(x, 9))) - 1
+        spacing = L / rings
+        xs = (np.arange(rings) + 0.5) * spacing
+        xs = xs[(xs > r) & (xs < L - r)]
+        rest_area = qm.cross_section_areas(rig.rest, rig.tris, xs)
+        if rig.asset.twist > 90:
+            ratio = qm.cross_section_areas(X[-1], rig.tris, xs) / rest_area
+            out["twist"] = [float(ratio.min()), float(ratio.max())]
+            rig.extra["slices"] = xs.tolist()
+            out["twist_profile"] = ratio.round(4).tolist()
+        if rig.asset.bend:
+            shaft = np.abs(x - TUBE["joint_x"]) > 1.5 * r
+            shares = [qm.normal_displacement_shares(D[t], rig.plain[t], rig.tris, shaft)
+                      for t in range(len(X))]
+            last = shares[-1]
+            valid = [s for s in shares[1:] if np.isfinite(s[0])]
+            out["shaft"] = (None if not np.isfinite(last[0]) else
+                            [float(last[0]), float(max(s[0] for s in valid))])
+            out["outward"] = (None if not np.isfinite(last[1]) else
+                              [float(last[1]), float(min(s[1] for s in valid))])
+        if name == "twist86":
+            radial = np.hypot(rig.rest[:, 1], rig.rest[:, 2])
+            ring = np.where(radial > 0.5 * r, np.round(x / spacing).astype(int), -1)
+            wmax = rig.mesh.joint_weights.max(axis=1)[rig.rep]
+            per_ring = np.bincount(ring[ring >= 0], np.abs(wmax[ring >= 0] - 0.5))
+            k0 = int(np.argmin(per_ring))
+            ratio, g, s = qm.radius_gain_creases(X[-1], rig.plain[-1], ring, k0)
+            out["crease"] = None if not np.isfinite(ratio) else float(ratio)
+            s = [None if np.isnan(v) else round(float(v), 6) for v in s]
+            out["crease_profile"] = {"ring": k0, "gain": np.round(g, 5).tolist(),
+                                     "second_difference": s}
+    if rig.ring is None:
+        rig.ring = qm.one_ring_matrix(rig.tris, len(rig.rest))
+    out["inverted"] = int(qm.inverted_faces(rig.rest, X, rig.tris, rig.ring).sum(axis=1).max())
+    if selfint:
+        out["selfint"] = int(max(qm.self_intersections(X[t], rig.tris) for t in range(len(X))))
+    if normals is not None and rig.normal_weld is not None:
+        out["normals"] = normal_deviation(rig, full, normals)
+    return out
+
+
+def normal_deviation(rig: Rig, full: np.ndarray, normals: np.ndarray) -> list[float]:
+    """(p99 at the worst frame, pooled p99) in degrees of the angle between written and
+    recomputed normals, minus the same angle under plain skinning (see ``normal_angles``)."""
+    diff = normal_angles(rig, full, normals) - normal_angles(rig, rig.plain_full,
+                                                             rig.plain_normals)
+    return [float(np.percentile(diff, 99, axis=1).max()), float(np.percentile(diff, 99))]
+
+
+def normal_angles(rig: Rig, full: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """(T, W') angle between each normal-welded vertex's written normal and the area-weighted
+    normal recomputed from the written points on the normal-welded mesh."""
+    n_map, n_rep, n_tris = rig.normal_weld
+    pts = full[:, n_rep]
+    out = np.empty((len(full), len(n_rep)))
+    for t in range(len(full)):
+        out[t] = qm.angle_degrees(normals[t, n_rep], qm.vertex_normals(pts[t], n_tris))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The table
+
+
+@dataclass
+class Row:
+    key: str
+    asset: str
+    label: str
+    must: str
+    check: Callable[[object, dict], bool] | None  # (default's value, every column) -> pass
+
+
+def _le(limit):
+    return lambda v, cols: v is not None and max(np.atleast_1d(v)[:1]) <= limit
+
+
+def _vs_plain(slack):
+    return lambda v, cols: v is not None and cols.get("plain") is not None \
+        and v <= cols["plain"] + slack
+
+
+ROWS = [
+    Row("twist", "twist", "twist: cross-section area / rest at full twist, min / max",
+        "≥ 0.90 / ≤ 1.10", lambda v, c: v is not None and v[0] >= 0.9 and v[1] <= 1.1),
+    Row("shaft", "bend", "share of |normal displacement × area| on the shafts, last frame "
+        "(worst frame)", "≤ 35 %", _le(0.35)),
+    Row("outward", "bend", "share of that displacement going outward, last frame (worst)",
+        "≥ 90 %", lambda v, c: v is not None and v[0] >= 0.9),
+    Row("selfint", "bend", "self-intersecting triangle pairs, worst frame", "≤ plain",
+        _vs_plain(0)),
+    Row("selfint", "RiggedFigure", "self-intersecting triangle pairs, worst frame",
+        "≤ plain + 2", _vs_plain(2)),
+    Row("selfint", "CesiumMan", "self-intersecting triangle pairs, worst frame", "≤ plain + 2",
+        _vs_plain(2)),
+    *[Row("inverted", a, "faces inverted against the local rigid motion, worst frame",
+          "≤ plain", _vs_plain(0)) for a in ("RiggedFigure", "CesiumMan", "twist", "bend")],
+    *[Row("step", a, "largest frame-to-frame change of D per local edge length", "≤ 0.30",
+          _le(0.30)) for a in ("CesiumMan", "RiggedFigure", "twist", "bend")],
+    *[Row("p99", a, "p99 of |D| per local edge length, worst frame (pooled)", "≤ 0.50",
+          _le(0.50)) for a in ("CesiumMan", "RiggedFigure")],
+    *[Row("normals", a, "normal vs recomputed, minus plain's: p99 °, worst frame (pooled)",
+          "≤ 1°", _le(1.0)) for a in ("CesiumMan", "RiggedFigure")],
+    Row("crease", "twist86", "second difference of radius gain at the 50/50 ring / one ring "
+        "away", "≤ 2×", _le(2.0)),
+    *[Row("volume", a, "whole welded mesh volume |relative error|, worst frame (stored)",
+          "≤ 2e-6", _le(2e-6)) for a in ASSETS],
+    *[Row("constraint", a, "worst enforced constraint |relative error| (--report, float64)",
+          "≤ 1e-9", _le(1e-9)) for a in ASSETS],
+]
+
+
+def fmt(key: str, value) -> str:
+    if value is None:
+        return "–"
+    if key in ("shaft", "outward"):
+        return f"{value[0]:.0%} ({value[1]:.0%})"
+    if key in ("twist", "p99", "normals"):
+        unit = "°" if key == "normals" else ""
+        spec = ".1f" if key == "normals" else ".2f"
+        return (f"{value[0]:{spec}}{unit} / {value[1]:{spec}}{unit}" if key == "twist" else
+                f"{value[0]:{spec}}{unit} ({value[1]:{spec}}{unit})")
+    if key in ("volume", "constraint"):
+        return f"{value:.1e}"
+    if key in ("selfint", "inverted"):
+        return str(value)
+    if key == "crease":
+        return f"{value:.1f}×"
+    return f"{value:.2f}"
+
+
+def table(results: dict, configs: list[str]) -> list[dict]:
+    rows = []
+    for row in ROWS:
+        if row.asset not in results:
+            continue
+        cols = {c: results[row.asset][c].get(row.key) for c in configs}
+        ok = bool(row.check(cols["default"], cols)) if row.check and "default" in cols else None
+        rows.append({"measure": row.label, "key": row.key, "asset": row.asset,
+                     "values": cols, "must_be": row.must, "default_passes": ok})
+    return rows
+
+
+def render(rows: list[dict], configs: list[str], markdown: bool) -> str:
+    header = ["measure", "asset", *configs, "must be (default)"]
+    body = []
+    for row in rows:
+        mark = {True: "pass", False: "FAIL", None: ""}[row["default_passes"]]
+        body.append([row["measure"], row["asset"],
+                     *[fmt(row["key"], row["values"][c]) for c in configs],
+                     f"{row['must_be']} {mark}".strip()])
+    if markdown:
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        lines += ["| " + " | ".join(cell.replace("|", "\\|") for cell in line) + " |"
+                  for line in body]
+        return "\n".join(lines) + "\n"
+    widths = [max(len(line[k]) for line in [header, *body]) for k in range(len(header))]
+    widths[0] = min(widths[0], 60)
+    lines = []
+    for line in [header, *body]:
+        cells = [line[0][:60].ljust(widths[0])] + [c.rjust(w) if k > 1 else c.ljust(w)
+                                                   for k, (c, w) in
+                                                   enumerate(zip(line[1:], widths[1:]), 1)]
+        lines.append("  ".join(cells))
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def run_asset(asset: Asset, configs: list[Config], folder: Path, data: Path, quick: bool,
+              log: Callable[[str], None]) -> tuple[dict, dict, Rig, dict]:
+    fps = 12.0 if quick else None
+    source = asset_source(asset, folder, data, quick)
+    rig = build_rig(asset, source, fps)
+    selfint = asset.name in ("bend", "RiggedFigure", "CesiumMan")
+    results, outputs, check = {}, {}, {}
+    for config in configs:
+        started = time.perf_counter()
+        if config.cli_args is None:
+            full, normals, report = rig.dqs_full, rig.dqs_normals, None
+        else:
+            target = folder / f"{asset.name}-{config.name}.usdc"
+            report = folder / f"{asset.name}-{config.name}.json"
+            run_bake(source, target, report, config.cli_args, fps)
+            full, normals = read_baked(target, rig.mesh)
+            if config.name == "plain":
+                error = float(np.abs(full - rig.plain_full).max() / rig.diag)
+                check = {"asset": asset.name, "max_abs_diff_over_diag": error,
+                         "tolerance": SELF_CHECK_TOLERANCE}
+                if error > SELF_CHECK_TOLERANCE:
+                    raise SystemExit(f"quality: self-check failed on {asset.name}: --method none "
+                                     f"differs from the UsdSkel LBS reference by {error:.2e} of "
+                                     "the bounding-box diagonal")
+                report = None
+        outputs[config.name] = (full, normals)
+        results[config.name] = measure(rig, full, normals, report, selfint)
+        log(f"  {asset.name:12s} {config.name:10s} {time.perf_counter() - started:6.1f} s")
+    return results, outputs, rig, check
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--assets", default=",".join(ASSETS),
+                        help=f"comma-separated subset of {', '.join(ASSETS)}")
+    parser.add_argument("--data", type=Path, default=None,
+                        help="folder with the Khronos glTF samples (default tests/data/gltf/"
+                             "khronos)")
+    parser.add_argument("--extra", action="append", default=[], metavar="NAME=CLIARGS",
+                        help="another column: NAME baked with these `volskin bake` arguments")
+    parser.add_argument("--quick", action="store_true",
+                        help="coarser tubes (24×30, 12 frames) and glTF at 12 fps")
+    parser.add_argument("--json", type=Path, help="write the table and profiles as JSON")
+    parser.add_argument("--markdown", type=Path, help="write the table as Markdown")
+    args = parser.parse_args(argv)
+
+    names = [a.strip() for a in args.assets.split(",") if a.strip()]
+    unknown = [n for n in names if n not in ASSETS]
+    if unknown:
+        parser.error(f"unknown asset(s) {', '.join(unknown)} (choose from {', '.join(ASSETS)})")
+    configs = configurations(args.extra)
+    data = resolve_data(args.data) if any(ASSETS[n].kind == "gltf" for n in names) else None
+
+    def log(message: str) -> None:
+        print(message, file=sys.stderr, flush=True)
+
+    results, checks, profiles = {}, [], {}
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="volskin-quality-") as tmp:
+        for name in names:
+            res, outputs, rig, check = run_asset(ASSETS[name], configs, Path(tmp), data,
+                                                 args.quick, log)
+            results[name] = res
+            checks.append(check)
+            profiles[name] = {c: {k: v for k, v in r.items() if k.endswith("_profile")}
+                              for c, r in res.items()}
+    column_names = [c.name for c in configs]
+    rows = table(results, column_names)
+    for check in checks:
+        print(f"self-check {check['asset']}: --method none vs UsdSkel LBS reference "
+              f"{check['max_abs_diff_over_diag']:.1e} of the bbox diagonal "
+              f"(≤ {check['tolerance']:.0e})")
+    print(render(rows, column_names, markdown=False))
+    print(f"({time.perf_counter() - started:.0f} s{', quick' if args.quick else ''})")
+    if args.markdown is not None:
+        args.markdown.write_text(render(rows, column_names, markdown=True))
+    if args.json is not None:
+        args.json.write_text(json.dumps({"quick": args.quick, "configs": column_names,
+                                         "rows": rows, "self_check": checks,
+                                         "profiles": profiles}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
