@@ -1,7 +1,7 @@
 """Issue 8's quality table: plain skinning, DQS and every volskin preset, measured independently.
 
 Run: ``python benchmarks/quality.py [--quick] [--assets twist,bend,...] [--data DIR]
-[--extra NAME=CLIARGS ...] [--json FILE] [--markdown FILE]``.
+[--extra NAME=CLIARGS ...] [--json FILE] [--markdown FILE] [--pictures DIR]``.
 
 Each configuration is baked by the real CLI (``python -m volskin_cli bake IN OUT.usdc``) into a
 temporary folder and read back with usd-core. The references are computed here with UsdSkel's
@@ -433,6 +433,30 @@ def render(rows: list[dict], configs: list[str], markdown: bool) -> str:
 # ---------------------------------------------------------------------------------------------
 
 
+PICTURED = ("twist", "bend", "CesiumMan")
+
+
+def picture(rig: Rig, outputs: dict, path: Path) -> None:
+    """The comparison picture of one asset: the last frame for the tubes, the frame where the
+    default bake moves the most for a character; every column in table order, DQS last."""
+    from quality_pictures import draw_comparison
+
+    welded = {name: rig.welded(full) for name, (full, _) in outputs.items()}
+    if rig.asset.kind == "tube":
+        frame = len(rig.plain) - 1
+        forward, up = ((0, -0.35, -1), (0, 1, 0)) if rig.asset.bend else ((0, -0.6, -1),
+                                                                          (0, 1, 0))
+    else:
+        frame = int(np.abs(welded["default"] - rig.plain).max(axis=2).sum(axis=1).argmax())
+        extent = rig.rest.max(axis=0) - rig.rest.min(axis=0)
+        up, forward = np.eye(3)[np.argmax(extent)], -np.eye(3)[np.argmin(extent)]
+    order = [n for n in welded if n != "DQS"] + ["DQS"]
+    frames = {n: welded[n][frame] for n in order}
+    time_code = rig.mesh.times[frame]
+    draw_comparison(path, f"{rig.asset.name}, frame {time_code:g}", rig.rest, rig.tris, frames,
+                    rig.plain[frame], rig.edge, np.array(forward, float), np.array(up, float))
+
+
 def run_asset(asset: Asset, configs: list[Config], folder: Path, data: Path, quick: bool,
               log: Callable[[str], None]) -> tuple[dict, dict, Rig, dict]:
     fps = 12.0 if quick else None
@@ -477,6 +501,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="coarser tubes (24×30, 12 frames) and glTF at 12 fps")
     parser.add_argument("--json", type=Path, help="write the table and profiles as JSON")
     parser.add_argument("--markdown", type=Path, help="write the table as Markdown")
+    parser.add_argument("--pictures", type=Path,
+                        help=f"write PNG comparisons of {', '.join(PICTURED)} to this folder")
     args = parser.parse_args(argv)
 
     names = [a.strip() for a in args.assets.split(",") if a.strip()]
@@ -499,6 +525,9 @@ def main(argv: list[str] | None = None) -> int:
             checks.append(check)
             profiles[name] = {c: {k: v for k, v in r.items() if k.endswith("_profile")}
                               for c, r in res.items()}
+            if args.pictures is not None and name in PICTURED:
+                args.pictures.mkdir(parents=True, exist_ok=True)
+                picture(rig, outputs, args.pictures / f"{name}.png")
     column_names = [c.name for c in configs]
     rows = table(results, column_names)
     for check in checks:
