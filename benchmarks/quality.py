@@ -13,7 +13,9 @@ vertices merged), against the bind pose.
 
 Assets: ``twist`` (tube 48×60, 180° twist), ``twist86`` (86° twist), ``bend`` (120° bend),
 generated with ``samples/make_samples.py``; ``RiggedFigure`` and ``CesiumMan`` (Khronos glTF
-samples, looked up in ``tests/data/gltf/khronos`` or ``--data DIR``).
+samples, looked up in ``tests/data/gltf/khronos`` or ``--data DIR``); ``RiggedFigureUSD``
+(its USD twin from the USD working group, ``tests/data/usd/usd-wg`` or ``--usd-data DIR``; skipped
+with a note when absent unless asked for).
 """
 
 from __future__ import annotations
@@ -39,7 +41,8 @@ from make_samples import Character, write_character  # noqa: E402
 
 from volskin_cli.formats import ReadOptions, read_scene  # noqa: E402
 
-DEFAULT_DATA = REPO / "tests" / "data" / "gltf" / "khronos"
+DATA = {"gltf": ("--data", REPO / "tests" / "data" / "gltf" / "khronos"),
+        "usd": ("--usd-data", REPO / "tests" / "data" / "usd" / "usd-wg")}
 PRESETS = ("default", "rubber", "organic", "isotropic", "folds")
 TUBE = {"length": 2.0, "radius": 0.25, "joint_x": 1.0}
 SELF_CHECK_TOLERANCE = 1e-6  # of the bounding-box diagonal: --method none vs the LBS reference
@@ -48,7 +51,7 @@ SELF_CHECK_TOLERANCE = 1e-6  # of the bounding-box diagonal: --method none vs th
 @dataclass
 class Asset:
     name: str
-    kind: str  # "tube" or "gltf"
+    kind: str  # "tube", "gltf" or "usd"
     twist: float = 0.0
     bend: float = 0.0
     file: str = ""
@@ -60,7 +63,9 @@ ASSETS = {
     "bend": Asset("bend", "tube", bend=120.0),
     "RiggedFigure": Asset("RiggedFigure", "gltf", file="RiggedFigure.gltf"),
     "CesiumMan": Asset("CesiumMan", "gltf", file="CesiumMan.gltf"),
+    "RiggedFigureUSD": Asset("RiggedFigureUSD", "usd", file="RiggedFigure.usdz"),
 }
+OPTIONAL = ("RiggedFigureUSD",)  # in the default list only when its file is found
 
 
 @dataclass
@@ -87,18 +92,20 @@ def configurations(extra: list[str]) -> list[Config]:
 # Inputs: assets, rig, references
 
 
-def resolve_data(data: Path | None) -> Path:
-    """The Khronos sample folder: ``--data`` or the repository's ``tests/data/gltf/khronos``."""
-    folder = data if data is not None else DEFAULT_DATA
-    if not (folder / "CesiumMan.gltf").exists():
-        raise SystemExit(f"quality: no Khronos samples in {folder} (CesiumMan.gltf missing); "
-                         "pass --data DIR")
-    return folder
+def asset_file(asset: Asset, folders: dict[str, Path | None]) -> Path:
+    """An external asset's file: in the folder given by its option, or the repository's
+    ``tests/data`` folder for its kind; a clear error when it is not there."""
+    option, default = DATA[asset.kind]
+    path = (folders.get(asset.kind) or default) / asset.file
+    if not path.exists():
+        raise SystemExit(f"quality: {path}: not found (pass {option} DIR)")
+    return path
 
 
-def asset_source(asset: Asset, folder: Path, data: Path, quick: bool) -> Path:
-    if asset.kind == "gltf":
-        return data / asset.file
+def asset_source(asset: Asset, folder: Path, folders: dict[str, Path | None],
+                 quick: bool) -> Path:
+    if asset.kind != "tube":
+        return asset_file(asset, folders)
     rings, sides, frames = (30, 24, 12) if quick else (60, 48, 24)
     spec = Character(bones=2, bend_degrees=asset.bend, twist_degrees=asset.twist, rings=rings,
                      sides=sides, blend=0.5, frames=frames, length=TUBE["length"])
@@ -345,6 +352,7 @@ def _vs_plain(slack):
         and v <= cols["plain"] + slack
 
 
+CHARACTERS = ("CesiumMan", "RiggedFigure", "RiggedFigureUSD")
 ROWS = [
     Row("twist", "twist", "twist: cross-section area / rest at full twist, min / max",
         "≥ 0.90 / ≤ 1.10", lambda v, c: v is not None and v[0] >= 0.9 and v[1] <= 1.1),
@@ -356,14 +364,14 @@ ROWS = [
         _vs_plain(0)),
     Row("selfint", "RiggedFigure", "self-intersecting triangle pairs, worst frame",
         "≤ plain + 2", _vs_plain(2)),
-    Row("selfint", "CesiumMan", "self-intersecting triangle pairs, worst frame", "≤ plain + 2",
-        _vs_plain(2)),
-    *[Row("inverted", a, "faces inverted against the local rigid motion, worst frame",
-          "≤ plain", _vs_plain(0)) for a in ("RiggedFigure", "CesiumMan", "twist", "bend")],
+    *[Row("selfint", a, "self-intersecting triangle pairs, worst frame", "≤ plain + 2",
+          _vs_plain(2)) for a in ("CesiumMan", "RiggedFigureUSD")],
+    *[Row("inverted", a, "triangles inverted against the local rigid motion, worst frame",
+          "≤ plain", _vs_plain(0)) for a in CHARACTERS + ("twist", "bend")],
     *[Row("step", a, "largest frame-to-frame change of D per local edge length", "≤ 0.30",
-          _le(0.30)) for a in ("CesiumMan", "RiggedFigure", "twist", "bend")],
+          _le(0.30)) for a in CHARACTERS + ("twist", "bend")],
     *[Row("p99", a, "p99 of |D| per local edge length, worst frame (pooled)", "≤ 0.50",
-          _le(0.50)) for a in ("CesiumMan", "RiggedFigure")],
+          _le(0.50)) for a in CHARACTERS],
     *[Row("normals", a, "normal vs recomputed, minus plain's: p99 °, worst frame (pooled)",
           "≤ 1°", _le(1.0)) for a in ("CesiumMan", "RiggedFigure")],
     Row("crease", "twist86", "second difference of radius gain at the 50/50 ring / one ring "
@@ -457,12 +465,13 @@ def picture(rig: Rig, outputs: dict, path: Path) -> None:
                     rig.plain[frame], rig.edge, np.array(forward, float), np.array(up, float))
 
 
-def run_asset(asset: Asset, configs: list[Config], folder: Path, data: Path, quick: bool,
+def run_asset(asset: Asset, configs: list[Config], folder: Path,
+              folders: dict[str, Path | None], quick: bool,
               log: Callable[[str], None]) -> tuple[dict, dict, Rig, dict]:
-    fps = 12.0 if quick else None
-    source = asset_source(asset, folder, data, quick)
+    fps = 12.0 if quick and asset.kind == "gltf" else None
+    source = asset_source(asset, folder, folders, quick)
     rig = build_rig(asset, source, fps)
-    selfint = asset.name in ("bend", "RiggedFigure", "CesiumMan")
+    selfint = asset.name in ("bend", "RiggedFigure", "CesiumMan", "RiggedFigureUSD")
     results, outputs, check = {}, {}, {}
     for config in configs:
         started = time.perf_counter()
@@ -490,11 +499,14 @@ def run_asset(asset: Asset, configs: list[Config], folder: Path, data: Path, qui
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--assets", default=",".join(ASSETS),
-                        help=f"comma-separated subset of {', '.join(ASSETS)}")
+    parser.add_argument("--assets", default=None,
+                        help=f"comma-separated subset of {', '.join(ASSETS)} (default: all; "
+                             f"{', '.join(OPTIONAL)} when found)")
     parser.add_argument("--data", type=Path, default=None,
                         help="folder with the Khronos glTF samples (default tests/data/gltf/"
                              "khronos)")
+    parser.add_argument("--usd-data", type=Path, default=None,
+                        help="folder with RiggedFigure.usdz (default tests/data/usd/usd-wg)")
     parser.add_argument("--extra", action="append", default=[], metavar="NAME=CLIARGS",
                         help="another column: NAME baked with these `volskin bake` arguments")
     parser.add_argument("--quick", action="store_true",
@@ -505,21 +517,30 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"write PNG comparisons of {', '.join(PICTURED)} to this folder")
     args = parser.parse_args(argv)
 
-    names = [a.strip() for a in args.assets.split(",") if a.strip()]
+    def log(message: str) -> None:
+        print(message, file=sys.stderr, flush=True)
+
+    folders = {"gltf": args.data, "usd": args.usd_data}
+    if args.assets is None:
+        names = [n for n in ASSETS if n not in OPTIONAL]
+        for name in OPTIONAL:
+            option, default = DATA[ASSETS[name].kind]
+            if ((folders[ASSETS[name].kind] or default) / ASSETS[name].file).exists():
+                names.append(name)
+            else:
+                log(f"quality: {name} skipped ({ASSETS[name].file} not found; pass {option} DIR)")
+    else:
+        names = [a.strip() for a in args.assets.split(",") if a.strip()]
     unknown = [n for n in names if n not in ASSETS]
     if unknown:
         parser.error(f"unknown asset(s) {', '.join(unknown)} (choose from {', '.join(ASSETS)})")
     configs = configurations(args.extra)
-    data = resolve_data(args.data) if any(ASSETS[n].kind == "gltf" for n in names) else None
-
-    def log(message: str) -> None:
-        print(message, file=sys.stderr, flush=True)
 
     results, checks, profiles = {}, [], {}
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="volskin-quality-") as tmp:
         for name in names:
-            res, outputs, rig, check = run_asset(ASSETS[name], configs, Path(tmp), data,
+            res, outputs, rig, check = run_asset(ASSETS[name], configs, Path(tmp), folders,
                                                  args.quick, log)
             results[name] = res
             checks.append(check)
