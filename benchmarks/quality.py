@@ -28,7 +28,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -184,16 +184,18 @@ def run_bake(source: Path, target: Path, report: Path, args: list[str], fps: flo
                          f"{result.stderr}")
 
 
-def constraint_error(report: Path) -> float:
-    """Worst |relative volume error after| over every region and frame the bake reports."""
+def constraint_error(report: Path) -> tuple[float, float | None]:
+    """Worst |relative volume error after| over every region and frame the bake reports (the
+    regions it marks corrected), and that frame's time code."""
     data = json.loads(report.read_text())
-    worst = 0.0
+    worst, when = 0.0, None
     for mesh in data["meshes"]:
         for frame in mesh["per_frame"]:
             for region in frame.get("regions", []):
-                if region.get("corrected") and region.get("rel_error_after") is not None:
-                    worst = max(worst, abs(region["rel_error_after"]))
-    return worst
+                error = region.get("rel_error_after")
+                if region.get("corrected") and error is not None and abs(error) >= worst:
+                    worst, when = abs(error), frame["time"]
+    return worst, when
 
 
 # ---------------------------------------------------------------------------------------------
@@ -219,7 +221,6 @@ class Rig:
     dqs_normals: np.ndarray | None
     ring: object = None       # the 1-ring matrix for inverted faces, built on first use
     normal_weld: tuple | None = None
-    extra: dict = field(default_factory=dict)
 
     def welded(self, full: np.ndarray) -> np.ndarray:
         return full[:, self.rep]
@@ -238,6 +239,9 @@ def build_rig(asset: Asset, source: Path, fps: float | None) -> Rig:
     tris = tris[(tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2])
                 & (tris[:, 2] != tris[:, 0])]
     rest = bind[rep]
+    inward = qm.mesh_volume(rest, tris) < 0  # orient outward for "outward" and section signs
+    if inward:
+        tris = tris[:, ::-1].copy()
     plain_full, plain_normals = reference_skinning(mesh, UsdSkel.Tokens.classicLinear)
     dqs_full, dqs_normals = reference_skinning(mesh, UsdSkel.Tokens.dualQuaternion)
     rig = Rig(asset, mesh, weld_map, rep, tris, rest, qm.local_edge_length(rest, tris), diag,
@@ -247,7 +251,8 @@ def build_rig(asset: Asset, source: Path, fps: float | None) -> Rig:
         key = np.hstack([bind / diag, 1e-3 * np.asarray(mesh.normals, np.float64)])
         n_map, n_rep = qm.weld(key, 1e-6)
         n_tris, _ = qm.triangulate(mesh.face_vertex_counts, mesh.face_vertex_indices)
-        rig.normal_weld = (n_map, n_rep, n_map[n_tris])
+        n_tris = n_map[n_tris[:, ::-1] if inward else n_tris]
+        rig.normal_weld = (n_map, n_rep, n_tris)
     return rig
 
 
@@ -260,13 +265,23 @@ def measure(rig: Rig, full: np.ndarray, normals: np.ndarray | None, report: Path
     """Every measure of one configuration's (T, V, 3) skeleton-space points on ``rig``."""
     X = rig.welded(full)
     D = X - rig.plain
+    times = rig.mesh.times
     out: dict = {}
+    worst: dict = {}  # key -> time code of the worst frame
+
+    def series(key: str, values: np.ndarray, offset: int = 0) -> float:
+        worst[key] = float(times[int(np.argmax(values)) + offset])
+        return float(np.max(values))
+
     rest_volume = qm.mesh_volume(rig.rest, rig.tris)
-    out["volume"] = float(np.abs(qm.mesh_volume(X, rig.tris) / rest_volume - 1).max())
-    out["constraint"] = constraint_error(report) if report is not None else None
-    moved = bool(np.abs(D).max() > 0)
-    out["step"] = qm.max_step_per_edge(D, rig.edge) if moved else None
-    out["p99"] = list(qm.displacement_p99(D, rig.edge)) if moved else None
+    out["volume"] = series("volume", np.abs(qm.mesh_volume(X, rig.tris) / rest_volume - 1))
+    if report is not None:
+        out["constraint"], worst["constraint"] = constraint_error(report)
+    if np.abs(D).max() > 0:
+        if len(X) > 1:
+            out["step"] = series("step", qm.step_per_edge(D, rig.edge), offset=1)
+        per_frame, pooled = qm.displacement_p99(D, rig.edge)
+        out["p99"] = [series("p99", per_frame), pooled]
     name, x = rig.asset.name, rig.rest[:, 0]
     if rig.asset.kind == "tube":
         r, L = TUBE["radius"], TUBE["length"]
@@ -278,7 +293,6 @@ def measure(rig: Rig, full: np.ndarray, normals: np.ndarray | None, report: Path
         if rig.asset.twist > 90:
             ratio = qm.cross_section_areas(X[-1], rig.tris, xs) / rest_area
             out["twist"] = [float(ratio.min()), float(ratio.max())]
-            rig.extra["slices"] = xs.tolist()
             out["twist_profile"] = ratio.round(4).tolist()
         if rig.asset.bend:
             shaft = np.abs(x - TUBE["joint_x"]) > 1.5 * r
@@ -303,26 +317,26 @@ def measure(rig: Rig, full: np.ndarray, normals: np.ndarray | None, report: Path
                                      "second_difference": s}
     if rig.ring is None:
         rig.ring = qm.one_ring_matrix(rig.tris, len(rig.rest))
-    out["inverted"] = int(qm.inverted_faces(rig.rest, X, rig.tris, rig.ring).sum(axis=1).max())
+    out["inverted"] = int(series("inverted", qm.inverted_faces(rig.rest, X, rig.tris,
+                                                               rig.ring).sum(axis=1)))
     if selfint:
-        out["selfint"] = int(max(qm.self_intersections(X[t], rig.tris) for t in range(len(X))))
+        out["selfint"] = int(series("selfint", np.array(
+            [qm.self_intersections(X[t], rig.tris) for t in range(len(X))])))
     if normals is not None and rig.normal_weld is not None:
-        out["normals"] = normal_deviation(rig, full, normals)
+        # Angle between written and recomputed normals, minus the same angle under plain
+        # skinning: p99 over vertices at the worst frame, and pooled over frames.
+        diff = normal_angles(rig, full, normals) - normal_angles(rig, rig.plain_full,
+                                                                 rig.plain_normals)
+        out["normals"] = [series("normals", np.percentile(diff, 99, axis=1)),
+                          float(np.percentile(diff, 99))]
+    out["worst_time"] = worst
     return out
-
-
-def normal_deviation(rig: Rig, full: np.ndarray, normals: np.ndarray) -> list[float]:
-    """(p99 at the worst frame, pooled p99) in degrees of the angle between written and
-    recomputed normals, minus the same angle under plain skinning (see ``normal_angles``)."""
-    diff = normal_angles(rig, full, normals) - normal_angles(rig, rig.plain_full,
-                                                             rig.plain_normals)
-    return [float(np.percentile(diff, 99, axis=1).max()), float(np.percentile(diff, 99))]
 
 
 def normal_angles(rig: Rig, full: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """(T, W') angle between each normal-welded vertex's written normal and the area-weighted
     normal recomputed from the written points on the normal-welded mesh."""
-    n_map, n_rep, n_tris = rig.normal_weld
+    _, n_rep, n_tris = rig.normal_weld
     pts = full[:, n_rep]
     out = np.empty((len(full), len(n_rep)))
     for t in range(len(full)):
@@ -354,11 +368,11 @@ def _vs_plain(slack):
 
 CHARACTERS = ("CesiumMan", "RiggedFigure", "RiggedFigureUSD")
 ROWS = [
-    Row("twist", "twist", "twist: cross-section area / rest at full twist, min / max",
+    Row("twist", "twist", "twist: section area / rest at full twist, min / max",
         "≥ 0.90 / ≤ 1.10", lambda v, c: v is not None and v[0] >= 0.9 and v[1] <= 1.1),
-    Row("shaft", "bend", "share of |normal displacement × area| on the shafts, last frame "
-        "(worst frame)", "≤ 35 %", _le(0.35)),
-    Row("outward", "bend", "share of that displacement going outward, last frame (worst)",
+    Row("shaft", "bend", "shaft share of |normal displ. × area|, last (worst) frame",
+        "≤ 35 %", _le(0.35)),
+    Row("outward", "bend", "outward share of that displacement, last (worst) frame",
         "≥ 90 %", lambda v, c: v is not None and v[0] >= 0.9),
     Row("selfint", "bend", "self-intersecting triangle pairs, worst frame", "≤ plain",
         _vs_plain(0)),
@@ -366,19 +380,19 @@ ROWS = [
         "≤ plain + 2", _vs_plain(2)),
     *[Row("selfint", a, "self-intersecting triangle pairs, worst frame", "≤ plain + 2",
           _vs_plain(2)) for a in ("CesiumMan", "RiggedFigureUSD")],
-    *[Row("inverted", a, "triangles inverted against the local rigid motion, worst frame",
+    *[Row("inverted", a, "triangles inverted vs local rigid motion, worst frame",
           "≤ plain", _vs_plain(0)) for a in CHARACTERS + ("twist", "bend")],
-    *[Row("step", a, "largest frame-to-frame change of D per local edge length", "≤ 0.30",
+    *[Row("step", a, "max frame-to-frame change of D / local edge length", "≤ 0.30",
           _le(0.30)) for a in CHARACTERS + ("twist", "bend")],
-    *[Row("p99", a, "p99 of |D| per local edge length, worst frame (pooled)", "≤ 0.50",
+    *[Row("p99", a, "p99 |D| / local edge length, worst frame (pooled)", "≤ 0.50",
           _le(0.50)) for a in CHARACTERS],
-    *[Row("normals", a, "normal vs recomputed, minus plain's: p99 °, worst frame (pooled)",
+    *[Row("normals", a, "normal vs recomputed − plain's, p99, worst frame (pooled)",
           "≤ 1°", _le(1.0)) for a in ("CesiumMan", "RiggedFigure")],
-    Row("crease", "twist86", "second difference of radius gain at the 50/50 ring / one ring "
-        "away", "≤ 2×", _le(2.0)),
-    *[Row("volume", a, "whole welded mesh volume |relative error|, worst frame (stored)",
+    Row("crease", "twist86", "crease: 2nd diff. of radius gain at 50/50 ring / ring ±1",
+        "≤ 2×", _le(2.0)),
+    *[Row("volume", a, "welded mesh volume, worst |rel. error| (stored float32)",
           "≤ 2e-6", _le(2e-6)) for a in ASSETS],
-    *[Row("constraint", a, "worst enforced constraint |relative error| (--report, float64)",
+    *[Row("constraint", a, "worst constraint |rel. error| (--report, float64)",
           "≤ 1e-9", _le(1e-9)) for a in ASSETS],
 ]
 
@@ -428,10 +442,10 @@ def render(rows: list[dict], configs: list[str], markdown: bool) -> str:
                   for line in body]
         return "\n".join(lines) + "\n"
     widths = [max(len(line[k]) for line in [header, *body]) for k in range(len(header))]
-    widths[0] = min(widths[0], 60)
+    widths[0] = min(widths[0], 62)
     lines = []
     for line in [header, *body]:
-        cells = [line[0][:60].ljust(widths[0])] + [c.rjust(w) if k > 1 else c.ljust(w)
+        cells = [line[0][:62].ljust(widths[0])] + [c.rjust(w) if k > 1 else c.ljust(w)
                                                    for k, (c, w) in
                                                    enumerate(zip(line[1:], widths[1:]), 1)]
         lines.append("  ".join(cells))
@@ -511,7 +525,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="another column: NAME baked with these `volskin bake` arguments")
     parser.add_argument("--quick", action="store_true",
                         help="coarser tubes (24×30, 12 frames) and glTF at 12 fps")
-    parser.add_argument("--json", type=Path, help="write the table and profiles as JSON")
+    parser.add_argument("--json", type=Path,
+                        help="write the table, profiles and worst frames as JSON")
     parser.add_argument("--markdown", type=Path, help="write the table as Markdown")
     parser.add_argument("--pictures", type=Path,
                         help=f"write PNG comparisons of {', '.join(PICTURED)} to this folder")
@@ -536,7 +551,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unknown asset(s) {', '.join(unknown)} (choose from {', '.join(ASSETS)})")
     configs = configurations(args.extra)
 
-    results, checks, profiles = {}, [], {}
+    results, checks, details = {}, [], {}
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="volskin-quality-") as tmp:
         for name in names:
@@ -544,8 +559,9 @@ def main(argv: list[str] | None = None) -> int:
                                                  args.quick, log)
             results[name] = res
             checks.append(check)
-            profiles[name] = {c: {k: v for k, v in r.items() if k.endswith("_profile")}
-                              for c, r in res.items()}
+            details[name] = {c: {k: v for k, v in r.items()
+                                 if k.endswith("_profile") or k == "worst_time"}
+                             for c, r in res.items()}
             if args.pictures is not None and name in PICTURED:
                 args.pictures.mkdir(parents=True, exist_ok=True)
                 picture(rig, outputs, args.pictures / f"{name}.png")
@@ -562,7 +578,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json is not None:
         args.json.write_text(json.dumps({"quick": args.quick, "configs": column_names,
                                          "rows": rows, "self_check": checks,
-                                         "profiles": profiles}, indent=1))
+                                         "details": details}, indent=1))
     return 0
 
 

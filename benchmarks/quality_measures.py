@@ -139,17 +139,17 @@ def normal_displacement_shares(D: np.ndarray, plain: np.ndarray, tris: np.ndarra
     return float(np.abs(m[shaft]).sum() / total), float(np.maximum(m, 0).sum() / total)
 
 
-def max_step_per_edge(D: np.ndarray, edge: np.ndarray) -> float:
-    """max over vertices i and consecutive frames t of |D[t+1, i] − D[t, i]| / e_i."""
-    if len(D) < 2:
-        return float("nan")
-    return float((np.linalg.norm(np.diff(D, axis=0), axis=2) / edge).max())
+def step_per_edge(D: np.ndarray, edge: np.ndarray) -> np.ndarray:
+    """(T − 1,) per pair of consecutive frames t, t+1: max over vertices i of
+    |D[t+1, i] − D[t, i]| / e_i (the table reports the max over t)."""
+    return (np.linalg.norm(np.diff(D, axis=0), axis=2) / edge).max(axis=1)
 
 
-def displacement_p99(D: np.ndarray, edge: np.ndarray) -> tuple[float, float]:
-    """(p99 at the worst frame, p99 pooled over frames) of |D_i| / e_i; D is (T, V, 3)."""
+def displacement_p99(D: np.ndarray, edge: np.ndarray) -> tuple[np.ndarray, float]:
+    """(per-frame p99, p99 pooled over frames) of |D_i| / e_i for (T, V, 3) D; the table
+    reports the worst frame's p99 and the pooled one."""
     ratio = np.linalg.norm(D, axis=2) / edge
-    return float(np.percentile(ratio, 99, axis=1).max()), float(np.percentile(ratio, 99))
+    return np.percentile(ratio, 99, axis=1), float(np.percentile(ratio, 99))
 
 
 def radius_gain_creases(points: np.ndarray, plain: np.ndarray, ring: np.ndarray,

@@ -184,11 +184,12 @@ def test_shares_steps_and_percentiles():
     assert 0 < on_shaft < 1
     edge = qm.local_edge_length(p, tris)
     frames = np.stack([0 * D, D, 3 * D])
-    assert qm.max_step_per_edge(frames, edge) == pytest.approx(
-        (2 * np.linalg.norm(D, axis=1) / edge).max())
-    worst, pooled = qm.displacement_p99(frames, edge)
-    assert worst == pytest.approx(np.percentile(3 * np.linalg.norm(D, axis=1) / edge, 99))
-    assert pooled <= worst
+    ratio = np.linalg.norm(D, axis=1) / edge
+    np.testing.assert_allclose(qm.step_per_edge(frames, edge), [ratio.max(), 2 * ratio.max()])
+    per_frame, pooled = qm.displacement_p99(frames, edge)
+    np.testing.assert_allclose(per_frame, [0, np.percentile(ratio, 99),
+                                           np.percentile(3 * ratio, 99)])
+    assert per_frame[1] < pooled < per_frame[2]
 
 
 def test_crease_ratio_sees_a_kink_not_a_smooth_gain():
