@@ -146,9 +146,8 @@ def reference_skinning(mesh, token) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def read_baked(path: Path, mesh) -> tuple[np.ndarray, np.ndarray | None]:
-    """The baked mesh's points and normals at ``mesh.times``, from the output file with usd-core,
-    taken back from the mesh's space to skeleton space (points by the inverse of
-    ``skel_to_mesh``, normals by its transpose)."""
+    """The baked mesh's points and normals at ``mesh.times`` in the mesh's own space, as stored
+    (float32 values), read from the output file with usd-core."""
     stage = Usd.Stage.Open(str(path))
     indices = np.asarray(mesh.face_vertex_indices)
     match = None
@@ -161,16 +160,31 @@ def read_baked(path: Path, mesh) -> tuple[np.ndarray, np.ndarray | None]:
                 break
     if match is None:
         raise SystemExit(f"quality: {path}: no mesh matching {mesh.prim_path}")
-    points, normals = [], []
     normals_attr = match.GetNormalsAttr()
-    has_normals = normals_attr.HasAuthoredValue()
-    for t, time_code in enumerate(mesh.times):
-        M = mesh.skel_to_mesh[t]
-        p = np.array(match.GetPointsAttr().Get(time_code), np.float64)
-        points.append((p - M[3, :3]) @ np.linalg.inv(M[:3, :3]))
-        if has_normals:
-            normals.append(np.array(normals_attr.Get(time_code), np.float64) @ M[:3, :3].T)
-    return np.array(points), (np.array(normals) if has_normals else None)
+    points = np.array([match.GetPointsAttr().Get(t) for t in mesh.times], np.float64)
+    if not normals_attr.HasAuthoredValue():
+        return points, None
+    return points, np.array([normals_attr.Get(t) for t in mesh.times], np.float64)
+
+
+def to_skeleton(points: np.ndarray, normals: np.ndarray | None,
+                mesh) -> tuple[np.ndarray, np.ndarray | None]:
+    """Mesh-space (T, V, 3) points (and normals) back to skeleton space: points by the inverse
+    of each frame's ``skel_to_mesh``, normals by its transpose (normals map by the inverse
+    transpose)."""
+    M = mesh.skel_to_mesh
+    skel = np.einsum("tvi,tij->tvj", points - M[:, None, 3, :3], np.linalg.inv(M[:, :3, :3]))
+    if normals is None:
+        return skel, None
+    return skel, np.einsum("tvi,tji->tvj", normals, M[:, :3, :3])
+
+
+def as_stored(points: np.ndarray, mesh) -> np.ndarray:
+    """Skeleton-space (T, V, 3) points as a point cache stores them: in the mesh's space,
+    rounded to float32."""
+    M = mesh.skel_to_mesh
+    return (np.einsum("tvi,tij->tvj", points, M[:, :3, :3]) + M[:, None, 3, :3]).astype(
+        np.float32).astype(np.float64)
 
 
 def run_bake(source: Path, target: Path, report: Path, args: list[str], fps: float | None) -> None:
@@ -216,6 +230,7 @@ class Rig:
     diag: float
     plain: np.ndarray         # (T, W, 3) welded LBS reference
     plain_full: np.ndarray    # (T, V, 3)
+    plain_stored: np.ndarray  # (T, V, 3) in the mesh's space, float32 values: the self-check's
     plain_normals: np.ndarray | None
     dqs_full: np.ndarray
     dqs_normals: np.ndarray | None
@@ -242,10 +257,15 @@ def build_rig(asset: Asset, source: Path, fps: float | None) -> Rig:
     inward = qm.mesh_volume(rest, tris) < 0  # orient outward for "outward" and section signs
     if inward:
         tris = tris[:, ::-1].copy()
-    plain_full, plain_normals = reference_skinning(mesh, UsdSkel.Tokens.classicLinear)
-    dqs_full, dqs_normals = reference_skinning(mesh, UsdSkel.Tokens.dualQuaternion)
+    # The references go through the same float32 mesh-space storage as the bakes, so that
+    # D = X − X_plain compares like with like (and is exactly 0 for a bit-identical plain bake).
+    plain_skel, plain_normals = reference_skinning(mesh, UsdSkel.Tokens.classicLinear)
+    dqs_skel, dqs_normals = reference_skinning(mesh, UsdSkel.Tokens.dualQuaternion)
+    plain_stored = as_stored(plain_skel, mesh)
+    plain_full = to_skeleton(plain_stored, None, mesh)[0]
+    dqs_full = to_skeleton(as_stored(dqs_skel, mesh), None, mesh)[0]
     rig = Rig(asset, mesh, weld_map, rep, tris, rest, qm.local_edge_length(rest, tris), diag,
-              plain_full[:, rep], plain_full, plain_normals, dqs_full, dqs_normals)
+              plain_full[:, rep], plain_full, plain_stored, plain_normals, dqs_full, dqs_normals)
     if mesh.normals is not None and mesh.normals_interpolation in ("vertex", "varying"):
         # Normals' own welding: same position and same authored rest normal (keeps hard edges).
         key = np.hstack([bind / diag, 1e-3 * np.asarray(mesh.normals, np.float64)])
@@ -277,7 +297,8 @@ def measure(rig: Rig, full: np.ndarray, normals: np.ndarray | None, report: Path
     out["volume"] = series("volume", np.abs(qm.mesh_volume(X, rig.tris) / rest_volume - 1))
     if report is not None:
         out["constraint"], worst["constraint"] = constraint_error(report)
-    if np.abs(D).max() > 0:
+    out["step"] = out["p99"] = None  # both undefined when D = 0 (the plain bake itself)
+    if np.abs(D).max() > SELF_CHECK_TOLERANCE * rig.diag:
         if len(X) > 1:
             out["step"] = series("step", qm.step_per_edge(D, rig.edge), offset=1)
         per_frame, pooled = qm.displacement_p99(D, rig.edge)
@@ -495,9 +516,10 @@ def run_asset(asset: Asset, configs: list[Config], folder: Path,
             target = folder / f"{asset.name}-{config.name}.usdc"
             report = folder / f"{asset.name}-{config.name}.json"
             run_bake(source, target, report, config.cli_args, fps)
-            full, normals = read_baked(target, rig.mesh)
+            stored, stored_normals = read_baked(target, rig.mesh)
+            full, normals = to_skeleton(stored, stored_normals, rig.mesh)
             if config.name == "plain":
-                error = float(np.abs(full - rig.plain_full).max() / rig.diag)
+                error = float(np.abs(stored - rig.plain_stored).max() / rig.diag)
                 check = {"asset": asset.name, "max_abs_diff_over_diag": error,
                          "tolerance": SELF_CHECK_TOLERANCE}
                 if error > SELF_CHECK_TOLERANCE:

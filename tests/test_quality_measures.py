@@ -210,3 +210,33 @@ def test_crease_ratio_sees_a_kink_not_a_smooth_gain():
                                           p, ring, k0)
     assert 0.9 < smooth < 1.2
     assert np.isnan(qm.radius_gain_creases(p, p, ring, k0)[0])  # nothing moved
+
+
+def test_the_script_reads_bakes_back_into_skeleton_space(tmp_path):
+    """quality.py's reading pipeline on a bake with a moved mesh and a scaled geomBind: the
+    plain bake equals its UsdSkel reference and the corrected one keeps the bind volume."""
+    import quality
+    from conftest import run_cli
+    from make_samples import Character, write_character
+
+    spec = Character(bones=2, bend_degrees=100, rings=10, sides=10, blend=0.5, frames=4,
+                     mesh_xform=np.array([[0, 1, 0, 0], [-1, 0, 0, 0], [0, 0, 1, 0],
+                                          [0.5, 2, -1, 1.0]]),
+                     geom_bind=np.array([[1.5, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0],
+                                         [0.1, 0.2, 0.3, 1.0]]))
+    source = write_character(tmp_path / "arm.usda", spec)
+    rig = quality.build_rig(quality.Asset("arm", "usd"), source, None)
+    measured = {}
+    for name, args in (("plain", ["--method", "none"]), ("default", [])):
+        out, report = tmp_path / f"{name}.usdc", tmp_path / f"{name}.json"
+        run_cli("bake", source, out, "--report", report, "--quiet", *args, check=True)
+        stored, normals = quality.read_baked(out, rig.mesh)
+        assert normals is None
+        if name == "plain":
+            assert np.abs(stored - rig.plain_stored).max() <= 1e-6 * rig.diag
+        full, _ = quality.to_skeleton(stored, None, rig.mesh)
+        measured[name] = quality.measure(rig, full, None, report, selfint=True)
+    assert measured["plain"]["volume"] > 1e-3  # the bend loses volume...
+    assert measured["default"]["volume"] < 2e-6  # ...and the bake gives it back
+    assert measured["default"]["constraint"] < 1e-6
+    assert measured["plain"]["step"] is None and measured["default"]["step"] > 0  # D = 0 for plain
