@@ -308,13 +308,16 @@ def measure(rig: Rig, full: np.ndarray, normals: np.ndarray | None, report: Path
         r, L = TUBE["radius"], TUBE["length"]
         rings = len(np.unique(np.round(x, 9))) - 1
         spacing = L / rings
-        xs = (np.arange(rings) + 0.5) * spacing
+        # Planes midway between rings and just past each ring (where the pinch sits), never
+        # through a rest vertex; the caps' radius at either end is left out.
+        xs = np.sort(np.r_[(np.arange(rings) + 0.5) * spacing,
+                           np.arange(rings + 1) * spacing + 1e-6 * L])
         xs = xs[(xs > r) & (xs < L - r)]
         rest_area = qm.cross_section_areas(rig.rest, rig.tris, xs)
         if rig.asset.twist > 90:
             ratio = qm.cross_section_areas(X[-1], rig.tris, xs) / rest_area
             out["twist"] = [float(ratio.min()), float(ratio.max())]
-            out["twist_profile"] = ratio.round(4).tolist()
+            out["twist_profile"] = {"x": xs.round(6).tolist(), "ratio": ratio.round(4).tolist()}
         if rig.asset.bend:
             shaft = np.abs(x - TUBE["joint_x"]) > 1.5 * r
             shares = [qm.normal_displacement_shares(D[t], rig.plain[t], rig.tris, shaft)
