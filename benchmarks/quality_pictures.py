@@ -59,19 +59,31 @@ def draw_comparison(path: Path, title: str, rest: np.ndarray, tris: np.ndarray,
     pad = 0.04 * (high - low)[:2].max()
     limits = ((low[0] - pad, high[0] + pad), (low[1] - pad, high[1] + pad))
     aspect = (limits[1][1] - limits[1][0]) / (limits[0][1] - limits[0][0])
-    columns = len(frames)
-    width = 2.4
-    fig = Figure(figsize=(width * columns + 0.9, 2 * width * min(max(aspect, 0.35), 2.2) + 0.7))
-    axes = fig.subplots(2, columns, squeeze=False)
+    # Wide subjects (a straight tube) get a row per configuration, others a column each.
+    wide = aspect < 0.6
+    count = len(frames)
+    panel_w = 4.2 if wide else 2.4
+    panel_h = panel_w * min(max(aspect, 0.2), 2.2)
+    shape = (count, 2) if wide else (2, count)
+    fig = Figure(figsize=(shape[1] * panel_w + 1.2, shape[0] * panel_h + 0.9),
+                 layout="constrained")
+    axes = fig.subplots(*shape, squeeze=False)
+    if wide:
+        axes = axes.T  # axes[kind, configuration] either way
     cmap = colormaps["coolwarm"]
     grey = np.full((len(tris), 3), 0.82)
     for k, (name, points) in enumerate(frames.items()):
         _draw(axes[0, k], points, tris, basis, grey, limits)
-        axes[0, k].set_title(name, fontsize=11)
         colors = cmap(0.5 + 0.5 * np.clip(face_values[name] / scale, -1, 1))[:, :3]
         _draw(axes[1, k], points, tris, basis, colors, limits)
+        if wide:
+            axes[0, k].text(-0.02, 0.5, name, transform=axes[0, k].transAxes, fontsize=11,
+                            ha="right", va="center")
+        else:
+            axes[0, k].set_title(name, fontsize=11)
     mappable = ScalarMappable(cmap=cmap, norm=Normalize(-scale, scale))
-    bar = fig.colorbar(mappable, ax=axes[1, :].tolist(), fraction=0.02, pad=0.01)
-    bar.set_label("D·n / local edge length\n(red outward)", fontsize=9)
+    bar = fig.colorbar(mappable, ax=axes[1, :].tolist(), fraction=0.05 if wide else 0.02,
+                       shrink=0.6 if wide else 1.0)
+    bar.set_label("D·n / local edge length (red outward)", fontsize=9)
     fig.suptitle(title, fontsize=12)
     fig.savefig(path, dpi=110)
