@@ -452,6 +452,15 @@ def table(results: dict, configs: list[str]) -> list[dict]:
     return rows
 
 
+NOTES = (
+    "plain: `volskin bake --method none` (UsdSkel's linear kernel); DQS: UsdSkel's "
+    "dual-quaternion kernel on the same rig, uncorrected; other columns: `volskin bake` with "
+    "that preset (default: no options) or the --extra arguments. D = X − X_plain; local edge "
+    "length: a vertex's mean rest edge length on the welded mesh. \"a (b)\": a at the last or "
+    "worst frame, b over all frames (worst for the shares, pooled for p99s). "
+    "pass/FAIL judges the default column.")
+
+
 def render(rows: list[dict], configs: list[str], markdown: bool) -> str:
     header = ["measure", "asset", *configs, "must be (default)"]
     body = []
@@ -464,7 +473,7 @@ def render(rows: list[dict], configs: list[str], markdown: bool) -> str:
         lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         lines += ["| " + " | ".join(cell.replace("|", "\\|") for cell in line) + " |"
                   for line in body]
-        return "\n".join(lines) + "\n"
+        return "\n".join(lines) + "\n\n" + NOTES + "\n"
     widths = [max(len(line[k]) for line in [header, *body]) for k in range(len(header))]
     widths[0] = min(widths[0], 62)
     lines = []
@@ -473,7 +482,7 @@ def render(rows: list[dict], configs: list[str], markdown: bool) -> str:
                                                    for k, (c, w) in
                                                    enumerate(zip(line[1:], widths[1:]), 1)]
         lines.append("  ".join(cells))
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n\n" + NOTES + "\n"
 
 
 # ---------------------------------------------------------------------------------------------
