@@ -1,7 +1,8 @@
 """Issue 8's quality table: plain skinning, DQS and every volskin preset, measured independently.
 
 Run: ``python benchmarks/quality.py [--quick] [--assets twist,bend,...] [--data DIR]
-[--extra NAME=CLIARGS ...] [--json FILE] [--markdown FILE] [--pictures DIR]``.
+[--extra NAME=CLIARGS ...] [--configs NAMES] [--json FILE] [--markdown FILE]
+[--pictures DIR]``.
 
 Each configuration is baked by the real CLI (``python -m volskin_cli bake IN OUT.usdc``) into a
 temporary folder and read back with usd-core. The references are computed here with UsdSkel's
@@ -76,16 +77,26 @@ class Config:
     cli_args: list[str] | None  # None: computed here (DQS)
 
 
-def configurations(extra: list[str]) -> list[Config]:
+def configurations(extra: list[str], only: str | None = None) -> list[Config]:
+    """The table's columns: plain, DQS, default, the other presets, then ``--extra`` ones;
+    ``only`` (comma-separated names) keeps a subset, plain always (the self-check's and the
+    "≤ plain" rows' reference)."""
     configs = [Config("plain", ["--method", "none"]), Config("DQS", None),
                Config("default", [])]
     configs += [Config(p, ["--preset", p]) for p in PRESETS if p != "default"]
     for item in extra:
         name, sep, args = item.partition("=")
-        if not sep or not name:
-            raise SystemExit(f"quality: --extra expects NAME=CLIARGS, got {item!r}")
+        if not sep or not name or name in [c.name for c in configs]:
+            raise SystemExit(f"quality: --extra expects NAME=CLIARGS with a new NAME, got "
+                             f"{item!r}")
         configs.append(Config(name, shlex.split(args)))
-    return configs
+    if only is None:
+        return configs
+    keep = {"plain", *(n.strip() for n in only.split(",") if n.strip())}
+    unknown = keep - {c.name for c in configs}
+    if unknown:
+        raise SystemExit(f"quality: --configs: unknown {', '.join(sorted(unknown))}")
+    return [c for c in configs if c.name in keep]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -493,7 +504,8 @@ PICTURED = ("twist", "bend", "CesiumMan")
 
 def picture(rig: Rig, outputs: dict, path: Path) -> None:
     """The comparison picture of one asset: the last frame for the tubes, the frame where the
-    default bake moves the most for a character; every column in table order, DQS last."""
+    default bake (or the first other column) moves the most for a character; every column in
+    table order, DQS last."""
     from quality_pictures import draw_comparison
 
     welded = {name: rig.welded(full) for name, (full, _) in outputs.items()}
@@ -502,10 +514,11 @@ def picture(rig: Rig, outputs: dict, path: Path) -> None:
         forward, up = ((0, -0.35, -1), (0, 1, 0)) if rig.asset.bend else ((0, -0.6, -1),
                                                                           (0, 1, 0))
     else:
-        frame = int(np.abs(welded["default"] - rig.plain).max(axis=2).sum(axis=1).argmax())
+        lead = "default" if "default" in welded else next(n for n in welded if n != "plain")
+        frame = int(np.abs(welded[lead] - rig.plain).max(axis=2).sum(axis=1).argmax())
         extent = rig.rest.max(axis=0) - rig.rest.min(axis=0)
         up, forward = np.eye(3)[np.argmax(extent)], -np.eye(3)[np.argmin(extent)]
-    order = [n for n in welded if n != "DQS"] + ["DQS"]
+    order = [n for n in welded if n != "DQS"] + (["DQS"] if "DQS" in welded else [])
     frames = {n: welded[n][frame] for n in order}
     time_code = rig.mesh.times[frame]
     draw_comparison(path, f"{rig.asset.name}, frame {time_code:g}", rig.rest, rig.tris, frames,
@@ -557,8 +570,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="folder with RiggedFigure.usdz (default tests/data/usd/usd-wg)")
     parser.add_argument("--extra", action="append", default=[], metavar="NAME=CLIARGS",
                         help="another column: NAME baked with these `volskin bake` arguments")
+    parser.add_argument("--configs", default=None, metavar="NAMES",
+                        help="comma-separated subset of the columns (plain is always kept), "
+                             "e.g. default,DQS,mine")
     parser.add_argument("--quick", action="store_true",
-                        help="coarser tubes (24×30, 12 frames) and glTF at 12 fps")
+                        help="coarser tubes (24×30, 12 frames) and glTF at 12 fps, for "
+                             "iterating (frame-to-frame changes then span twice the time)")
     parser.add_argument("--json", type=Path,
                         help="write the table, profiles and worst frames as JSON")
     parser.add_argument("--markdown", type=Path, help="write the table as Markdown")
@@ -583,7 +600,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [n for n in names if n not in ASSETS]
     if unknown:
         parser.error(f"unknown asset(s) {', '.join(unknown)} (choose from {', '.join(ASSETS)})")
-    configs = configurations(args.extra)
+    configs = configurations(args.extra, args.configs)
 
     results, checks, details = {}, [], {}
     started = time.perf_counter()
