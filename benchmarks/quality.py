@@ -275,7 +275,8 @@ def build_rig(asset: Asset, source: Path, fps: float | None) -> Rig:
     plain_stored = as_stored(plain_skel, mesh)
     plain_full = to_skeleton(plain_stored, None, mesh)[0]
     dqs_full = to_skeleton(as_stored(dqs_skel, mesh), None, mesh)[0]
-    rig = Rig(asset, mesh, weld_map, rep, tris, rest, qm.local_edge_length(rest, tris), diag,
+    edges = qm.polygon_edges(mesh.face_vertex_counts, weld_map[mesh.face_vertex_indices])
+    rig = Rig(asset, mesh, weld_map, rep, tris, rest, qm.local_edge_length(rest, edges), diag,
               plain_full[:, rep], plain_full, plain_stored, plain_normals, dqs_full, dqs_normals)
     if mesh.normals is not None and mesh.normals_interpolation in ("vertex", "varying"):
         # Normals' own welding: same position and same authored rest normal (keeps hard edges).

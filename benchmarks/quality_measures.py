@@ -74,10 +74,20 @@ def vertex_normals(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
     return out / np.where(length > 0, length, 1.0)
 
 
-def local_edge_length(rest: np.ndarray, tris: np.ndarray) -> np.ndarray:
-    """Per vertex, the mean rest length of its (unique, undirected) edges."""
-    edges = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
-    edges = np.unique(np.sort(edges, axis=1), axis=0)
+def polygon_edges(counts: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """(E, 2) unique undirected edges of the polygons (a quad's triangulation diagonal is not
+    an edge); ``indices`` may be welded, edges collapsed by the weld are dropped."""
+    counts = np.asarray(counts)
+    starts = np.repeat(np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    position = np.arange(len(indices)) - starts
+    following = starts + (position + 1) % np.repeat(counts, counts)
+    edges = np.sort(np.stack([indices, indices[following]], axis=1), axis=1)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    return np.unique(edges, axis=0)
+
+
+def local_edge_length(rest: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Per vertex, the mean rest length of its edges (``edges`` from :func:`polygon_edges`)."""
     length = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
     total = np.bincount(edges.ravel(), np.repeat(length, 2), minlength=len(rest))
     count = np.bincount(edges.ravel(), minlength=len(rest))

@@ -67,11 +67,13 @@ def test_random_triangle_pairs_match_edge_crossings():
     np.testing.assert_array_equal(got, want)
 
 
+CUBE_QUADS = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]
+
+
 def cube() -> tuple[np.ndarray, np.ndarray]:
     """The unit cube [0, 1]³ as 12 outward triangles."""
     p = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
-    quads = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]
-    tris, _ = qm.triangulate(np.full(6, 4), np.array(quads).ravel())
+    tris, _ = qm.triangulate(np.full(6, 4), np.array(CUBE_QUADS).ravel())
     return p, tris
 
 
@@ -117,11 +119,16 @@ def test_weld_edges_and_normals():
     weld_map, rep = qm.weld(doubled, 1e-6)
     np.testing.assert_array_equal(weld_map, np.r_[np.arange(8), 0, 1, 2])
     np.testing.assert_array_equal(rep, np.arange(8))
-    edge = qm.local_edge_length(p, tris)
-    # Corner 0 has 3 unit edges and the diagonals its faces' triangulation added.
-    unique = {tuple(sorted(e)) for t in tris for e in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))}
-    lengths = [np.linalg.norm(p[a] - p[b]) for a, b in unique if 0 in (a, b)]
-    assert edge[0] == pytest.approx(np.mean(lengths))
+    # The unit cube's 12 edges (no triangulation diagonals), also through a weld.
+    edges = qm.polygon_edges(np.full(6, 4), np.array(CUBE_QUADS).ravel())
+    assert len(edges) == 12
+    np.testing.assert_allclose(qm.local_edge_length(p, edges), 1.0)
+    stretched = p * [2, 1, 1]
+    np.testing.assert_allclose(qm.local_edge_length(stretched, edges), 4 / 3)
+    seam = np.array(CUBE_QUADS).ravel()
+    seam[20] = 9  # the last face uses the duplicate of point 1
+    assert len(qm.polygon_edges(np.full(6, 4), seam)) == 14
+    assert len(qm.polygon_edges(np.full(6, 4), weld_map[seam])) == 12
     n = qm.vertex_normals(p, tris)
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
     assert (np.einsum("ij,ij->i", n, p - 0.5) > 0).all()  # outward
@@ -182,7 +189,7 @@ def test_shares_steps_and_percentiles():
     assert on_shaft == pytest.approx(np.abs(m[shaft]).sum() / np.abs(m).sum())
     assert outward == pytest.approx(on_shaft)  # only the shaft moved outward
     assert 0 < on_shaft < 1
-    edge = qm.local_edge_length(p, tris)
+    edge = qm.local_edge_length(p, qm.polygon_edges(np.full(len(tris), 3), tris.ravel()))
     frames = np.stack([0 * D, D, 3 * D])
     ratio = np.linalg.norm(D, axis=1) / edge
     np.testing.assert_allclose(qm.step_per_edge(frames, edge), [ratio.max(), 2 * ratio.max()])
