@@ -208,9 +208,9 @@ def one_ring_matrix(tris: np.ndarray, num_vertices: int) -> sparse.csr_matrix:
 
 def inverted_faces(rest: np.ndarray, points: np.ndarray, tris: np.ndarray,
                    ring: sparse.csr_matrix) -> np.ndarray:
-    """Faces flipped against their neighbourhood's rigid motion, per frame.
+    """Faces (triangles) flipped against their neighbourhood's rigid motion, per frame.
 
-    For each face f, R_f is the Kabsch rotation best taking the rest positions of f's 1-ring
+    For each triangle f, R_f is the Kabsch rotation best taking the rest positions of f's 1-ring
     (``ring`` row f) to their deformed positions (both centred on their means); f is inverted
     when n_def · (R_f n_rest) < 0. ``points`` (T, V, 3); returns (T, F) bool.
     """
