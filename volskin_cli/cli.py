@@ -217,15 +217,22 @@ def prepare_command(source: Path, rig: Path, quiet: bool, debug: bool, **setting
 @click.option("--frame", "frame", type=float, required=True, help="The frame to show.")
 @click.option("--out", "out", type=click.Path(path_type=Path, dir_okay=False), required=True,
               metavar="PREVIEW.png", help="Where to write the picture.")
+@click.option("--mesh", "mesh", metavar="PRIM_PATH",
+              help="The mesh to show, by prim path, last name or fnmatch pattern "
+                   "(default: the first skinned polygon mesh).")
+@click.option("--view", "view", type=click.Choice(["auto", "front", "side", "top"]),
+              default="auto", show_default=True,
+              help="Camera: auto frames the part the correction moved, looking across it.")
 @settings_options
-def preview_command(source: Path, frame: float, out: Path, debug: bool, **settings) -> None:
-    """Picture plain skinning beside the corrected result at FRAME (coloured by displacement),
-    the region map, and each region's volume over the frames. Needs matplotlib
-    (pip install 'volskin[preview]')."""
+def preview_command(source: Path, frame: float, out: Path, mesh: str | None, view: str,
+                    debug: bool, **settings) -> None:
+    """Picture plain skinning beside the corrected result at FRAME, shaded and framed on the
+    part the correction moved, with the displacement along the normal, the joint zones and
+    their volumes over the frames. Needs matplotlib (pip install 'volskin[preview]')."""
     from .preview import preview
 
     options = _run(lambda: _options(**settings), debug)
-    _run(lambda: preview(source, frame, out, options), debug)
+    _run(lambda: preview(source, frame, out, options, mesh=mesh, view=view), debug)
 
 
 cli.add_command(bake_command, name="bake")
