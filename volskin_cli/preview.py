@@ -68,17 +68,18 @@ def preview(source: Path, frame: float, out: Path, options: BakeOptions = BakeOp
 
 
 def choose_mesh(source: Path, meshes: tuple[SkinnedMesh, ...], pattern: str | None) -> SkinnedMesh:
-    """The first correctable mesh, or the first whose prim path (or last part) ``pattern``
-    names exactly or as an fnmatch pattern."""
+    """The first correctable mesh, or the first whose prim path ``pattern`` names: the path
+    itself, its last part, or an fnmatch pattern for the path or for its tail
+    (``outerPrism*`` matches ``/scene/outerPrism/prism_p0``)."""
     candidates = [m for m in meshes if is_correctable(m)]
     if not candidates:
         raise InputError(source, "nothing to preview: no skinned polygon mesh")
     if pattern is None:
         return candidates[0]
     for mesh in candidates:
-        name = mesh.prim_path.rsplit("/", 1)[-1]
-        if pattern in (mesh.prim_path, name) or fnmatchcase(mesh.prim_path, pattern) \
-                or fnmatchcase(name, pattern):
+        path = mesh.prim_path
+        if pattern in (path, path.rsplit("/", 1)[-1]) or fnmatchcase(path, pattern) \
+                or fnmatchcase(path, "*/" + pattern.lstrip("/")):
             return mesh
     listed = ", ".join(m.prim_path for m in candidates)
     raise InputError(source, f"no skinned polygon mesh matches {pattern!r} (meshes: {listed})",
