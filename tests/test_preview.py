@@ -115,6 +115,7 @@ def octahedron(scale: float, flip: bool) -> PreviewData:
     edges = np.concatenate([triangles[:, [i, (i + 1) % 3]] for i in range(3)])
     return PreviewData(
         prim_path="/octahedron", time=1.0, up_axis="Y", skinning_method="classicLinear",
+        corrected_method="classicLinear",
         triangles=triangles, edges=edges, plain=corners, corrected=corners * scale,
         triangle_zones=np.zeros(len(triangles), np.int64), zone_joints=("j",),
         times=np.array([1.0]), zone_plain=np.ones((1, 1)), zone_corrected=np.ones((1, 1)))

@@ -43,7 +43,8 @@ class PreviewData:
     prim_path: str
     time: float
     up_axis: str
-    skinning_method: str
+    skinning_method: str           # plain skinning's kernel (the prim's own)
+    corrected_method: str          # the kernel under the correction
     triangles: np.ndarray          # (T, 3) point indices, polygons fanned
     edges: np.ndarray              # (E, 2) polygon edges, for the local edge length
     plain: np.ndarray              # (V, 3) plain skinning (the prim's own kernel)
@@ -125,7 +126,8 @@ def compute_preview(source: Path, frame: float, options: BakeOptions = BakeOptio
     following[ends - 1] = starts  # each polygon's last corner closes on its first
     return PreviewData(
         prim_path=chosen.prim_path, time=float(chosen.times[f]), up_axis=scene.stage.up_axis,
-        skinning_method=skinner.method, triangles=indices[corners],
+        skinning_method=skinner.method,
+        corrected_method=report.skinning_method, triangles=indices[corners],
         edges=np.stack([indices, indices[following]], axis=1),
         plain=plain.astype(np.float64), corrected=cache.points[f].astype(np.float64),
         triangle_zones=pre.face_constraints[face_of_triangle].astype(np.int64),
@@ -223,14 +225,12 @@ def framed_window(data: PreviewData, camera: Camera, aspect: float) -> tuple[np.
     half = (high - low) / 2 * 1.6 + 0.1 * size
     centre = (low + high) / 2
     half = np.maximum(half, [half[1] * aspect, half[0] / aspect])
-    # Slide the window back over the mesh where padding ran past its edge, keeping the moved
-    # part inside.
+    # Slide the window back over the mesh where padding ran past its edge (centre it on the
+    # mesh when it is wider than the mesh), keeping the moved part inside.
     mesh_low, mesh_high = whole.min(axis=0), whole.max(axis=0)
-    fits = 2 * half <= mesh_high - mesh_low
-    slide = np.where(centre - half < mesh_low, mesh_low - (centre - half), 0.0) \
-        + np.where(centre + half > mesh_high, mesh_high - (centre + half), 0.0)
-    slide = np.clip(slide, high - (centre + half), low - (centre - half))
-    centre = centre + np.where(fits, slide, 0.0)
+    inside = np.clip(centre, mesh_low + half, mesh_high - half)
+    target = np.where(2 * half <= mesh_high - mesh_low, inside, (mesh_low + mesh_high) / 2)
+    centre = centre + np.clip(target - centre, high - (centre + half), low - (centre - half))
     return centre[0] - half[0], centre[0] + half[0], centre[1] - half[1], centre[1] + half[1]
 
 
@@ -313,7 +313,8 @@ def render_preview(data: PreviewData, target: Path, view: str = "auto") -> None:
     skin = np.array([0.80, 0.78, 0.74])
     draw(shape_axes[0], data.plain, _opaque(skin * plain_light),
          f"plain skinning ({data.skinning_method})")
-    draw(shape_axes[1], data.corrected, _opaque(skin * light), "volskin corrected")
+    draw(shape_axes[1], data.corrected, _opaque(skin * light),
+         f"volskin corrected (on {data.corrected_method} skinning)")
 
     signed = normal_displacement(data)[data.triangles].mean(axis=1)
     limit = max(float(np.nanmax(np.abs(signed))), 1e-12)
@@ -372,6 +373,10 @@ def render_preview(data: PreviewData, target: Path, view: str = "auto") -> None:
     plot.plot([], [], "-", color="grey", label="volskin")
     plot.axhline(1.0, color="grey", linewidth=0.6)
     plot.axvline(data.time, color="grey", linewidth=0.8, linestyle=":")
+    late = data.time > (data.times[0] + data.times[-1]) / 2
+    plot.annotate(f"frame {data.time:g}", (data.time, 1.0), xycoords=("data", "axes fraction"),
+                  xytext=(-4 if late else 4, -12), textcoords="offset points", fontsize=9,
+                  color="0.3", ha="right" if late else "left")
     plot.set_xlabel("frame", fontsize=10)
     plot.set_ylabel("volume / rest volume", fontsize=10)
     plot.set_title(f"joint-zone volumes over the frames (the {len(chosen)} that plain "
@@ -382,9 +387,10 @@ def render_preview(data: PreviewData, target: Path, view: str = "auto") -> None:
 
     moved = np.linalg.norm(data.corrected - data.plain, axis=1)
     figure.suptitle(f"{data.prim_path}   frame {data.time:g}", fontsize=14)
-    figure.text(0.5, 0.935, f"largest move {moved.max():.3g} scene units; along the normal "
-                f"{float(np.nanmin(signed)):+.2f} to {float(np.nanmax(signed)):+.2f} local "
-                "edge lengths (per face)", ha="center", fontsize=10, color="0.3")
+    figure.text(0.5, 0.935, f"displacement = corrected − plain: at most {moved.max():.3g} "
+                f"scene units; along the normal {float(np.nanmin(signed)):+.2f} to "
+                f"{float(np.nanmax(signed)):+.2f} local edge lengths (per face)",
+                ha="center", fontsize=10, color="0.3")
     with atomic_outputs([target]) as (temporary,):
         figure.savefig(temporary, format="png", dpi=DPI)
     plt.close(figure)
