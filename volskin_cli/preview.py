@@ -214,7 +214,7 @@ def normal_displacement(data: PreviewData) -> np.ndarray:
     return np.einsum("ij,ij->i", data.corrected - plain, normals) / edge
 
 
-def framed_window(data: PreviewData, camera: Camera, aspect: float) -> tuple[np.ndarray, ...]:
+def framed_window(data: PreviewData, camera: Camera, aspect: float) -> tuple[float, ...]:
     """Screen rectangle (x0, x1, y0, y1) around the moved points, padded, at ``aspect``."""
     mask = moved_mask(data)
     subject = np.concatenate([data.plain[mask], data.corrected[mask]])
@@ -317,7 +317,7 @@ def render_preview(data: PreviewData, target: Path, view: str = "auto") -> None:
          f"volskin corrected (on {data.corrected_method} skinning)")
 
     signed = normal_displacement(data)[data.triangles].mean(axis=1)
-    limit = max(float(np.nanmax(np.abs(signed))), 1e-12)
+    limit = max(float(np.nanmax(np.abs(signed))), 0.01)  # a still frame reads as still
     norm = Normalize(-limit, limit)
     diverging = plt.get_cmap("RdBu_r")
     overlay = diverging(norm(signed))
