@@ -222,7 +222,8 @@ def prepare_command(source: Path, rig: Path, quiet: bool, debug: bool, **setting
                    "(default: the first skinned polygon mesh).")
 @click.option("--view", "view", type=click.Choice(["auto", "front", "side", "top"]),
               default="auto", show_default=True,
-              help="Camera: auto frames the part the correction moved, looking across it.")
+              help="Camera direction; every view frames the part the correction moved. auto "
+                   "looks across that part's plane; front, side and top keep the up axis up.")
 @settings_options
 def preview_command(source: Path, frame: float, out: Path, mesh: str | None, view: str,
                     debug: bool, **settings) -> None:
