@@ -5,8 +5,8 @@ Regenerate deliberately (after a change that is meant to move the output) with::
     VOLSKIN_REGENERATE_GOLDEN=1 python -m pytest tests/test_golden.py
 
 which rewrites ``tests/golden/*.usda`` from the current code; review the diff before committing.
-Every golden is also checked against an independent property (region volumes back to rest), so a
-regenerated golden cannot silently bake in a wrong result.
+Every golden is also checked against an independent property (the held volumes, each shell's,
+back to rest), so a regenerated golden cannot silently bake in a wrong result.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import SAMPLES
-from independent import region_volumes, weld
+from independent import region_volumes, shell_labels, weld
 from pxr import Usd, UsdGeom
 
 from volskin_cli.config import preset_names
@@ -33,8 +33,10 @@ def mesh_data(path: Path):
     mesh = UsdGeom.Mesh.Get(stage, "/Character/Arm")
     attr = mesh.GetPointsAttr()
     frames = {t: np.array(attr.Get(t), np.float64) for t in attr.GetTimeSamples()}
-    regions = np.array(UsdGeom.PrimvarsAPI(mesh).GetPrimvar("volskin:region").Get())
-    return (frames, regions, np.array(mesh.GetFaceVertexCountsAttr().Get()),
+    primvars = UsdGeom.PrimvarsAPI(mesh)
+    regions = np.array(primvars.GetPrimvar("volskin:region").Get())
+    zones = np.array(primvars.GetPrimvar("volskin:zone").Get())
+    return (frames, np.stack([regions, zones]), np.array(mesh.GetFaceVertexCountsAttr().Get()),
             np.array(mesh.GetFaceVertexIndicesAttr().Get()))
 
 
@@ -58,8 +60,9 @@ def test_golden(sample, preset, tmp_path, cli):
     rest = np.array(UsdGeom.Mesh.Get(source, "/Character/Arm").GetPointsAttr().Get(),
                     np.float64)
     welded = weld(rest, 1e-9)
-    target = region_volumes(rest, counts, indices, want_regions, welded)
+    shells = shell_labels(counts, indices, welded)
+    target = region_volumes(rest, counts, indices, shells, welded)
     for points in want_frames.values():
-        volumes = region_volumes(points, counts, indices, want_regions, welded)
+        volumes = region_volumes(points, counts, indices, shells, welded)
         for region, volume in target.items():
             assert abs(volumes[region] / volume - 1) < 2e-6

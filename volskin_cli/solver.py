@@ -35,7 +35,7 @@ from volskin_cli.volume import CappedVolumes
 WHOLE_MESH = "(whole mesh)"
 # Neighbour-averaging passes over the shells' steering field: a sliver triangle's corners then
 # move together instead of each along its own normal, which could fold it over.
-FIELD_PASSES = 4
+FIELD_PASSES = 2
 # How fast the inside of a bend stops taking volume: none at all from an inside measure of 4/3
 # (a bend of about 80° at its inner crease); a steeper cut makes the outer bulge grow faster.
 INSIDE_GAIN = 0.75
