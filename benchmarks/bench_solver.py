@@ -109,7 +109,7 @@ def main() -> None:
         _, diag = correct_frame(pre, skinned, options=options)
         cost = time.perf_counter() - start
         ratios.append(cost / native)
-        worst = max(abs(r.rel_error_before) for r in diag.regions)
+        worst = max(abs(r.rel_error_before) for r in diag.constraints)
         print(f"frame {frame}: SkinPoints {native * 1e3:7.2f} ms  correction {cost * 1e3:7.2f} ms"
               f"  ratio {cost / native:6.1f}x  newton {diag.iterations}"
               f"  max |dV/V| {worst:.2e} -> {diag.max_rel_error_after:.1e}")

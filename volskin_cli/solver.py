@@ -148,6 +148,17 @@ class _Fields:
             along_border[caps.border_pair_a] * self.border[caps.border_pair_b]))
         return cross.reshape(n, n) + np.diag(diagonal)
 
+    def stiffness(self, along_interior: np.ndarray, along_border: np.ndarray) -> np.ndarray:
+        """(R,) the Jacobian's diagonal ``∂V_r/∂α_r`` (a border entry pairs with itself)."""
+        caps = self.caps
+        n = caps.num_regions
+        if self.smoothed is not None:
+            return np.diag(self.jacobian(along_interior, along_border))
+        diagonal = np.bincount(caps.vertex_region, weights=along_interior * self.interior,
+                               minlength=n + 1)[:n]
+        return diagonal + np.bincount(caps.border_region, weights=along_border * self.border,
+                                      minlength=n)
+
     def displacement(self, alpha: np.ndarray) -> np.ndarray:
         """(V,) ``Σ_s α_s c_is``: how far each vertex moves along its ``u``."""
         if self.smoothed is not None:
@@ -446,7 +457,7 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
         squeeze = _bend_squeeze(pre, joint_bends)
         weight = weight * squeeze
         fields = _Fields.build(zone_caps, u, *along, weight, pre, options.smoothing)
-        stiffness = np.diag(fields.jacobian(*along))
+        stiffness = fields.stiffness(*along)
         sign = np.sign(shell_target - vols_before)[np.maximum(shells.constraint_shell, 0)]
         change = (zone_target - zone_before) * sign
         usable = (shells.constraint_shell >= 0) & ~pre.constraint_pinned & (stiffness > 0)
@@ -465,11 +476,14 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
             for _ in range(FIELD_PASSES):
                 field = 0.5 * field + 0.5 * (average @ field)
             field = np.ascontiguousarray(field.T * ((weight > 0) * squeeze))  # γ = 0 stays still
+            # Closed shells: every vertex is interior, its gradient the normal sum already taken.
+            first = ((np.einsum("ij,ij->j", field, sums) / 6.0, np.zeros(0))
+                     if shell_caps.cap_centres.shape[0] == 0 else None)
             move, vols_after, normals_after, iterations = _solve_scales(
                 frame, shells, shell_target, active, vols_before, normals_before, field,
-                options)
+                options, first)
             if move is not None:
-                zone_after = zone_caps.volumes(points + move.T)
+                zone_after, _ = zone_frame.evaluate(zone_frame.base, move, np.ones(len(points)))
     out, ratio = _moved_points(pre, skinned, points, move)
     flipped = shell_caps.flipped_triangles(normals_before, normals_after)
     zone_reasons = ["pinned" if pinned else None for pinned in pre.constraint_pinned]
@@ -499,7 +513,7 @@ def _bend_squeeze(pre: Precomputed, joint_bends: np.ndarray | None) -> np.ndarra
     return squeeze
 
 
-def _solve_scales(frame, shells, target, active, vols, normals, field, options):
+def _solve_scales(frame, shells, target, active, vols, normals, field, options, along=None):
     """Newton on one scale per shell along the fixed (3, V) ``field``; see
     :func:`_correct_shells`.
 
@@ -513,7 +527,8 @@ def _solve_scales(frame, shells, target, active, vols, normals, field, options):
     error = _worst(vols, target, active)
     iterations = 0
     while error > options.tolerance and iterations < options.max_iterations:
-        interior, border = frame.along(normals, field)
+        interior, border = along if along is not None else frame.along(normals, field)
+        along = None
         jacobian = np.bincount(caps.vertex_region, weights=interior, minlength=n + 1)[:n]
         jacobian += np.bincount(caps.border_region, weights=border, minlength=n)
         solvable = active & (jacobian != 0)
