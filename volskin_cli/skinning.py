@@ -19,6 +19,7 @@ _METHOD_TOKENS = {
 # Relative rotations smaller than this (as 1 − cos φ) count as no twist: both kernels agree
 # there, and it keeps the blend a smooth function of the pose through the rest pose.
 _TWIST_SOFTENING = 2e-3
+_NO_TWIST = 1e-9
 
 
 IDENTITY = np.eye(4)
@@ -296,6 +297,7 @@ class JointPairs:
         along = np.einsum("pj,pj->p", np.einsum("pi,pij->pj", self._bone, ra),
                           np.einsum("pi,pij->pj", self._bone, rb))
         twist = np.clip((along - cos) / (1.0 - cos + _TWIST_SOFTENING), 0.0, 1.0)
+        twist[twist < _NO_TWIST] = 0.0  # rounding of a pure bend: keep it linear, bit for bit
         return self._average(np.where(np.linalg.norm(self._bone, axis=1) > 0, twist, 0.0))
 
 def _unit(vectors: np.ndarray) -> np.ndarray:

@@ -1,0 +1,156 @@
+"""The default bake looks right (issue 8): the hybrid kernel, a round twist, an outward bulge
+that leaves the inside of a bend alone, and normals that follow the corrected surface.
+
+Every check recomputes what it asserts from the written files with plain numpy, so none of
+it trusts volskin's own measures.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import KHRONOS, SAMPLES
+from pxr import Usd, UsdGeom
+
+from volskin_cli.formats import ReadOptions, read_scene
+from volskin_cli.model import HYBRID, LINEAR
+from volskin_cli.skinning import JointPairs, NativeSkinner
+
+
+def baked(path, prim_path=None):
+    """(T, V, 3) points, (T, N, 3) normals or None, counts and indices of one written mesh."""
+    stage = Usd.Stage.Open(str(path))
+    mesh = (UsdGeom.Mesh.Get(stage, prim_path) if prim_path else
+            next(UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)))
+    times = mesh.GetPointsAttr().GetTimeSamples()
+    points = np.array([np.array(mesh.GetPointsAttr().Get(t), np.float64) for t in times])
+    attr = mesh.GetNormalsAttr()
+    normals = (np.array([np.array(attr.Get(t), np.float64) for t in times])
+               if attr.HasAuthoredValue() else None)
+    return (points, normals, np.array(mesh.GetFaceVertexCountsAttr().Get()),
+            np.array(mesh.GetFaceVertexIndicesAttr().Get()))
+
+
+def bake_pair(cli, source, tmp_path, *extra):
+    out, plain = tmp_path / "default.usdc", tmp_path / "plain.usdc"
+    assert cli("bake", source, out, "-q", *extra).returncode == 0
+    assert cli("bake", source, plain, "-q", "--method", "none").returncode == 0
+    return out, plain
+
+
+def mesh_of(source):
+    return read_scene(source, ReadOptions()).meshes[0]
+
+
+def test_twist_weight_is_one_for_a_twist_and_zero_for_a_bend():
+    twist = JointPairs(mesh_of(SAMPLES / "candy_wrapper.usda"))
+    blended = mesh_of(SAMPLES / "candy_wrapper.usda").joint_weights.min(axis=1) > 0
+    weights = twist.twist(len(mesh_of(SAMPLES / "candy_wrapper.usda").times) - 1)
+    assert blended.any() and weights[blended].min() > 0.99
+    assert np.all(weights[~blended] == 0)  # one influence: nothing to blend
+    assert np.all(twist.twist(0) == 0)  # the rest pose
+    elbow = mesh_of(SAMPLES / "elbow.usda")
+    assert np.abs(JointPairs(elbow).twist(len(elbow.times) - 1)).max() < 1e-6
+
+
+def test_hybrid_is_linear_blending_bit_for_bit_where_nothing_twists():
+    elbow = mesh_of(SAMPLES / "elbow.usda")
+    hybrid, linear = NativeSkinner(elbow, HYBRID), NativeSkinner(elbow, LINEAR)
+    for frame in range(len(elbow.times)):
+        np.testing.assert_array_equal(hybrid.skin_points(frame), linear.skin_points(frame))
+
+
+def test_joint_bends_point_into_the_bend_on_both_sides_of_the_joint():
+    """The elbow bends 120° about +Z, its forearm (+X at rest) swinging towards +Y: the inside
+    of the bend is +Y at bind time on both sides of the joint."""
+    elbow = mesh_of(SAMPLES / "elbow.usda")
+    bends = JointPairs(elbow).bends(len(elbow.times) - 1)
+    np.testing.assert_allclose(bends[0], 0.0)  # the root joint has no parent
+    parent_side, child_side = bends[1]
+    # Two unit bones at 60° to each other: the sum is 2 cos 30° long.
+    for side in (parent_side, child_side):
+        assert np.linalg.norm(side) == pytest.approx(np.sqrt(3), rel=1e-6)
+        assert side[1] > 0.45 and abs(side[2]) < 1e-9
+    np.testing.assert_allclose(parent_side, [-1.5, np.sqrt(3) / 2, 0.0], atol=1e-6)
+    np.testing.assert_allclose(child_side, [1.5, np.sqrt(3) / 2, 0.0], atol=1e-6)
+
+
+def ring_areas(points, sides, rings):
+    """Shoelace area of every ring of the generated tube, across its axis (+X)."""
+    ring = points[:(rings + 1) * sides].reshape(rings + 1, sides, 3)
+    y, z = ring[..., 1], ring[..., 2]
+    return 0.5 * np.abs(np.sum(y * np.roll(z, -1, 1) - np.roll(y, -1, 1) * z, axis=1))
+
+
+def test_the_candy_wrapper_stays_round(cli, tmp_path):
+    source = SAMPLES / "candy_wrapper.usda"
+    out, plain = bake_pair(cli, source, tmp_path)
+    stage = Usd.Stage.Open(str(source))
+    rest = np.array(UsdGeom.Mesh.Get(stage, "/Character/Arm").GetPointsAttr().Get(), np.float64)
+    at_rest = ring_areas(rest, 16, 32)
+    ours, _, _, _ = baked(out)
+    skinned, _, _, _ = baked(plain)
+    assert (ring_areas(skinned[-1], 16, 32) / at_rest).min() < 0.05  # linear blending pinches
+    ratio = ring_areas(ours[-1], 16, 32) / at_rest
+    assert ratio.min() >= 0.9 and ratio.max() <= 1.1, ratio
+
+
+def test_the_elbow_bulges_outward_and_leaves_the_inside_of_the_bend(cli, tmp_path):
+    out, plain = bake_pair(cli, SAMPLES / "elbow.usda", tmp_path)
+    ours, _, counts, indices = baked(out)
+    skinned, _, _, _ = baked(plain)
+    rest = skinned[0]
+    x, d = skinned[-1], ours[-1] - skinned[-1]
+    quads = indices.reshape(-1)[:4 * np.sum(counts == 4)].reshape(-1, 4)
+    tris = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    face = np.cross(x[tris[:, 1]] - x[tris[:, 0]], x[tris[:, 2]] - x[tris[:, 0]])
+    normal = np.zeros_like(x)
+    for k in range(3):
+        np.add.at(normal, tris[:, k], face)
+    along = np.einsum("ij,ij->i", d, normal)  # × twice the vertex area, by construction
+    assert along[along > 0].sum() >= 0.9 * np.abs(along).sum()
+    near = np.abs(rest[:, 0] - 1.0) < 0.25  # the elbow joint sits at x = 1
+    inside, outside = near & (rest[:, 1] > 0.2), near & (rest[:, 1] < -0.2)
+    moved = np.linalg.norm(d, axis=1)
+    assert moved[outside].max() > 0
+    assert moved[inside].max() < 0.25 * moved[outside].max()
+
+
+def point_normals(points, counts, indices):
+    """Area-weighted normal of every input point over the polygons that use it (fan triangles)."""
+    out = np.zeros_like(points)
+    offset = 0
+    for count in counts:
+        polygon = indices[offset:offset + count]
+        offset += count
+        for k in range(1, count - 1):
+            a, b, c = polygon[0], polygon[k], polygon[k + 1]
+            n = np.cross(points[b] - points[a], points[c] - points[a])
+            out[[a, b, c]] += n
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
+
+
+def angles(a, b):
+    cos = np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+def test_authored_normals_follow_the_corrected_surface(cli, tmp_path):
+    """How far each written normal leans from its surface is what plain skinning wrote."""
+    out, plain = bake_pair(cli, KHRONOS / "CesiumMan.gltf", tmp_path)
+    ours, normals, counts, indices = baked(out)
+    skinned, plain_normals, _, _ = baked(plain)
+    assert normals is not None and normals.shape == ours.shape
+    worst_shift, worst_lean = 0.0, 0.0
+    for frame in range(0, len(ours), 8):
+        lean = angles(normals[frame], point_normals(ours[frame], counts, indices))
+        plain_lean = angles(plain_normals[frame], point_normals(skinned[frame], counts, indices))
+        worst_lean = max(worst_lean, np.percentile(np.abs(lean - plain_lean), 99))
+        worst_shift = max(worst_shift, angles(normals[frame], plain_normals[frame]).max())
+    assert worst_lean < 0.05
+    assert worst_shift > 1.0  # the correction did tilt the surface, and the normals with it
+    skinned_out = tmp_path / "skinned.usdc"
+    assert cli("bake", KHRONOS / "CesiumMan.gltf", skinned_out, "-q", "--normals",
+               "skinned").returncode == 0
+    _, kept, _, _ = baked(skinned_out)
+    np.testing.assert_allclose(kept, plain_normals, rtol=0, atol=1e-6)
