@@ -32,7 +32,7 @@ FIGURE_SIZE = (16.0, 10.0)  # inches; at DPI the PNG is 1280 x 800 pixels
 DPI = 80
 MOVED_SHARE = 0.2     # points moved by more than this share of the largest move are framed
 LEGEND_ZONES = 12     # zone-map legend entries before "+N more"
-PLOTTED_ZONES = 6     # zones in the volume plot: the ones plain skinning changes most
+PLOTTED_ZONES = 6     # zones in the volume plot: the ones that change most uncorrected
 ELEVATION = np.radians(15.0)  # the auto and side/front cameras look slightly down
 
 
@@ -369,7 +369,7 @@ def render_preview(data: PreviewData, target: Path, view: str = "auto") -> None:
         plot.plot(data.times, data.zone_plain[:, z], "--", color=color, linewidth=1.4)
         plot.plot(data.times, data.zone_corrected[:, z], "-", color=color, linewidth=2,
                   label=_short(data.zone_joints[z]))
-    plot.plot([], [], "--", color="grey", label="plain skinning")
+    plot.plot([], [], "--", color="grey", label=f"uncorrected ({data.corrected_method})")
     plot.plot([], [], "-", color="grey", label="volskin")
     plot.axhline(1.0, color="grey", linewidth=0.6)
     plot.axvline(data.time, color="grey", linewidth=0.8, linestyle=":")
@@ -379,8 +379,8 @@ def render_preview(data: PreviewData, target: Path, view: str = "auto") -> None:
                   color="0.3", ha="right" if late else "left")
     plot.set_xlabel("frame", fontsize=10)
     plot.set_ylabel("volume / rest volume", fontsize=10)
-    plot.set_title(f"joint-zone volumes over the frames (the {len(chosen)} that plain "
-                   "skinning changes most)", fontsize=12)
+    plot.set_title(f"joint-zone volumes over the frames (the {len(chosen)} that change "
+                   "most before correction)", fontsize=12)
     plot.tick_params(labelsize=9)
     plot.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=9, frameon=False)
     plot.set_position(_leave_room(plot.get_position(), 0.17))
