@@ -82,6 +82,14 @@ class Shells:
     rest_volumes: np.ndarray
     vertex_shell: np.ndarray
     constraint_shell: np.ndarray
+    # The shell of each input unit of the constraints' (the local scope's) volumes, with the
+    # units of no shell in an extra last group: when no shell has a hole, one pass over the
+    # constraints gives every shell's volume too.
+    unit_shell: np.ndarray
+
+    @property
+    def closed(self) -> bool:
+        return self.volumes.cap_centres.shape[0] == 0
 
     @property
     def count(self) -> int:
@@ -189,8 +197,12 @@ class Precomputed:
         held = tri_constraint >= 0
         constraint_shell = _majority(tri_constraint[held], tri_shell[held],
                                      self.num_constraints)
+        first = self.local_volumes.unit_triangles[0]
+        unit_shell = np.where(first >= 0, tri_shell[np.maximum(first, 0)], -1)
+        unit_shell = np.where(unit_shell >= 0, unit_shell, len(present))
         return Shells(caps, _readonly(caps.volumes(self.welded_points)),
-                      _readonly(vertex_shell), _readonly(constraint_shell))
+                      _readonly(vertex_shell), _readonly(constraint_shell),
+                      _readonly(unit_shell.astype(np.int64)))
 
 
     @cached_property

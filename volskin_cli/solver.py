@@ -201,8 +201,9 @@ class _Frame:
 
     def evaluate(self, base: np.ndarray, u: np.ndarray | None = None,
                  beta: np.ndarray | None = None, keep: np.ndarray | None = None,
-                 ) -> tuple[np.ndarray, np.ndarray]:
-        """Volumes and normals buffer at ``base + beta u``.
+                 groups: tuple[np.ndarray, int] | None = None):
+        """Volumes (and ``groups``' volumes, :meth:`CappedVolumes.pass_volumes`) and the normals
+        buffer at ``base + beta u``.
 
         The normals land in a buffer that is neither the first evaluation's nor ``keep``.
         """
@@ -217,7 +218,7 @@ class _Frame:
         normals = next(b for b in self.slots if b is not self.before and b is not keep)
         if self.before is None:
             self.before = normals
-        return caps.pass_volumes(ext, normals), normals
+        return caps.pass_volumes(ext, normals, groups), normals
 
     def along(self, normals: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``u · ∇V_r`` at the interior vertices (V,) and the border entries (B,)."""
@@ -429,11 +430,10 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
     """
     shells = pre.shells
     zone_caps, zone_target = pre.local_volumes, pre.rest_volumes
-    shell_caps, shell_target = shells.volumes, shells.rest_volumes
-    zone_frame = _Frame(zone_caps, points)
-    zone_before, zone_normals = zone_frame.evaluate(zone_frame.base)
-    frame = _Frame(shell_caps, points)
-    vols_before, normals_before = frame.evaluate(frame.base)
+    shell_target = shells.rest_volumes
+    view = _ShellView(pre, points)
+    vols_before, normals_before, zone_before = view.evaluate(None)
+    zone_normals = normals_before if shells.closed else view.zone_normals
     n_shells = shells.count
     names = tuple(f"(shell {c})" for c in range(n_shells))
     reasons: list[str | None] = [None] * n_shells
@@ -445,8 +445,8 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
             reasons[c] = "non-finite skinned volume"
     active = np.array([reason is None for reason in reasons], dtype=bool)
 
-    move, vols_after, normals_after, iterations = None, vols_before, normals_before, 0
-    zone_after = zone_before
+    move, vols_after, normals_after, zone_after, iterations = (
+        None, vols_before, normals_before, zone_before, 0)
     if _worst(vols_before, shell_target, active) > max(options.tolerance, options.skip_below):
         sums = zone_caps.normal_sums(zone_normals)
         length = np.sqrt(np.einsum("ij,ij->j", sums, sums))
@@ -464,8 +464,7 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
         alpha = np.divide(np.maximum(change, 0.0) * sign, stiffness,
                           out=np.zeros_like(change), where=usable)
         beta = fields.displacement(alpha)
-        shell_of = np.where(shells.vertex_shell >= 0, shells.vertex_shell, n_shells)
-        steered = np.bincount(shell_of, weights=np.abs(beta),
+        steered = np.bincount(view.vertex_shell, weights=np.abs(beta),
                               minlength=n_shells + 1)[:n_shells] > 0
         for c in np.flatnonzero(active & ~steered):
             reasons[c] = "no zone that changed volume can move (γ = 0)"
@@ -476,16 +475,11 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
             for _ in range(FIELD_PASSES):
                 field = 0.5 * field + 0.5 * (average @ field)
             field = np.ascontiguousarray(field.T * ((weight > 0) * squeeze))  # γ = 0 stays still
-            # Closed shells: every vertex is interior, its gradient the normal sum already taken.
-            first = ((np.einsum("ij,ij->j", field, sums) / 6.0, np.zeros(0))
-                     if shell_caps.cap_centres.shape[0] == 0 else None)
-            move, vols_after, normals_after, iterations = _solve_scales(
-                frame, shells, shell_target, active, vols_before, normals_before, field,
-                options, first)
-            if move is not None:
-                zone_after, _ = zone_frame.evaluate(zone_frame.base, move, np.ones(len(points)))
+            move, vols_after, normals_after, zone_after, iterations = _solve_scales(
+                view, shell_target, active, vols_before, normals_before, zone_before, field,
+                options)
     out, ratio = _moved_points(pre, skinned, points, move)
-    flipped = shell_caps.flipped_triangles(normals_before, normals_after)
+    flipped = view.caps.flipped_triangles(normals_before, normals_after)
     zone_reasons = ["pinned" if pinned else None for pinned in pre.constraint_pinned]
     return out, FrameDiagnostics(
         direction=options.direction, scope=options.scope,
@@ -496,6 +490,58 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
         flipped_faces=len(np.unique(pre.triangle_face[flipped[flipped >= 0]])),
         zones=_diagnostics(pre.constraint_joints, zone_target, zone_before, zone_after,
                            zone_reasons))
+
+
+class _ShellView:
+    """Shell volumes, their normals buffers and the zones' volumes at ``points + λ field``.
+
+    Closed shells need no caps, so one pass over the zones' units gives both the zones' and
+    (grouped by shell) the shells' volumes, and every vertex's shell gradient is its normal sum
+    over 6. Shells with holes are capped in passes of their own, and the zones' volumes are
+    taken once more at the end.
+    """
+
+    def __init__(self, pre: Precomputed, points: np.ndarray):
+        self.shells = shells = pre.shells
+        self.zone_frame = _Frame(pre.local_volumes, points)
+        self.frame = self.zone_frame if shells.closed else _Frame(shells.volumes, points)
+        self.caps = self.frame.caps
+        n = shells.count
+        self.vertex_shell = np.where(shells.vertex_shell >= 0, shells.vertex_shell, n)
+        self.zone_normals = None
+
+    def evaluate(self, step: np.ndarray | None, field: np.ndarray | None = None,
+                 keep: np.ndarray | None = None):
+        """(shell volumes, normals buffer, zone volumes or None) at ``λ[shell] field``."""
+        frame, shells = self.frame, self.shells
+        beta = None if step is None else np.r_[step, 0.0][self.vertex_shell]
+        if shells.closed:
+            (zones, held), normals = frame.evaluate(
+                frame.base, field, beta, keep=keep,
+                groups=(shells.unit_shell, shells.count + 1))
+            return held[:shells.count], normals, zones
+        if step is None:
+            zones, self.zone_normals = self.zone_frame.evaluate(self.zone_frame.base)
+            held, normals = frame.evaluate(frame.base)
+            return held, normals, zones
+        held, normals = frame.evaluate(frame.base, field, beta, keep=keep)
+        return held, normals, None
+
+    def jacobian(self, normals: np.ndarray, field: np.ndarray) -> np.ndarray:
+        """(shells,) ``∂V_c/∂λ_c`` along ``field`` at the points ``normals`` came from."""
+        n = self.shells.count
+        if self.shells.closed:
+            interior = np.einsum("ij,ij->j", field, self.caps.normal_sums(normals)) / 6.0
+            return np.bincount(self.vertex_shell, weights=interior, minlength=n + 1)[:n]
+        interior, border = self.frame.along(normals, field)
+        caps = self.caps
+        jacobian = np.bincount(caps.vertex_region, weights=interior, minlength=n + 1)[:n]
+        return jacobian + np.bincount(caps.border_region, weights=border, minlength=n)
+
+    def zones_at(self, move: np.ndarray) -> np.ndarray:
+        zones, _ = self.zone_frame.evaluate(self.zone_frame.base, move,
+                                            np.ones(move.shape[1]))
+        return zones
 
 
 def _bend_squeeze(pre: Precomputed, joint_bends: np.ndarray | None) -> np.ndarray:
@@ -513,41 +559,36 @@ def _bend_squeeze(pre: Precomputed, joint_bends: np.ndarray | None) -> np.ndarra
     return squeeze
 
 
-def _solve_scales(frame, shells, target, active, vols, normals, field, options, along=None):
+def _solve_scales(view, target, active, vols, normals, zones, field, options):
     """Newton on one scale per shell along the fixed (3, V) ``field``; see
     :func:`_correct_shells`.
 
-    Returns the displacement (3, V), volumes, normals and iterations.
+    Returns the displacement (3, V), shell volumes, normals, zone volumes and iterations.
     """
-    caps = frame.caps
-    n = shells.count
-    vertex_shell = np.where(shells.vertex_shell >= 0, shells.vertex_shell, n)
+    n = len(target)
     scale = np.zeros(n)
-    step_beta = np.zeros(field.shape[1])
     error = _worst(vols, target, active)
     iterations = 0
     while error > options.tolerance and iterations < options.max_iterations:
-        interior, border = along if along is not None else frame.along(normals, field)
-        along = None
-        jacobian = np.bincount(caps.vertex_region, weights=interior, minlength=n + 1)[:n]
-        jacobian += np.bincount(caps.border_region, weights=border, minlength=n)
+        jacobian = view.jacobian(normals, field)
         solvable = active & (jacobian != 0)
         if not solvable.any():
             break
         step = np.divide(target - vols, jacobian, out=np.zeros(n), where=solvable)
         for halving in range(8):
             trial = scale + step * 0.5**halving
-            beta_trial = np.r_[trial, 0.0][vertex_shell]
-            vols_trial, normals_trial = frame.evaluate(frame.base, field, beta_trial,
-                                                       keep=normals)
+            vols_trial, normals_trial, zones_trial = view.evaluate(trial, field, keep=normals)
             error_trial = _worst(vols_trial, target, active)
             if error_trial < error:
                 break
         if not error_trial < error:
             break  # at the rounding floor: no step improves any more
-        scale, step_beta, error = trial, beta_trial, error_trial
-        vols, normals = vols_trial, normals_trial
+        scale, error = trial, error_trial
+        vols, normals, zones = vols_trial, normals_trial, zones_trial
         iterations += 1
     if iterations == 0:
-        return None, vols, normals, 0
-    return step_beta[None, :] * field, vols, normals, iterations
+        return None, vols, normals, zones, 0
+    move = np.r_[scale, 0.0][view.vertex_shell][None, :] * field
+    if zones is None:
+        zones = view.zones_at(move)
+    return move, vols, normals, zones, iterations

@@ -365,14 +365,22 @@ class CappedVolumes:
             out[k, self.num_points:] = self.cap_centres @ centred[k]
         return out
 
-    def pass_volumes(self, ext: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+    def pass_volumes(self, ext: np.ndarray, normals: np.ndarray | None = None,
+                     groups: tuple[np.ndarray, int] | None = None):
         """(R,) volumes at the centred, extended points ``ext`` (3, V + C).
 
         With ``normals`` (3, 3U) it also receives every unit's ``[N | n1 | n2]``. One chunked
-        pass: each unit's corners are gathered once into cache-sized buffers.
+        pass: each unit's corners are gathered once into cache-sized buffers. With ``groups``,
+        a label in ``[0, count)`` for every input unit, it also returns the uncapped volume of
+        each group of input units (a closed piece of the mesh needs no caps).
         """
         with _PASS_LOCK:
-            return self._pass_volumes(ext, normals)
+            vols = self._pass_volumes(ext, normals)
+            if groups is None:
+                return vols
+            labels, count = groups
+            det = self.buffer("pass.det", (self.num_units,))[:self.num_input_units]
+            return vols, np.bincount(labels, weights=det, minlength=count)[:count] / 6.0
 
     def _pass_volumes(self, ext: np.ndarray, normals: np.ndarray | None) -> np.ndarray:
         n_units = self.num_units
