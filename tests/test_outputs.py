@@ -77,7 +77,7 @@ def test_gltf_output_may_not_overwrite_the_inputs_buffer(tmp_path, cli):
 
 def test_frame_spec_too_large_is_a_usage_error(source, tmp_path, cli):
     result = cli("bake", source, tmp_path / "o.usda", "--frames", "1-100000000")
-    assert result.returncode == 2 and "at most 1,000,000" in result.stderr
+    assert result.returncode == 2 and "exceed the limit of 100,000" in result.stderr
 
 
 def test_failure_while_writing_publishes_nothing(source, tmp_path, monkeypatch):

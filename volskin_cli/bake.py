@@ -19,7 +19,7 @@ import numpy as np
 
 from ._atomic import atomic_outputs
 from .config import Settings
-from .errors import InputMissingError, OutputError, RigError, WriteError
+from .errors import InputError, InputMissingError, OutputError, RigError, WriteError
 from .formats import (
     ReadOptions,
     companion_files,
@@ -29,7 +29,8 @@ from .formats import (
     write_rig,
     write_scene,
 )
-from .model import MESH, BakedScene, MeshCache, Scene, SkinnedMesh
+from .frames import MAX_FRAMES, frame_cap_problem
+from .model import MESH, BakedScene, MeshCache, Scene, SkinnedMesh, mesh_problem
 from .report import BakeReport, MeshReport
 from .skinning import NativeSkinner, compute_extent
 
@@ -50,6 +51,8 @@ class BakeOptions:
     animation: str | int | None = None
     rig: Path | None = None
     debug_colors: str | None = None
+    max_frames: int = MAX_FRAMES
+    allow_missing_layers: bool = False
 
     @property
     def corrects(self) -> bool:
@@ -57,7 +60,8 @@ class BakeOptions:
 
     def read_options(self) -> ReadOptions:
         return ReadOptions(frames=self.frames, fps=self.settings.fps, animation=self.animation,
-                           weights=self.settings.weights)
+                           weights=self.settings.weights, max_frames=self.max_frames,
+                           allow_missing_layers=self.allow_missing_layers)
 
     def describe(self) -> dict:
         return {**self.settings.describe(), "frames": self.frames, "animation": self.animation,
@@ -74,6 +78,21 @@ def check_source(source: Path) -> None:
 def output_paths(target: Path) -> list[Path]:
     """Every file a bake to ``target`` writes, companions (a ``.gltf``'s ``.bin``) first."""
     return [*companion_files(target), target]
+
+
+def read_input(source: Path, options: BakeOptions) -> Scene:
+    """Read ``source``, refusing what no format may hand on: more frames than the cap, or a
+    mesh or rigid prim that is not valid input (``model.mesh_problem``)."""
+    scene = read_scene(source, options.read_options())
+    for prim in (*scene.meshes, *scene.rigid_prims):
+        problem = frame_cap_problem(len(prim.times), options.max_frames)
+        if problem is None and isinstance(prim, SkinnedMesh):
+            problem = mesh_problem(prim)
+        elif problem is None and not np.isfinite(prim.local_xforms).all():
+            problem = "rigid transforms are not finite"
+        if problem:
+            raise InputError(source, problem, prim=prim.prim_path)
+    return scene
 
 
 def check_outputs(outputs: Iterable[Path], inputs: Iterable[Path]) -> None:
@@ -124,7 +143,7 @@ def prepare(source: str | Path, rig: str | Path, options: BakeOptions = BakeOpti
     source, rig = Path(source), Path(rig)
     check_source(source)
     check_outputs([rig], [source])
-    scene = read_scene(source, options.read_options())
+    scene = read_input(source, options)
     check_outputs([rig], scene.files)
     entries = {mesh.prim_path: prepare_scene_mesh(mesh, options.settings)
                for mesh in scene.meshes if is_correctable(mesh)}
@@ -164,7 +183,7 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
     check_source(source)
     format_of(target, for_writing=True)
     check_outputs(output_paths(target), [source])
-    scene = read_scene(source, options.read_options())
+    scene = read_input(source, options)
     check_outputs(output_paths(target), scene.files)
     report = BakeReport(source=str(source), target=str(target), method=options.settings.method,
                         settings=options.describe(),
@@ -179,7 +198,7 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
     caches = []
     for mesh in scene.meshes:
         cache, mesh_report = bake_mesh(mesh, options, precomputes.get(mesh.prim_path),
-                                       counter.step)
+                                       counter.step, source=source)
         caches.append(cache)
         report.meshes.append(mesh_report)
     baked = BakedScene(scene=scene, meshes=tuple(caches), settings=options.describe())
@@ -225,8 +244,13 @@ class _Counter:
 
 
 def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
-              step: Callable[[], None]) -> tuple[MeshCache, MeshReport]:
-    """Skin one mesh at every frame with the native kernel, correcting it when ``pre`` is set."""
+              step: Callable[[], None], *, source: Path | None = None,
+              ) -> tuple[MeshCache, MeshReport]:
+    """Skin one mesh at every frame with the native kernel, correcting it when ``pre`` is set.
+
+    Last guard, whatever the format: a frame whose points, normals or extent are not finite
+    (finite input that overflows) is refused, naming the prim and time, and nothing is written.
+    """
     if pre is not None:
         from .solver import correct_frame
 
@@ -253,6 +277,10 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
         extents[frame] = compute_extent(points[frame])
         if normals is not None:
             normals[frame] = skinner.skin_normals(frame)
+        for name, values in (("points", points), ("extent", extents), ("normals", normals)):
+            if values is not None and not np.isfinite(values[frame]).all():
+                raise InputError(source, f"time {mesh.times[frame]:g}: skinned {name} are not "
+                                 "finite (input values overflow)", prim=mesh.prim_path)
         return diagnostics
 
     # Frames are independent (farm.md §2), so corrected ones share the cores; numpy releases

@@ -13,7 +13,7 @@ from . import __version__
 from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, prepare
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
-from .frames import FrameSpecError, parse_frames
+from .frames import MAX_FRAMES, FrameSpecError, parse_frames
 from .options import DIRECTIONS, METRICS
 
 EXIT_SOFTWARE = 70
@@ -77,7 +77,7 @@ def _frames(ctx, param, value):
     if value is None:
         return None
     try:
-        return parse_frames(value)
+        return parse_frames(value, ctx.params.get("max_frames") or MAX_FRAMES)
     except FrameSpecError as error:
         raise click.BadParameter(str(error)) from None
 
@@ -124,6 +124,12 @@ def settings_options(command):
                           "combinations. Default: the times UsdSkel.BakeSkinning would bake "
                           "(every time sample that drives the skinning, plus the stage's frames "
                           "between them); for glTF, the animation's range at --fps."),
+        click.option("--max-frames", type=click.IntRange(min=1), default=MAX_FRAMES,
+                     show_default=True, is_eager=True, metavar="N",
+                     help="Refuse to bake more frames than this (requested or default)."),
+        click.option("--allow-missing-layers", is_flag=True,
+                     help="USD: bake even when a sublayer, reference or payload is missing "
+                          "(with a warning) instead of refusing the input."),
         click.option("--debug", is_flag=True, help="Show tracebacks for internal errors."),
     ]
     for option in reversed(options):
@@ -132,14 +138,15 @@ def settings_options(command):
 
 
 def _options(preset, config_path, method, direction, metric, smoothing, animation, fps,
-             weights, frames, **extra) -> BakeOptions:
+             weights, frames, max_frames, allow_missing_layers, **extra) -> BakeOptions:
     settings = load_settings(preset=preset, config=config_path)
     flags = {"method": method, "direction": direction, "metric": metric,
              "smoothing": smoothing, "fps": fps, "weights": weights}
     settings = replace(settings, **{k: v for k, v in flags.items() if v is not None})
     if animation is not None and animation.isdigit():
         animation = int(animation)
-    return BakeOptions(settings=settings, frames=frames, animation=animation, **extra)
+    return BakeOptions(settings=settings, frames=frames, animation=animation,
+                       max_frames=max_frames, allow_missing_layers=allow_missing_layers, **extra)
 
 
 @cli.command(epilog=EXIT_CODES_HELP)

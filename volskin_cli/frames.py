@@ -3,53 +3,84 @@
 ``1001``, ``1001-1100``, ``1-100x2`` (step), ``1-10y3`` (fill: what ``x3`` skips),
 ``1-100:3`` (stagger: every frame once), comma-joined lists, negative and fractional frames.
 The result is sorted and de-duplicated, so output never depends on the order of the spec.
+
+One global cap bounds every bake's frame count, requested or default (``MAX_FRAMES``,
+``--max-frames`` to raise it). Counts are computed arithmetically before any frame list is
+built, so a short spec or a huge time range is refused without allocating it.
 """
 
 from __future__ import annotations
 
+import math
 import re
 
 _NUMBER = r"-?\d+(?:\.\d+)?"
 _TERM = re.compile(
     rf"^(?P<start>{_NUMBER})(?:-(?P<end>{_NUMBER})(?:(?P<op>[xy:])(?P<step>{_NUMBER}))?)?$")
 
-
-MAX_FRAMES = 1_000_000
+MAX_FRAMES = 100_000
 
 
 class FrameSpecError(ValueError):
-    """A malformed frame spec; the message says which part is wrong."""
+    """A malformed frame spec, or one over the frame cap; the message says which part."""
+
+
+def range_count(start: float, end: float, step: float) -> float:
+    """How many frames ``start, start + step, … ≤ end`` holds (inf when not computable)."""
+    span = (end - start) / step
+    return math.floor(span + 1e-9) + 1 if math.isfinite(span) else math.inf
+
+
+def frame_cap_problem(count: float, max_frames: int = MAX_FRAMES) -> str | None:
+    """The reason ``count`` frames are refused under the cap, or None when they fit."""
+    if count <= max_frames:
+        return None
+    amount = f"{int(count):,}" if math.isfinite(count) else "an unbounded number of"
+    return f"{amount} frames exceed the limit of {max_frames:,} (raise it with --max-frames)"
 
 
 def _inclusive_range(start: float, end: float, step: float) -> list[float]:
-    count = int((end - start) / step + 1e-9) + 1
-    if count > MAX_FRAMES:
-        raise FrameSpecError(f"{start:g}-{end:g} has {count:,} frames (at most {MAX_FRAMES:,})")
-    return [round(start + i * step, 9) for i in range(count)]
+    return [round(start + i * step, 9) for i in range(int(range_count(start, end, step)))]
 
 
-def parse_frames(spec: str) -> tuple[float, ...]:
-    """Parse ``spec`` into sorted unique frame numbers; raise ``FrameSpecError`` if malformed."""
-    frames: set[float] = set()
+def _terms(spec: str) -> list[tuple[str, float, float, float, str | None]]:
+    """(text, start, end, step, op) per comma-joined term, checked but not expanded."""
     if not spec.strip():
         raise FrameSpecError("empty frame spec")
+    terms = []
     for term in spec.split(","):
-        match = _TERM.match(term.strip())
+        text = term.strip()
+        match = _TERM.match(text)
         if not match:
-            raise FrameSpecError(f"cannot parse {term.strip()!r}")
+            raise FrameSpecError(f"cannot parse {text!r}")
         start = float(match["start"])
-        if match["end"] is None:
-            frames.add(start)
-            continue
-        end = float(match["end"])
+        end = float(match["end"]) if match["end"] is not None else start
+        if not (math.isfinite(start) and math.isfinite(end)):
+            raise FrameSpecError(f"{text[:40]!r}: frame number too large")
         if end < start:
-            raise FrameSpecError(f"{term.strip()!r}: end is before start")
+            raise FrameSpecError(f"{text!r}: end is before start")
         step = float(match["step"]) if match["step"] else 1.0
-        if step <= 0:
-            raise FrameSpecError(f"{term.strip()!r}: step must be positive")
+        if not step > 0:
+            raise FrameSpecError(f"{text!r}: step must be positive")
+        terms.append((text, start, end, step, match["op"]))
+    return terms
+
+
+def parse_frames(spec: str, max_frames: int = MAX_FRAMES) -> tuple[float, ...]:
+    """Parse ``spec`` into sorted unique frame numbers; raise ``FrameSpecError`` if malformed
+    or if its terms hold more than ``max_frames`` frames (counted before de-duplication)."""
+    terms = _terms(spec)
+    total = 0.0
+    for _, start, end, step, op in terms:
+        total += range_count(start, end, 1.0 if op in (":", "y") else step)
+    problem = frame_cap_problem(total, max_frames)
+    if problem:
+        raise FrameSpecError(f"{spec.strip()[:40]!r}: {problem}")
+    frames: set[float] = set()
+    for _, start, end, step, op in terms:
         stepped = _inclusive_range(start, end, step)
-        if match["op"] == "y":
+        if op == "y":
             frames.update(set(_inclusive_range(start, end, 1.0)) - set(stepped))
         else:  # "x" and plain ranges; ":" (stagger) only changes order, and we sort
-            frames.update(_inclusive_range(start, end, 1.0) if match["op"] == ":" else stepped)
+            frames.update(_inclusive_range(start, end, 1.0) if op == ":" else stepped)
     return tuple(sorted(frames))

@@ -149,6 +149,48 @@ class SkinnedMesh:
         return points @ self.geom_bind[0, :3, :3] + self.geom_bind[0, 3, :3]
 
 
+_FINITE_FIELDS = ("times", "rest_points", "joint_weights", "joint_bind_xforms", "skinning_xforms",
+                  "geom_bind", "skel_to_mesh", "root_motion", "posed_rest_points", "normals",
+                  "posed_rest_normals", "bind_shape")
+
+
+def mesh_problem(mesh: SkinnedMesh) -> str | None:
+    """The first reason ``mesh`` is not valid input for skinning, or None: the one list of what
+    valid means, checked for every format after its reader (readers check earlier with their
+    own field names where they can).
+
+    Valid: every float array finite; weights non-negative; every weighted influence names one
+    of the prim's joints; polygon counts non-negative and adding up to the index list; every
+    polygon index names a point; curve counts adding up to the points.
+    """
+    for name in _FINITE_FIELDS:
+        array = getattr(mesh, name)
+        if array is not None and not np.isfinite(array).all():
+            return f"{name}: {int((~np.isfinite(array)).sum())} values are not finite"
+    if (mesh.joint_weights < 0).any():
+        return f"joint_weights: {int((mesh.joint_weights < 0).sum())} weights are negative"
+    used = mesh.joint_weights != 0
+    outside = used & ((mesh.joint_indices < 0) | (mesh.joint_indices >= len(mesh.joint_names)))
+    if outside.any():
+        return (f"joint_indices: {int(outside.sum())} weighted influences refer to a joint "
+                f"outside 0..{len(mesh.joint_names) - 1}")
+    counts, indices = mesh.face_vertex_counts, mesh.face_vertex_indices
+    if (counts < 0).any():
+        return "face_vertex_counts: negative counts"
+    if mesh.kind == MESH:
+        if int(counts.sum(dtype=np.int64)) != len(indices):
+            return (f"face_vertex_counts add up to {int(counts.sum(dtype=np.int64))}, "
+                    f"face_vertex_indices has {len(indices)}")
+        bad = (indices < 0) | (indices >= mesh.num_points)
+        if bad.any():
+            return (f"face_vertex_indices: {int(bad.sum())} indices outside "
+                    f"0..{mesh.num_points - 1} (e.g. {int(indices[bad][0])})")
+    elif mesh.kind == CURVES and int(counts.sum(dtype=np.int64)) != mesh.num_points:
+        return (f"curve vertex counts add up to {int(counts.sum(dtype=np.int64))} for "
+                f"{mesh.num_points} points")
+    return None
+
+
 @dataclass(frozen=True, eq=False)
 class RigidPrim:
     """A rigidly skinned prim (one influence set for the whole prim): it moves, never deforms.

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import InputError, OutputError
+from ..frames import MAX_FRAMES
 from ..model import BakedScene, Scene
 
 
@@ -21,12 +22,17 @@ class ReadOptions:
     ``fps``: frames per second for formats timed in seconds (glTF).
     ``animation``: glTF animation name or index (None: the first).
     ``weights``: "normalize" renormalises influences that do not sum to 1; "keep" uses them.
+    ``max_frames``: the global frame cap (``frames.MAX_FRAMES``); a default frame set over it is
+    bad input, refused before it is built.
+    ``allow_missing_layers``: USD: bake despite unresolved sublayers, references or payloads.
     """
 
     frames: tuple[float, ...] | None = None
     fps: float = 24.0
     animation: str | int | None = None
     weights: str = "normalize"
+    max_frames: int = MAX_FRAMES
+    allow_missing_layers: bool = False
 
 
 @dataclass(frozen=True)
@@ -97,7 +103,8 @@ def write_rig(path: Path, entries) -> None:
 def _read_usd(path: Path, options: ReadOptions) -> Scene:
     from .usd_read import read_usd
 
-    return read_usd(path, frames=options.frames)
+    return read_usd(path, frames=options.frames, max_frames=options.max_frames,
+                    allow_missing_layers=options.allow_missing_layers)
 
 
 def _write_usd(baked: BakedScene, path: Path) -> None:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..frames import frame_cap_problem
 from ..model import LINEAR, MESH, Scene, SkinnedMesh, StageInfo
 from . import ReadOptions
 from .gltf_accessors import AccessorReader
@@ -80,8 +81,11 @@ def _frames(sampler: AnimationSampler, options: ReadOptions) -> np.ndarray:
     """Frame numbers to bake: the requested ones, else 0 … last key at ``fps`` (§8)."""
     if options.frames is not None:
         return np.array(sorted(set(options.frames)), np.float64)
-    last = int(np.floor(sampler.end_time * options.fps + FRAME_TOLERANCE))
-    return np.arange(last + 1, dtype=np.float64)
+    count = float(np.floor(sampler.end_time * options.fps + FRAME_TOLERANCE)) + 1
+    problem = frame_cap_problem(count, options.max_frames)
+    if problem:
+        raise sampler.gltf.error(f"animation range at {options.fps:g} fps: {problem}")
+    return np.arange(int(count), dtype=np.float64)
 
 
 def unique_names(labels: list[str], indices: list[int]) -> list[str]:

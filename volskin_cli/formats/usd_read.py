@@ -15,10 +15,26 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from ..errors import InputError, InputMissingError
-from ..model import CURVES, MESH, POINTS, RigidPrim, Scene, SkinnedMesh, StageInfo
+from ..frames import MAX_FRAMES, frame_cap_problem
+from ..model import (
+    CURVES,
+    MESH,
+    POINTS,
+    SKINNING_METHODS,
+    RigidPrim,
+    Scene,
+    SkinnedMesh,
+    StageInfo,
+)
 
 PREDICATE = Usd.TraverseInstanceProxies()
 NORMAL_INTERPOLATIONS = (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying)
+# Deeper prim hierarchies are refused before any native call that recurses over ancestors
+# (XformCache, UsdSkel.Cache): 50k levels overflow the C++ stack.
+MAX_PRIM_DEPTH = 1000
+MISSING_LAYER_ERRORS = ("ErrorInvalidSublayerPath", "ErrorInvalidAssetPath",
+                        "ErrorMutedAssetPath")
+ANIMATION_ATTRIBUTES = ("translations", "rotations", "scales", "blendShapeWeights")
 
 
 def open_stage(path: Path) -> Usd.Stage:
@@ -36,39 +52,117 @@ def open_stage(path: Path) -> Usd.Stage:
     return stage
 
 
-def read_usd(path: Path, *, frames: Sequence[float] | None = None) -> Scene:
+def read_usd(path: Path, *, frames: Sequence[float] | None = None,
+             max_frames: int = MAX_FRAMES, allow_missing_layers: bool = False) -> Scene:
     """Read every skinned prim under every SkelRoot of ``path``.
 
-    ``frames``: time codes to sample; ``None`` uses the times ``UsdSkel.BakeSkinning`` bakes.
+    ``frames``: time codes to sample; ``None`` uses the times ``UsdSkel.BakeSkinning`` bakes
+    (refused past ``max_frames``). A sublayer, reference or payload that cannot be found is an
+    error (``InputMissingError``) unless ``allow_missing_layers``, then a warning. Any USD error
+    while reading (a corrupt crate value) is bad input naming the file.
     """
     path = Path(path)
     stage = open_stage(path)
+    warnings = _check_composition(path, stage, allow_missing_layers)
+    try:
+        meshes, rigid = _read_skinned(path, stage, frames, max_frames)
+        files = tuple(Path(layer.realPath) for layer in stage.GetUsedLayers() if layer.realPath)
+        info = _stage_info(stage)
+    except Tf.ErrorException as error:
+        raise InputError(path, f"USD error while reading ({_first_line(error)})") from None
+    if not meshes and not rigid:
+        raise InputError(path, "nothing to bake: no skinned prim under a SkelRoot")
+    return Scene(
+        source=path, format="usd", meshes=tuple(meshes), rigid_prims=tuple(rigid),
+        stage=info, files=files, warnings=tuple(warnings),
+    )
+
+
+def _check_composition(path: Path, stage: Usd.Stage, allow_missing: bool) -> list[str]:
+    """Missing layers (sublayers, references, payloads): an error, or warnings if allowed."""
+    missing = [" ".join(str(error).split()).rstrip(".").removesuffix("; skipping")
+               for error in stage.GetCompositionErrors()
+               if type(error).__name__ in MISSING_LAYER_ERRORS]
+    if missing and not allow_missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise InputMissingError(path, f"missing layer: {missing[0]}{more}; "
+                                      "--allow-missing-layers bakes without it")
+    return [f"missing layer ignored: {text}" for text in missing]
+
+
+def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
+                  max_frames: int) -> tuple[list[SkinnedMesh], list[RigidPrim]]:
     cache = UsdSkel.Cache()
     meshes: list[SkinnedMesh] = []
     rigid: list[RigidPrim] = []
-    for root_prim in stage.Traverse(PREDICATE):
-        if not root_prim.IsA(UsdSkel.Root):
-            continue
-        root = UsdSkel.Root(root_prim)
+    roots = []
+    for prim in stage.Traverse(PREDICATE):  # an iterative walk: safe at any depth
+        if prim.GetPath().pathElementCount > MAX_PRIM_DEPTH:
+            raise InputError(path, f"prim hierarchy deeper than {MAX_PRIM_DEPTH} levels",
+                             prim=str(prim.GetPath().GetPrefixes()[MAX_PRIM_DEPTH]))
+        if prim.IsA(UsdSkel.Root):
+            roots.append(UsdSkel.Root(prim))
+    for root in roots:
         cache.Populate(root, PREDICATE)
+        baked: set[Sdf.Path] = set()
         for binding in cache.ComputeSkelBindings(root, PREDICATE):
             skel_query = cache.GetSkelQuery(binding.GetSkeleton())
             _check_skeleton(path, binding.GetSkeleton(), skel_query)
             for skinning_query in binding.GetSkinningTargets():
                 reader = _PrimReader(path, stage, binding.GetSkeleton().GetPrim(), skel_query,
-                                     skinning_query, frames)
+                                     skinning_query, frames, max_frames)
                 if skinning_query.HasJointInfluences() and skinning_query.IsRigidlyDeformed():
                     rigid.append(reader.read_rigid())
                 elif reader.is_point_based() and (skinning_query.HasJointInfluences()
                                                   or skinning_query.HasBlendShapes()):
                     meshes.append(reader.read_points())
-    if not meshes and not rigid:
-        raise InputError(path, "nothing to bake: no skinned prim under a SkelRoot")
-    files = tuple(Path(layer.realPath) for layer in stage.GetUsedLayers() if layer.realPath)
-    return Scene(
-        source=path, format="usd", meshes=tuple(meshes), rigid_prims=tuple(rigid),
-        stage=_stage_info(stage), files=files,
-    )
+                else:
+                    continue
+                baked.add(skinning_query.GetPrim().GetPath())
+        _check_unbaked(path, root.GetPrim(), baked)
+    return meshes, rigid
+
+
+def _check_unbaked(path: Path, root: Usd.Prim, baked: set[Sdf.Path]) -> None:
+    """A prim with authored influences that UsdSkel left out of the bake is malformed, not
+    "nothing to bake": name what is wrong with its influences."""
+    for prim in Usd.PrimRange(root, PREDICATE):
+        if prim.GetPath() in baked or not prim.IsA(UsdGeom.PointBased):
+            continue
+        binding = UsdSkel.BindingAPI(prim)
+        if binding.GetJointIndicesPrimvar().HasAuthoredValue() or \
+                binding.GetJointWeightsPrimvar().HasAuthoredValue():
+            num_points = len(UsdGeom.PointBased(prim).GetPointsAttr().Get() or [])
+            problem = _influence_problem(binding, num_points, Usd.TimeCode.EarliestTime())
+            if problem:
+                raise InputError(path, problem, prim=str(prim.GetPath()))
+
+
+def _influence_problem(binding: UsdSkel.BindingAPI, num_points: int,
+                       time: Usd.TimeCode) -> str | None:
+    """Why a prim's joint influences cannot be used, in terms of its attributes, or None."""
+    indices_pv, weights_pv = binding.GetJointIndicesPrimvar(), binding.GetJointWeightsPrimvar()
+    if not (indices_pv.HasAuthoredValue() and weights_pv.HasAuthoredValue()):
+        missing = "jointIndices" if not indices_pv.HasAuthoredValue() else "jointWeights"
+        return f"primvars:skel:{missing} is missing while the other is authored"
+    k_indices, k_weights = indices_pv.GetElementSize(), weights_pv.GetElementSize()
+    if k_indices != k_weights:
+        return (f"primvars:skel:jointWeights elementSize {k_weights} differs from "
+                f"primvars:skel:jointIndices elementSize {k_indices}")
+    if k_indices < 1:
+        return f"primvars:skel:jointIndices elementSize {k_indices} is not positive"
+    n_indices = len(indices_pv.Get(time) or [])
+    n_weights = len(weights_pv.Get(time) or [])
+    if n_indices != n_weights:
+        return (f"primvars:skel:jointIndices has {n_indices} values but "
+                f"primvars:skel:jointWeights has {n_weights}")
+    constant = indices_pv.GetInterpolation() == UsdGeom.Tokens.constant
+    expected = k_indices if constant else num_points * k_indices
+    if n_indices != expected:
+        what = "" if constant else f"{num_points} points × "
+        return (f"primvars:skel:jointIndices has {n_indices} values for {what}"
+                f"{k_indices} influences (expected {expected})")
+    return None
 
 
 def _stage_info(stage: Usd.Stage) -> StageInfo:
@@ -91,11 +185,46 @@ def _check_skeleton(path: Path, skeleton: UsdSkel.Skeleton,
         raise InputError(path, f"invalid skeleton topology: {reason}", prim=str(skeleton.GetPath()))
     if not skel_query:
         raise InputError(path, "skeleton cannot be evaluated", prim=str(skeleton.GetPath()))
+    prim = str(skeleton.GetPath())
     binds = skeleton.GetBindTransformsAttr().Get() or []
     if len(binds) != len(joints):
         raise InputError(
             path, f"bindTransforms has {0 if binds is None else len(binds)} entries for "
-            f"{len(joints)} joints", prim=str(skeleton.GetPath()))
+            f"{len(joints)} joints", prim=prim)
+    bind_matrices = _matrices(binds)
+    if not np.isfinite(bind_matrices).all():
+        raise InputError(path, "bindTransforms are not finite", prim=prim)
+    if len(bind_matrices) and (np.linalg.cond(bind_matrices) > 1e15).any():
+        singular = int(np.flatnonzero(np.linalg.cond(bind_matrices) > 1e15)[0])
+        raise InputError(path, f"bindTransforms[{singular}] ({joints[singular]}) is singular",
+                         prim=prim)
+    rests = skeleton.GetRestTransformsAttr().Get() or []
+    if not np.isfinite(_matrices(rests)).all():
+        raise InputError(path, "restTransforms are not finite", prim=prim)
+    anim = skel_query.GetAnimQuery()
+    if anim:
+        _check_animation(path, anim.GetPrim())
+
+
+def _check_animation(path: Path, prim: Usd.Prim) -> None:
+    """Every authored value of a SkelAnimation's numeric attributes is finite (all samples)."""
+    for name in ANIMATION_ATTRIBUTES:
+        attr = prim.GetAttribute(name)
+        if not attr or not attr.HasAuthoredValue():
+            continue
+        for time in [Usd.TimeCode.Default(), *map(Usd.TimeCode, attr.GetTimeSamples())]:
+            value = attr.Get(time)
+            if value is not None and not np.isfinite(np.asarray(value, np.float64)).all():
+                when = "default value" if time.IsDefault() else f"time {time.GetValue():g}"
+                raise InputError(path, f"{name} at {when} are not finite",
+                                 prim=str(prim.GetPath()))
+
+
+def _ancestors(prim: Usd.Prim):
+    """``prim`` and its ancestors up to (not including) the pseudo-root, innermost first."""
+    while prim and not prim.IsPseudoRoot():
+        yield prim
+        prim = prim.GetParent()
 
 
 def _first_line(error: Exception) -> str:
@@ -116,8 +245,9 @@ class _PrimReader:
 
     def __init__(self, path: Path, stage: Usd.Stage, skel_prim: Usd.Prim,
                  skel_query: UsdSkel.SkeletonQuery, skinning_query: UsdSkel.SkinningQuery,
-                 frames: Sequence[float] | None):
+                 frames: Sequence[float] | None, max_frames: int = MAX_FRAMES):
         self.path = path
+        self.max_frames = max_frames
         self.stage = stage
         # The bound skeleton as seen from this prim (an instance proxy inside instances; the
         # query itself is shared by every instance and points at the prototype).
@@ -169,16 +299,34 @@ class _PrimReader:
                 prim = prim.GetParent()
         ordered = sorted(times)
         if len(ordered) > 1 and self.stage.HasAuthoredTimeCodeRange():
-            start = self.stage.GetStartTimeCode()
-            end = self.stage.GetEndTimeCode()
-            step = self.stage.GetTimeCodesPerSecond() / self.stage.GetFramesPerSecond()
-            first, last = ordered[0], ordered[-1]
-            # Replays the bake's loop: i = 0 ..= int((end - start) / step + 1).
-            count = int((end - start) / step + 1) + 1 if step > 0 and end >= start else 0
-            playback = start + step * np.arange(count, dtype=np.float64)
-            times.update(float(t) for t in playback if first <= t <= last)
+            times.update(self._playback_times(ordered[0], ordered[-1]))
             ordered = sorted(times)
+        problem = frame_cap_problem(len(ordered), self.max_frames)
+        if problem:
+            raise self.error(f"default frame set: {problem}")
         return ordered or [Usd.TimeCode.Default().GetValue()]
+
+    def _playback_times(self, first: float, last: float) -> list[float]:
+        """The stage frames in ``[first, last]``, as the bake's loop computes them
+        (``start + step·i``, i = 0 ..= int((end - start) / step + 1)), counted before built."""
+        stage = self.stage
+        start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+        step = stage.GetTimeCodesPerSecond() / stage.GetFramesPerSecond()
+        if not all(map(np.isfinite, (start, end, step))):
+            raise self.error("the stage's time code range or rate is not finite")
+        if not (step > 0 and end >= start):
+            return []
+        count = float(np.floor((end - start) / step + 1)) + 1
+        # Only the indices that can land in [first, last] (one spare each side for rounding).
+        low = max(0.0, float(np.floor((first - start) / step)) - 1)
+        high = min(count - 1, float(np.ceil((last - start) / step)) + 1)
+        if high < low:
+            return []
+        problem = frame_cap_problem(high - low + 1, self.max_frames)
+        if problem:
+            raise self.error(f"default frame set: {problem}")
+        playback = start + step * np.arange(int(low), int(high) + 1, dtype=np.float64)
+        return [float(t) for t in playback if first <= t <= last]
 
     @property
     def sample_times(self) -> list[Usd.TimeCode]:
@@ -188,13 +336,41 @@ class _PrimReader:
     def _skinning_xforms(self, time: Usd.TimeCode) -> tuple[Vt.Matrix4dArray, np.ndarray]:
         """Skinning transforms in this prim's joint order, plus the first root's (skel order)."""
         xforms = self.skel_query.ComputeSkinningTransforms(time)
+        skel_joints = len(self.skel_query.GetJointOrder())
+        if len(xforms) != skel_joints:
+            rests = len(UsdSkel.Skeleton(self.skel_prim).GetRestTransformsAttr().Get() or [])
+            raise InputError(self.path, f"restTransforms has {rests} entries for {skel_joints} "
+                             "joints and the animation does not drive every joint",
+                             prim=str(self.skel_prim.GetPath()))
+        if not np.isfinite(_matrices(xforms)).all():
+            raise InputError(self.path, f"skinning transforms at time {time.GetValue():g} are "
+                             "not finite", prim=str(self.skel_prim.GetPath()))
         root = _matrix(xforms[0]) if len(xforms) else np.eye(4)
         if self.mapper is not None:
             xforms = self.mapper.RemapTransforms(xforms, Vt.Matrix4dArray(len(self.joint_names)))
         return xforms, root
 
-    def _world(self, xf_cache: UsdGeom.XformCache, prim: Usd.Prim) -> Gf.Matrix4d:
-        return xf_cache.GetLocalToWorldTransform(prim)
+    def _world(self, xf_cache: UsdGeom.XformCache, prim: Usd.Prim, *,
+               invertible: bool = False) -> Gf.Matrix4d:
+        """``prim``'s world transform, refused when not finite (naming the ancestor whose
+        xformOps are) or, where points are written in its space, singular."""
+        world = xf_cache.GetLocalToWorldTransform(prim)
+        time = xf_cache.GetTime()
+        if not np.isfinite(_matrix(world)).all():
+            culprit = prim
+            for ancestor in _ancestors(prim):
+                local = UsdGeom.Xformable(ancestor).GetLocalTransformation(time) \
+                    if ancestor.IsA(UsdGeom.Xformable) else Gf.Matrix4d(1)
+                if not np.isfinite(_matrix(local)).all():
+                    culprit = ancestor
+                    break
+            raise InputError(self.path, f"xformOps at time {time.GetValue():g} are not finite",
+                             prim=str(culprit.GetPath()))
+        if invertible and world.GetDeterminant() == 0:
+            raise InputError(self.path, f"world transform at time {time.GetValue():g} is "
+                             "singular (zero scale): its points have no own space",
+                             prim=str(prim.GetPath()))
+        return world
 
     # -- rigid prims ------------------------------------------------------------------------
     def read_rigid(self) -> RigidPrim:
@@ -206,7 +382,9 @@ class _PrimReader:
             if skinned is None:
                 raise self.error("rigid skinning failed (joint index out of range?)")
             skel_world = self._world(xf_cache, self.skel_prim)
-            parent_world = xf_cache.GetParentToWorldTransform(self.prim)
+            parent = self.prim.GetParent()
+            parent_world = (self._world(xf_cache, parent, invertible=True)
+                            if parent and not parent.IsPseudoRoot() else Gf.Matrix4d(1))
             locals_.append(_matrix(skinned * skel_world * parent_world.GetInverse()))
         return RigidPrim(prim_path=self.prim_path, times=self.times,
                          local_xforms=np.array(locals_))
@@ -214,6 +392,10 @@ class _PrimReader:
     # -- point-based prims ------------------------------------------------------------------
     def read_points(self) -> SkinnedMesh:
         point_based = UsdGeom.PointBased(self.prim)
+        method = str(self.query.GetSkinningMethod())
+        if method not in SKINNING_METHODS:
+            raise self.error(f"skel:skinningMethod {method!r} is not one of "
+                             f"{', '.join(SKINNING_METHODS)}")
         first = self.sample_times[0]
         rest = point_based.GetPointsAttr().Get(first)
         if rest is None or len(rest) == 0:
@@ -223,7 +405,7 @@ class _PrimReader:
         joint_indices, joint_weights = self._influences(num_points, first)
         self._validate(rest_points, joint_indices, joint_weights)
 
-        kind, counts, face_indices = self._topology()
+        kind, counts, face_indices = self._topology(num_points)
         normals, interpolation = self._normals(num_points, len(face_indices))
         xforms, roots, binds, skel_to_mesh, posed, posed_normals = [], [], [], [], [], []
         deformer = _BlendShapeDeformer.create(self.query, self.skel_query)
@@ -236,8 +418,11 @@ class _PrimReader:
             xf_cache = UsdGeom.XformCache(time)
             if joint_indices.shape[1]:
                 binds.append(_matrix(self.query.GetGeomBindTransform(time)))
+                if not np.isfinite(binds[-1]).all():
+                    raise self.error(f"primvars:skel:geomBindTransform at time "
+                                     f"{time.GetValue():g} is not finite")
                 s2g = (self._world(xf_cache, self.skel_prim)
-                       * self._world(xf_cache, self.prim).GetInverse())
+                       * self._world(xf_cache, self.prim, invertible=True).GetInverse())
                 skel_to_mesh.append(_matrix(s2g))
             else:  # blend shapes only: the bake leaves the points in the prim's space
                 binds.append(np.eye(4))
@@ -246,8 +431,13 @@ class _PrimReader:
                 points = point_based.GetPointsAttr().Get(time)
                 if len(points) != num_points:
                     raise self.error("time-sampled points change the point count")
+                if not np.isfinite(np.asarray(points, np.float32)).all():
+                    raise self.error(f"points at time {time.GetValue():g} are not finite")
                 posed.append(deformer.points(points, time) if deformer
                              else np.array(points, np.float32))
+                if not np.isfinite(posed[-1]).all():
+                    raise self.error(f"blend shape offsets at time {time.GetValue():g} are "
+                                     "not finite")
             if normals is not None and (
                     (deformer is not None and deformer.has_normal_offsets)
                     or normals_attr.ValueMightBeTimeVarying()):
@@ -256,6 +446,8 @@ class _PrimReader:
                     raise self.error("time-sampled normals change their count")
                 posed_normals.append(deformer.normals(frame_normals, time) if deformer
                                      else np.array(frame_normals, np.float32))
+                if not np.isfinite(posed_normals[-1]).all():
+                    raise self.error(f"normals at time {time.GetValue():g} are not finite")
 
         return SkinnedMesh(
             prim_path=self.prim_path, kind=kind, rest_points=rest_points,
@@ -263,7 +455,7 @@ class _PrimReader:
             joint_names=self.joint_names, joint_parents=self._joint_parents(),
             joint_indices=joint_indices, joint_weights=joint_weights,
             joint_bind_xforms=self._joint_bind_xforms(),
-            skinning_method=str(self.query.GetSkinningMethod()), times=self.times,
+            skinning_method=method, times=self.times,
             skinning_xforms=np.array(xforms), geom_bind=np.array(binds),
             skel_to_mesh=np.array(skel_to_mesh), root_motion=np.array(roots),
             posed_rest_points=np.array(posed) if posed else None,
@@ -276,14 +468,21 @@ class _PrimReader:
         if not self.query.HasJointInfluences():
             return np.zeros((num_points, 0), np.int32), np.zeros((num_points, 0), np.float32)
         k = self.query.GetNumInfluencesPerComponent()
+        problem = _influence_problem(UsdSkel.BindingAPI(self.prim), num_points, time)
+        if problem:
+            raise self.error(problem)
         try:
-            indices, weights = self.query.ComputeVaryingJointInfluences(num_points, time)
+            result = self.query.ComputeVaryingJointInfluences(num_points, time)
         except Tf.ErrorException as error:
             raise self.error(f"joint influences cannot be read ({_first_line(error)})") from None
+        indices, weights = result if result is not None else (None, None)
         if indices is None or weights is None or k < 1 or len(indices) != num_points * k:
             raise self.error("joint influences do not match the point count")
-        return (np.array(indices, dtype=np.int32).reshape(num_points, k),
-                np.array(weights, dtype=np.float32).reshape(num_points, k))
+        indices = np.array(indices, dtype=np.int32).reshape(num_points, k)
+        weights = np.array(weights, dtype=np.float32).reshape(num_points, k)
+        # Unused slots (weight 0) may hold any index, as in glTF: they name joint 0.
+        indices[(weights == 0) & ((indices < 0) | (indices >= len(self.joint_names)))] = 0
+        return indices, weights
 
     def _validate(self, points: np.ndarray, indices: np.ndarray, weights: np.ndarray) -> None:
         if not np.isfinite(points).all():
@@ -301,13 +500,17 @@ class _PrimReader:
                 f"joint index {worst} out of range for {len(self.joint_names)} joints "
                 f"({int(bad.any(axis=1).sum())} points)")
 
-    def _topology(self) -> tuple[str, np.ndarray, np.ndarray]:
+    def _topology(self, num_points: int) -> tuple[str, np.ndarray, np.ndarray]:
         if self.prim.IsA(UsdGeom.Mesh):
             mesh = UsdGeom.Mesh(self.prim)
             counts = np.array(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int32)
             indices = np.array(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int32)
-            if counts.sum() != len(indices) or (counts < 0).any():
+            if counts.sum(dtype=np.int64) != len(indices) or (counts < 0).any():
                 raise self.error("faceVertexCounts do not add up to faceVertexIndices")
+            outside = (indices < 0) | (indices >= num_points)
+            if outside.any():
+                raise self.error(f"faceVertexIndices: {int(outside.sum())} indices outside "
+                                 f"0..{num_points - 1} (e.g. {int(indices[outside][0])})")
             return MESH, counts, indices
         if self.prim.IsA(UsdGeom.Curves):
             counts = UsdGeom.Curves(self.prim).GetCurveVertexCountsAttr().Get() or []
