@@ -114,6 +114,21 @@ def is_correctable(mesh: SkinnedMesh) -> bool:
         and mesh.influences_per_point > 0
 
 
+def degenerate_meshes(scene: Scene) -> dict[str, str]:
+    """Correctable meshes whose bind shape encloses nothing (all points at one place, only
+    zero-area faces), with the reason: they are baked as skinned, with a warning."""
+    from .regions import degenerate_reason
+
+    reasons = {}
+    for mesh in scene.meshes:
+        if is_correctable(mesh):
+            reason = degenerate_reason(mesh.bind_points(), mesh.face_vertex_counts,
+                                       mesh.face_vertex_indices)
+            if reason:
+                reasons[mesh.prim_path] = reason
+    return reasons
+
+
 def _rest_data(mesh: SkinnedMesh, settings: Settings) -> tuple[tuple, dict]:
     """What the precompute depends on, as (positional, keyword) arguments."""
     return ((mesh.bind_points(), mesh.face_vertex_counts, mesh.face_vertex_indices,
@@ -145,18 +160,24 @@ def prepare(source: str | Path, rig: str | Path, options: BakeOptions = BakeOpti
     check_outputs([rig], [source])
     scene = read_input(source, options)
     check_outputs([rig], scene.files)
+    degenerate = degenerate_meshes(scene)
     entries = {mesh.prim_path: prepare_scene_mesh(mesh, options.settings)
-               for mesh in scene.meshes if is_correctable(mesh)}
+               for mesh in scene.meshes
+               if is_correctable(mesh) and mesh.prim_path not in degenerate}
     if not entries:
-        raise RigError(source, "nothing to prepare: no skinned polygon mesh")
+        why = f" ({'; '.join(degenerate.values())})" if degenerate else ""
+        raise RigError(source, f"nothing to prepare: no skinned polygon mesh with volume{why}")
     with atomic_outputs([rig]) as (temporary,):
         write_rig(temporary, entries)
     return {path: pre.fingerprint for path, pre in entries.items()}
 
 
-def _precomputes(scene: Scene, options: BakeOptions) -> dict[str, Precomputed]:
-    """The precompute per correctable mesh: from ``options.rig`` (checked) or computed."""
-    meshes = [m for m in scene.meshes if is_correctable(m)]
+def _precomputes(scene: Scene, options: BakeOptions,
+                 skip: Iterable[str] = ()) -> dict[str, Precomputed]:
+    """The precompute per correctable mesh not in ``skip``: from ``options.rig`` (checked) or
+    computed."""
+    skip = set(skip)
+    meshes = [m for m in scene.meshes if is_correctable(m) and m.prim_path not in skip]
     if options.rig is None:
         return {m.prim_path: prepare_scene_mesh(m, options.settings) for m in meshes}
     stored = read_rig(options.rig)
@@ -193,18 +214,36 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
     if scene.rigid_prims and format_of(target, for_writing=True).name == "gltf":
         report.warnings.append(f"{len(scene.rigid_prims)} rigidly bound prim(s) have no mesh "
                                "geometry and are not written to glTF")
-    precomputes = _precomputes(scene, options) if options.corrects else {}
+    degenerate = degenerate_meshes(scene) if options.corrects else {}
+    report.warnings.extend(f"{prim}: baked as skinned (uncorrected): {reason}"
+                           for prim, reason in degenerate.items())
+    precomputes = _precomputes(scene, options, degenerate) if options.corrects else {}
+    report.warnings.extend(_flat_regions(precomputes))
     counter = _Counter(progress, sum(len(m.times) for m in scene.meshes))
     caches = []
     for mesh in scene.meshes:
         cache, mesh_report = bake_mesh(mesh, options, precomputes.get(mesh.prim_path),
                                        counter.step, source=source)
         caches.append(cache)
+        mesh_report.uncorrected_reason = degenerate.get(mesh.prim_path)
         report.meshes.append(mesh_report)
     baked = BakedScene(scene=scene, meshes=tuple(caches), settings=options.describe())
     write_baked(baked, target)
     report.seconds = time.perf_counter() - started
     return report
+
+
+def _flat_regions(precomputes: dict[str, Precomputed]) -> list[str]:
+    """Warnings for regions without rest volume (degenerate faces): the solver leaves them as
+    skinned and names the reason per frame in the report."""
+    warnings = []
+    for prim, pre in precomputes.items():
+        flat = [pre.region_joints[r] for r in range(pre.num_regions)
+                if not abs(pre.rest_volumes[r]) > 1e-12 * pre.scale**3]
+        if flat:
+            warnings.append(f"{prim}: {len(flat)} region(s) without rest volume stay as "
+                            f"skinned ({', '.join(flat[:3])}{', ...' if len(flat) > 3 else ''})")
+    return warnings
 
 
 def _ignored_options(scene: Scene, options: BakeOptions) -> list[str]:

@@ -425,6 +425,8 @@ def _bulge(points, members, closure, joint, positions, parents, scale) -> np.nda
     parent = parents[joint]
     axis = start - positions[parent] if parent >= 0 else np.zeros(3)
     extent = points[closure]
+    if len(extent) == 0:  # every face of the region is degenerate: no extent, no bulge
+        return np.zeros(len(p))
     if np.linalg.norm(axis) <= 1e-9 * scale:
         centred = extent - extent.mean(axis=0)
         axis = np.linalg.svd(centred, full_matrices=False)[2][0] if len(extent) > 1 else axis
@@ -454,6 +456,34 @@ def _lumped_area_and_edge_length(points, triangles, counts, indices, weld_map):
     total = np.bincount(edges.ravel(), weights=np.repeat(length, 2), minlength=n)
     count = np.bincount(edges.ravel(), minlength=n)
     return lumped, np.divide(total, count, out=np.zeros(n), where=count > 0)
+
+
+def degenerate_reason(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
+                      face_vertex_indices: np.ndarray) -> str | None:
+    """Why a mesh's bind shape encloses nothing a correction could keep, or None.
+
+    Such a mesh (all points at one place, e.g. a zero scale or a singular geomBindTransform;
+    or only zero-area, repeated-index or two-corner faces) is baked as skinned; the caller
+    reports the reason. Degenerate single regions are left to the solver, which leaves a
+    region without rest volume uncorrected and says so per frame.
+    """
+    points = np.asarray(bind_points, dtype=np.float64)
+    if len(points) == 0:
+        return "the mesh has no points"
+    if not np.isfinite(points).all():
+        return "bind-pose points are not finite"
+    scale = float(np.linalg.norm(np.ptp(points, axis=0)))
+    if not np.isfinite(scale):
+        return "the bind-pose shape is too large to measure"
+    if scale == 0:
+        return "all bind-pose points coincide (zero scale or singular geomBindTransform)"
+    corners, _ = _triangulate(np.asarray(face_vertex_counts, np.int64),
+                              np.asarray(face_vertex_indices, np.int64))
+    a, b, c = (points[corners[:, k]] for k in range(3))
+    area = np.linalg.norm(cross_rows(b - a, c - a), axis=1)
+    if not (area > (1e-9 * scale) ** 2).any():
+        return "no face has area (zero-area, repeated-index or two-corner faces)"
+    return None
 
 
 def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,

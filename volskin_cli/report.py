@@ -15,6 +15,7 @@ class MeshReport:
     frames: int
     skinning_method: str
     corrected: bool = False
+    uncorrected_reason: str | None = None
     regions: list[dict] = field(default_factory=list)
     per_frame: list[dict] = field(default_factory=list)
 
