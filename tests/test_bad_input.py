@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
-from conftest import SAMPLES
+from conftest import SAMPLES, run_cli
 from make_samples import write_character
 from pxr import Usd, UsdGeom, UsdSkel, Vt
 
@@ -146,3 +147,84 @@ def test_failed_bake_keeps_previous_output(tmp_path, cli):
     source = edited_character(tmp_path, DEFECTS["non-finite weight"][0])
     assert cli("bake", source, out).returncode == 65
     assert out.read_text() == "previous"
+
+
+def _rewrite_rig_entry(rig, edit):
+    """Rewrite the first mesh entry of ``rig`` with ``edit(arrays)``, keeping its fingerprint."""
+    import io
+    import zipfile
+
+    with zipfile.ZipFile(rig) as archive:
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    with np.load(io.BytesIO(entries["mesh0.bin"])) as npz:
+        arrays = {name: npz[name] for name in npz.files}
+    edit(arrays)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    entries["mesh0.bin"] = buffer.getvalue()
+    with zipfile.ZipFile(rig, "w") as archive:
+        for name, data in entries.items():
+            archive.writestr(name, data)
+
+
+def _gamma(value):
+    def edit(arrays):
+        arrays["welded_gamma"] = arrays["welded_gamma"].copy()
+        arrays["welded_gamma"][3] = value
+    return edit
+
+
+def _region(arrays):
+    arrays["face_regions"] = arrays["face_regions"] + 5
+
+
+def _triangles(arrays):
+    arrays["triangles"] = arrays["triangles"].astype(np.float64)
+
+
+RIG_TAMPERING = {
+    "gamma above one": (_gamma(5.0), "welded_gamma holds values outside [0, 1]"),
+    "NaN gamma": (_gamma(float("nan")), "welded_gamma holds non-finite values"),
+    "region id out of range": (_region, "face_regions holds values outside"),
+    "float triangles": (_triangles, "triangles has dtype float64"),
+}
+
+
+@pytest.fixture(scope="module")
+def elbow_rig(tmp_path_factory):
+    rig = tmp_path_factory.mktemp("rig") / "elbow.rig"
+    run_cli("prepare", SAMPLES / "elbow.usda", rig, "--quiet", check=True)
+    return rig.read_bytes()
+
+
+@pytest.mark.parametrize("tampering", sorted(RIG_TAMPERING))
+def test_tampered_rig_is_refused(tampering, elbow_rig, tmp_path, cli):
+    """A rig's fingerprint covers the input mesh only: its own arrays are checked on load."""
+    edit, needle = RIG_TAMPERING[tampering]
+    rig = tmp_path / "elbow.rig"
+    rig.write_bytes(elbow_rig)
+    _rewrite_rig_entry(rig, edit)
+    out = tmp_path / "out.usda"
+    result = cli("bake", SAMPLES / "elbow.usda", out, "--rig", rig, "--progress", "none")
+    assert_clean_failure(result, out, 65, str(rig), "entry for /Character/Arm is invalid",
+                         needle)
+
+
+def test_zip_bomb_rig_entry_is_refused_before_reading(tmp_path, cli):
+    import zipfile
+
+    from volskin_cli.regions import MAX_STORED_BYTES
+
+    rig = tmp_path / "bomb.rig"
+    with zipfile.ZipFile(rig, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as archive:
+        archive.writestr("manifest.json", '{"volskin_rig": 1, "meshes": [{"prim_path": '
+                                          '"/Character/Arm", "entry": "mesh0.bin", '
+                                          '"fingerprint": "x"}]}')
+        with archive.open("mesh0.bin", "w", force_zip64=True) as entry:
+            chunk = bytes(2**24)
+            for _ in range(MAX_STORED_BYTES // len(chunk) + 1):
+                entry.write(chunk)
+    assert rig.stat().st_size < 2**23  # a few MiB on disk, over 512 MiB inflated
+    out = tmp_path / "out.usda"
+    result = cli("bake", SAMPLES / "elbow.usda", out, "--rig", rig, "--progress", "none")
+    assert_clean_failure(result, out, 65, str(rig), "entry mesh0.bin holds 553,648,128 bytes")

@@ -1,8 +1,10 @@
 """Frame specs in the farm FrameSet syntax (farm.md §1)."""
 
+import tracemalloc
+
 import pytest
 
-from volskin_cli.frames import FrameSpecError, parse_frames
+from volskin_cli.frames import MAX_FRAMES, FrameSpecError, frame_cap_problem, parse_frames
 
 
 @pytest.mark.parametrize("spec,expected", [
@@ -28,3 +30,39 @@ def test_order_of_terms_does_not_matter():
 def test_malformed(spec):
     with pytest.raises(FrameSpecError):
         parse_frames(spec)
+
+
+@pytest.mark.parametrize("spec,count", [
+    ("1-100000", 100_000), ("1-50000,50001-100000", 100_000), ("0-199998x2", 100_000),
+])
+def test_specs_up_to_the_cap_parse(spec, count):
+    assert len(parse_frames(spec)) == count
+
+
+@pytest.mark.parametrize("spec", [
+    "1-100001", "1-50000,50000-100000",  # counted before de-duplication
+    "1-10x0.00001", "1-1000000y3", "1-5y0.0000001",  # the last selects nothing
+    ",".join(["1-99999999x0.5"] * 21)[:299],  # 299 characters asking for billions
+    "1-" + "9" * 400,  # past float range
+])
+def test_specs_over_the_cap_are_refused_without_building_them(spec):
+    tracemalloc.start()
+    try:
+        with pytest.raises(FrameSpecError, match="frame"):
+            parse_frames(spec)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 2**20, f"parsing allocated {peak:,} bytes"
+
+
+def test_cap_is_a_parameter():
+    assert len(parse_frames("1-200000", max_frames=200_000)) == 200_000
+    with pytest.raises(FrameSpecError, match="limit of 10"):
+        parse_frames("1-11", max_frames=10)
+
+
+def test_frame_cap_problem_counts_arithmetically():
+    assert frame_cap_problem(MAX_FRAMES) is None
+    assert "1,000,000,000 frames exceed the limit of 100,000" in frame_cap_problem(1e9)
+    assert "unbounded" in frame_cap_problem(float("inf"))

@@ -189,6 +189,11 @@ def _precomputes(scene: Scene, options: BakeOptions,
         if pre.fingerprint != fingerprint(mesh, options.settings):
             raise RigError(options.rig, f"rig does not match {mesh.prim_path} (different "
                                         "topology, weights, joints or region settings)")
+        if (pre.num_points != mesh.num_points
+                or len(pre.face_regions) != len(mesh.face_vertex_counts)
+                or not set(pre.region_joints) <= set(mesh.joint_names)):
+            raise RigError(options.rig, f"entry for {mesh.prim_path} does not fit the mesh "
+                                        "its fingerprint names (points, faces or joints)")
         result[mesh.prim_path] = pre
     return result
 

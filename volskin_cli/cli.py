@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from . import __version__
+from ._crash import report_native_crashes
 from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, prepare
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
@@ -263,6 +264,7 @@ def _fail(message: str, code: int):
 
 
 def main() -> None:
+    report_native_crashes()
     signal.signal(signal.SIGTERM, _raise_on_sigterm)
     try:
         cli(standalone_mode=True)

@@ -6,7 +6,19 @@ library never exits.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
+
+_NATIVE = re.compile(r"^Error in .* : '(?P<message>.*)'$")
+
+
+def native_message(error: Exception) -> str:
+    """The last message line of a native (Tf) error, without its C++ function and file."""
+    lines = [line.strip(" \t-") for line in str(error).strip().splitlines() if line.strip()]
+    if not lines:
+        return type(error).__name__
+    match = _NATIVE.match(lines[-1])
+    return match["message"].strip() if match else lines[-1]
 
 
 class VolskinError(Exception):

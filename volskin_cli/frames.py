@@ -78,9 +78,11 @@ def parse_frames(spec: str, max_frames: int = MAX_FRAMES) -> tuple[float, ...]:
         raise FrameSpecError(f"{spec.strip()[:40]!r}: {problem}")
     frames: set[float] = set()
     for _, start, end, step, op in terms:
-        stepped = _inclusive_range(start, end, step)
-        if op == "y":
-            frames.update(set(_inclusive_range(start, end, 1.0)) - set(stepped))
+        if op == "y":  # the whole frames that ``x`` would skip, without listing ``x``'s
+            frames.update(f for f in _inclusive_range(start, end, 1.0)
+                          if round(start + round((f - start) / step) * step, 9) != f)
         else:  # "x" and plain ranges; ":" (stagger) only changes order, and we sort
-            frames.update(_inclusive_range(start, end, 1.0) if op == ":" else stepped)
+            frames.update(_inclusive_range(start, end, 1.0 if op == ":" else step))
+    if not frames:
+        raise FrameSpecError(f"{spec.strip()[:40]!r} selects no frames")
     return tuple(sorted(frames))

@@ -55,6 +55,7 @@ from volskin_cli.options import RegionOptions
 from volskin_cli.volume import CappedVolumes, cross_rows
 
 FORMAT_VERSION = 1
+MAX_STORED_BYTES = 512 * 2**20  # decoded arrays of one saved precompute (~4M-point meshes)
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
@@ -181,17 +182,79 @@ class Precomputed:
         return buffer.getvalue()
 
     @classmethod
-    def from_bytes(cls, data: bytes) -> Precomputed:
-        """Load :meth:`to_bytes` output; a different format version raises ``ValueError``."""
+    def from_bytes(cls, data: bytes, *, max_bytes: int = MAX_STORED_BYTES) -> Precomputed:
+        """Load :meth:`to_bytes` output. A different format version, arrays decoding to more
+        than ``max_bytes``, or stored data that :func:`stored_problem` refuses raise
+        ``ValueError``: a rig file is checked, not trusted."""
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            decoded = sum(info.file_size for info in npz.zip.infolist())
+            if decoded > max_bytes:
+                raise ValueError(f"stored arrays decode to {decoded:,} bytes "
+                                 f"(at most {max_bytes:,})")
             meta = json.loads(npz["meta"].tobytes().decode())
-            if meta.get("format_version") != FORMAT_VERSION:
-                raise ValueError(f"precompute format version {meta.get('format_version')!r}, "
+            if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
+                version = meta.get("format_version") if isinstance(meta, dict) else None
+                raise ValueError(f"precompute format version {version!r}, "
                                  f"expected {FORMAT_VERSION}")
             arrays = {name: npz[name] for name in _STORED}
-        return cls(num_points=int(meta["num_points"]),
-                   region_joints=tuple(meta["region_joints"]),
-                   scale=float(meta["scale"]), fingerprint=meta["fingerprint"], **arrays)
+        problem = stored_problem(meta, arrays)
+        if problem:
+            raise ValueError(problem)
+        pre = cls(num_points=int(meta["num_points"]),
+                  region_joints=tuple(meta["region_joints"]),
+                  scale=float(meta["scale"]), fingerprint=meta["fingerprint"], **arrays)
+        if not np.isfinite(pre.rest_volumes).all():
+            raise ValueError("stored geometry gives non-finite rest volumes")
+        return pre
+
+
+def stored_problem(meta: dict, arrays: dict[str, np.ndarray]) -> str | None:
+    """Why saved precompute data is not what :func:`prepare_mesh` can produce, or None:
+    kinds, shapes, index ranges, finiteness, γ in [0, 1] (the shapes :class:`Precomputed`
+    documents). A tampered or corrupt rig then fails here, never inside the solver."""
+    if not (isinstance(meta.get("num_points"), int) and meta["num_points"] >= 0):
+        return "num_points is not a non-negative integer"
+    joints = meta.get("region_joints")
+    if not (isinstance(joints, list) and all(isinstance(j, str) for j in joints)):
+        return "region_joints is not a list of joint names"
+    if not isinstance(meta.get("fingerprint"), str):
+        return "fingerprint is not a string"
+    scale = meta.get("scale")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) \
+            or not (np.isfinite(scale) and scale >= 0):
+        return "scale is not a finite non-negative number"
+    kinds = {"weld_map": "iu", "triangles": "iu", "triangle_face": "iu", "face_regions": "iu",
+             "region_pinned": "b", "region_fallback": "b", "welded_points": "f",
+             "welded_gamma": "f", "vertex_area": "f", "edge_length": "f"}
+    for name, kind in kinds.items():
+        if arrays[name].dtype.kind not in kind:
+            return f"{name} has dtype {arrays[name].dtype}"
+    welded, regions = len(arrays["welded_gamma"]), len(joints)
+    shapes = {"weld_map": (meta["num_points"],), "welded_points": (welded, 3),
+              "triangles": (-1, 3), "triangle_face": (len(arrays["triangles"]),),
+              "face_regions": (-1,), "region_pinned": (regions,), "region_fallback": (regions,),
+              "welded_gamma": (welded,), "vertex_area": (welded,), "edge_length": (welded,)}
+    for name, shape in shapes.items():
+        got = arrays[name].shape
+        if len(got) != len(shape) or any(s not in (-1, n) for s, n in zip(shape, got)):
+            return f"{name} has shape {got}, expected {shape}"
+    faces = len(arrays["face_regions"])
+    ranges = {"weld_map": (0, welded), "triangles": (0, welded),
+              "triangle_face": (0, faces), "face_regions": (-1, regions)}
+    for name, (low, high) in ranges.items():
+        values = arrays[name]
+        if values.size and (values.min() < low or values.max() >= high):
+            return f"{name} holds values outside {low}..{high - 1}"
+    for name in ("welded_points", "welded_gamma", "vertex_area", "edge_length"):
+        if not np.isfinite(arrays[name]).all():
+            return f"{name} holds non-finite values"
+    gamma = arrays["welded_gamma"]
+    if gamma.size and (gamma.min() < 0 or gamma.max() > 1):
+        return "welded_gamma holds values outside [0, 1]"
+    for name in ("vertex_area", "edge_length"):
+        if arrays[name].size and arrays[name].min() < 0:
+            return f"{name} holds negative values"
+    return None
 
 
 def compute_fingerprint(bind_points, face_vertex_counts, face_vertex_indices, joint_indices,

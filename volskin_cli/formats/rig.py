@@ -12,9 +12,10 @@ import zipfile
 from pathlib import Path
 
 from ..errors import InputMissingError, RigError
-from ..regions import Precomputed
+from ..regions import MAX_STORED_BYTES, Precomputed
 
 RIG_VERSION = 1
+MAX_MANIFEST_BYTES = 16 * 2**20
 _EPOCH = (1980, 1, 1, 0, 0, 0)
 
 
@@ -32,15 +33,39 @@ def write_rig(path: Path, entries: dict[str, Precomputed]) -> None:
 
 
 def read_rig(path: Path) -> dict[str, Precomputed]:
-    """Prim path -> precompute; a file that is not a volskin rig is a one-line error."""
+    """Prim path -> precompute; a file that is not a volskin rig, or whose stored data is out
+    of shape or range (``regions.stored_problem``), is a one-line error. Entry sizes are
+    checked before anything is decompressed, and reads stop at the limit whatever the
+    headers claim."""
     if not path.is_file():
         raise InputMissingError(path, "no such rig file")
     try:
         with zipfile.ZipFile(path) as archive:
-            manifest = json.loads(archive.read("manifest.json"))
-            if manifest.get("volskin_rig") != RIG_VERSION:
-                raise RigError(path, f"unsupported rig version {manifest.get('volskin_rig')!r}")
-            return {item["prim_path"]: Precomputed.from_bytes(archive.read(item["entry"]))
-                    for item in manifest["meshes"]}
-    except (zipfile.BadZipFile, KeyError, ValueError, TypeError) as error:
+            manifest = json.loads(_read_entry(archive, "manifest.json", MAX_MANIFEST_BYTES))
+            if not isinstance(manifest, dict) or manifest.get("volskin_rig") != RIG_VERSION:
+                version = manifest.get("volskin_rig") if isinstance(manifest, dict) else None
+                raise RigError(path, f"unsupported rig version {version!r}")
+            entries = {}
+            for item in manifest["meshes"]:
+                prim_path = item["prim_path"]
+                try:
+                    entries[prim_path] = Precomputed.from_bytes(
+                        _read_entry(archive, item["entry"], MAX_STORED_BYTES))
+                except ValueError as error:
+                    raise RigError(path, f"entry for {prim_path} is invalid ({error})") from None
+            return entries
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, KeyError, ValueError, TypeError,
+            EOFError, OSError) as error:
         raise RigError(path, f"not a volskin rig file ({error})") from None
+
+
+def _read_entry(archive: zipfile.ZipFile, name: str, limit: int) -> bytes:
+    """One entry's bytes, refused when it claims or turns out to hold more than ``limit``."""
+    info = archive.getinfo(name)
+    if info.file_size > limit:
+        raise ValueError(f"entry {name} holds {info.file_size:,} bytes (at most {limit:,})")
+    with archive.open(info) as entry:
+        data = entry.read(limit + 1)
+    if len(data) > limit:
+        raise ValueError(f"entry {name} holds more than {limit:,} bytes")
+    return data

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
-from ..errors import InputError, InputMissingError
+from ..errors import InputError, InputMissingError, native_message
 from ..frames import MAX_FRAMES, frame_cap_problem
 from ..model import (
     CURVES,
@@ -46,7 +46,7 @@ def open_stage(path: Path) -> Usd.Stage:
     try:
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
     except Tf.ErrorException as error:
-        raise InputError(path, f"not a readable USD file ({_first_line(error)})") from None
+        raise InputError(path, f"not a readable USD file ({native_message(error)})") from None
     if stage is None:
         raise InputError(path, "not a readable USD file")
     return stage
@@ -69,7 +69,7 @@ def read_usd(path: Path, *, frames: Sequence[float] | None = None,
         files = tuple(Path(layer.realPath) for layer in stage.GetUsedLayers() if layer.realPath)
         info = _stage_info(stage)
     except Tf.ErrorException as error:
-        raise InputError(path, f"USD error while reading ({_first_line(error)})") from None
+        raise InputError(path, f"USD error while reading ({native_message(error)})") from None
     if not meshes and not rigid:
         raise InputError(path, "nothing to bake: no skinned prim under a SkelRoot")
     return Scene(
@@ -98,8 +98,9 @@ def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
     roots = []
     for prim in stage.Traverse(PREDICATE):  # an iterative walk: safe at any depth
         if prim.GetPath().pathElementCount > MAX_PRIM_DEPTH:
-            raise InputError(path, f"prim hierarchy deeper than {MAX_PRIM_DEPTH} levels",
-                             prim=str(prim.GetPath().GetPrefixes()[MAX_PRIM_DEPTH]))
+            top = prim.GetPath().GetPrefixes()[2]
+            raise InputError(path, f"prim hierarchy deeper than {MAX_PRIM_DEPTH} levels "
+                                   f"(under {top})")
         if prim.IsA(UsdSkel.Root):
             roots.append(UsdSkel.Root(prim))
     for root in roots:
@@ -227,9 +228,6 @@ def _ancestors(prim: Usd.Prim):
         prim = prim.GetParent()
 
 
-def _first_line(error: Exception) -> str:
-    text = str(error).strip().splitlines()
-    return text[-1].strip(" -") if text else type(error).__name__
 
 
 def _matrix(m: Gf.Matrix4d) -> np.ndarray:
@@ -297,6 +295,8 @@ class _PrimReader:
                 if prim.IsA(UsdGeom.Xformable):
                     times.update(UsdGeom.Xformable(prim).GetTimeSamples())
                 prim = prim.GetParent()
+        if not all(map(np.isfinite, times)):
+            raise self.error("time samples of its skinning inputs are not finite")
         ordered = sorted(times)
         if len(ordered) > 1 and self.stage.HasAuthoredTimeCodeRange():
             times.update(self._playback_times(ordered[0], ordered[-1]))
@@ -317,15 +317,17 @@ class _PrimReader:
         if not (step > 0 and end >= start):
             return []
         count = float(np.floor((end - start) / step + 1)) + 1
-        # Only the indices that can land in [first, last] (one spare each side for rounding).
-        low = max(0.0, float(np.floor((first - start) / step)) - 1)
-        high = min(count - 1, float(np.ceil((last - start) / step)) + 1)
+        # Only the indices that land in [first, last], counted before any is built; the
+        # list takes one spare index each side against rounding and is then filtered.
+        low = max(0.0, float(np.ceil((first - start) / step)))
+        high = min(count - 1, float(np.floor((last - start) / step)))
         if high < low:
             return []
         problem = frame_cap_problem(high - low + 1, self.max_frames)
         if problem:
             raise self.error(f"default frame set: {problem}")
-        playback = start + step * np.arange(int(low), int(high) + 1, dtype=np.float64)
+        indices = np.arange(max(low - 1, 0), min(high + 1, count - 1) + 1, dtype=np.float64)
+        playback = start + step * indices
         return [float(t) for t in playback if first <= t <= last]
 
     @property
@@ -474,7 +476,7 @@ class _PrimReader:
         try:
             result = self.query.ComputeVaryingJointInfluences(num_points, time)
         except Tf.ErrorException as error:
-            raise self.error(f"joint influences cannot be read ({_first_line(error)})") from None
+            raise self.error(f"joint influences cannot be read ({native_message(error)})") from None
         indices, weights = result if result is not None else (None, None)
         if indices is None or weights is None or k < 1 or len(indices) != num_points * k:
             raise self.error("joint influences do not match the point count")
@@ -535,7 +537,11 @@ class _PrimReader:
         expected = num_face_vertices if interpolation == UsdGeom.Tokens.faceVarying else num_points
         if len(normals) != expected:
             raise self.error(f"{len(normals)} normals for {expected} {interpolation} elements")
-        return np.array(normals, dtype=np.float32), str(interpolation)
+        normals = np.array(normals, dtype=np.float32)
+        if not np.isfinite(normals).all():
+            raise self.error(f"{int((~np.isfinite(normals)).any(axis=1).sum())} normals are "
+                             "not finite")
+        return normals, str(interpolation)
 
     def _joint_parents(self) -> np.ndarray:
         position = {name: i for i, name in enumerate(self.joint_names)}

@@ -13,8 +13,9 @@ import re
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
+from ..errors import InputError, native_message
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 
 REGION_PRIMVAR = "volskin:region"
@@ -48,10 +49,14 @@ def write_usd(baked: BakedScene, path: Path) -> None:
 def _output_stage(baked: BakedScene) -> Usd.Stage:
     scene = baked.scene
     if scene.format == "usd":
-        source = Usd.Stage.Open(str(scene.source), Usd.Stage.LoadAll)
-        _uninstance(source, [cache.mesh.prim_path for cache in baked.meshes]
-                    + [rigid.prim_path for rigid in scene.rigid_prims])
-        return Usd.Stage.Open(source.Flatten(addSourceFileComment=False))
+        try:  # the source is read once more, whole: corrupt values may surface only here
+            source = Usd.Stage.Open(str(scene.source), Usd.Stage.LoadAll)
+            _uninstance(source, [cache.mesh.prim_path for cache in baked.meshes]
+                        + [rigid.prim_path for rigid in scene.rigid_prims])
+            return Usd.Stage.Open(source.Flatten(addSourceFileComment=False))
+        except Tf.ErrorException as error:
+            raise InputError(scene.source, "USD error while reading "
+                                           f"({native_message(error)})") from None
     stage = Usd.Stage.CreateInMemory()
     _set_stage_info(stage, scene.stage)
     return stage

@@ -1,0 +1,348 @@
+"""Hostile USD input through the real CLI (issue 13): every numeric input checked, malformed
+influences and topology named, degenerate geometry baked as skinned, missing layers refused,
+corrupt crate files and deep hierarchies refused without a crash."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import KHRONOS, SAMPLES
+from make_samples import write_character
+from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
+from test_bad_input import assert_clean_failure, edited_character
+
+NAN, INF = float("nan"), float("inf")
+ARM, SKELETON, ANIM = "/Character/Arm", "/Character/Skeleton", "/Character/Skeleton/Anim"
+
+
+def _binding(stage):
+    return UsdSkel.BindingAPI(stage.GetPrimAtPath(ARM))
+
+
+def _anim(stage):
+    return UsdSkel.Animation(stage.GetPrimAtPath(ANIM))
+
+
+def _skeleton(stage):
+    return UsdSkel.Skeleton(stage.GetPrimAtPath(SKELETON))
+
+
+def _mesh(stage):
+    return UsdGeom.Mesh(stage.GetPrimAtPath(ARM))
+
+
+def _edit_array(attr, edit, dtype):
+    values = np.array(attr.Get(), dtype=dtype)
+    attr.Set(type(attr.Get()).FromNumpy(np.ascontiguousarray(edit(values))))
+
+
+def _points(stage, edit):
+    _edit_array(_mesh(stage).GetPointsAttr(), lambda p: edit(p).astype(np.float32), np.float32)
+
+
+def _face_indices(stage, edit):
+    _edit_array(_mesh(stage).GetFaceVertexIndicesAttr(), lambda i: edit(i).astype(np.int32),
+                np.int32)
+
+
+def _set_index(position, value):
+    def edit(values):
+        values[position] = value
+        return values
+    return edit
+
+
+def _sparse_animation(stage):
+    """The animation drives only j0/j1, and restTransforms cover only one of two joints."""
+    anim = _anim(stage)
+    anim.GetJointsAttr().Set(Vt.TokenArray(["j0/j1"]))
+    for attr, value in ((anim.GetRotationsAttr(), Vt.QuatfArray([Gf.Quatf(1)])),
+                        (anim.GetTranslationsAttr(), Vt.Vec3fArray([Gf.Vec3f(1, 0, 0)]))):
+        for time in attr.GetTimeSamples():
+            attr.Set(value, time)
+    anim.GetScalesAttr().Set(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)]))
+    _skeleton(stage).GetRestTransformsAttr().Set(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
+
+
+def _time_sampled_points(stage):
+    attr = _mesh(stage).GetPointsAttr()
+    points = np.array(attr.Get(), np.float32)
+    attr.Set(Vt.Vec3fArray.FromNumpy(points), 1)
+    points[3] = NAN
+    attr.Set(Vt.Vec3fArray.FromNumpy(points), 7)
+
+
+# defect: (edit, prim, attribute words in the message)
+REFUSED = {
+    "NaN animation rotation": (
+        lambda st: _anim(st).GetRotationsAttr().Set(
+            Vt.QuatfArray([Gf.Quatf(NAN, 0, 0, 0)] * 2), 5), ANIM, "rotations at time 5"),
+    "Inf animation translation": (
+        lambda st: _anim(st).GetTranslationsAttr().Set(
+            Vt.Vec3fArray([Gf.Vec3f(INF, 0, 0)] * 2), 3), ANIM, "translations at time 3"),
+    "NaN animation scale": (
+        lambda st: _anim(st).GetScalesAttr().Set(Vt.Vec3hArray([Gf.Vec3h(NAN, 1, 1)] * 2)),
+        ANIM, "scales"),
+    "NaN blend shape weight": (
+        lambda st: (_anim(st).CreateBlendShapesAttr().Set(Vt.TokenArray(["smile"])),
+                    _anim(st).CreateBlendShapeWeightsAttr().Set(Vt.FloatArray([NAN]), 2)),
+        ANIM, "blendShapeWeights at time 2"),
+    "NaN bindTransforms": (
+        lambda st: _skeleton(st).GetBindTransformsAttr().Set(
+            Vt.Matrix4dArray([Gf.Matrix4d(1), Gf.Matrix4d(NAN)])), SKELETON, "bindTransforms"),
+    "singular bindTransforms": (
+        lambda st: _skeleton(st).GetBindTransformsAttr().Set(
+            Vt.Matrix4dArray([Gf.Matrix4d(1), Gf.Matrix4d(0)])), SKELETON,
+        "bindTransforms[1] (j0/j1) is singular"),
+    "NaN restTransforms": (
+        lambda st: _skeleton(st).GetRestTransformsAttr().Set(
+            Vt.Matrix4dArray([Gf.Matrix4d(INF)] * 2)), SKELETON, "restTransforms"),
+    "short restTransforms under a sparse animation": (
+        _sparse_animation, SKELETON, "restTransforms has 1 entries for 2 joints"),
+    "NaN xformOp on the mesh": (
+        lambda st: UsdGeom.Xformable(st.GetPrimAtPath(ARM)).AddTranslateOp().Set(
+            Gf.Vec3d(NAN, 0, 0)), ARM, "xformOps"),
+    "NaN xformOp on the SkelRoot": (
+        lambda st: UsdGeom.Xformable(st.GetPrimAtPath("/Character")).AddScaleOp().Set(
+            Gf.Vec3f(1, INF, 1), 4), "/Character:", "xformOps"),
+    "zero scale on the mesh": (
+        lambda st: UsdGeom.Xformable(st.GetPrimAtPath(ARM)).AddScaleOp().Set(
+            Gf.Vec3f(0, 0, 0)), ARM, "singular"),
+    "NaN geomBindTransform": (
+        lambda st: _binding(st).CreateGeomBindTransformAttr().Set(Gf.Matrix4d(NAN)), ARM,
+        "primvars:skel:geomBindTransform"),
+    "NaN time-sampled point": (_time_sampled_points, ARM, "points at time 2 are not finite"),
+    "NaN normal": (
+        lambda st: _mesh(st).CreateNormalsAttr().Set(
+            Vt.Vec3fArray([Gf.Vec3f(0, NAN, 1)] * len(_mesh(st).GetPointsAttr().Get()))),
+        ARM, "normals are not finite"),
+    "faceVertexIndices out of range": (
+        lambda st: _face_indices(st, _set_index(5, 100000)), ARM, "faceVertexIndices", "100000"),
+    "negative faceVertexIndices": (
+        lambda st: _face_indices(st, _set_index(0, -3)), ARM, "faceVertexIndices", "-3"),
+    "jointWeights shorter than jointIndices": (
+        lambda st: _edit_array(_binding(st).GetJointWeightsPrimvar().GetAttr(),
+                               lambda w: w[:-3], np.float32),
+        ARM, "primvars:skel:jointIndices has 804 values but primvars:skel:jointWeights has 801"),
+    "jointIndices shorter than jointWeights": (
+        lambda st: _edit_array(_binding(st).GetJointIndicesPrimvar().GetAttr(),
+                               lambda i: i[:-1], np.int32),
+        ARM, "primvars:skel:jointIndices has 803 values"),
+    "points shorter than the influences": (
+        lambda st: _points(st, lambda p: p[:-4]), ARM, "for 398 points × 2 influences"),
+    "elementSize mismatch": (
+        lambda st: _binding(st).GetJointWeightsPrimvar().SetElementSize(4), ARM,
+        "jointWeights elementSize 4 differs from primvars:skel:jointIndices elementSize 2"),
+    "unknown skinning method": (
+        lambda st: _binding(st).CreateSkinningMethodAttr().Set("bogus"), ARM,
+        "skel:skinningMethod 'bogus'"),
+}
+
+
+@pytest.mark.parametrize("defect", sorted(REFUSED))
+def test_hostile_usd_is_refused(defect, tmp_path, cli):
+    edit, *needles = REFUSED[defect]
+    source = edited_character(tmp_path, edit)
+    out = tmp_path / "out.usdc"
+    result = cli("bake", source, out, "--method", "none", "--progress", "none")
+    assert_clean_failure(result, out, 65, f"{source}:", *needles)
+
+
+def _baked_points(path, prim=ARM):
+    stage = Usd.Stage.Open(str(path))
+    attr = stage.GetPrimAtPath(prim).GetAttribute("points")
+    return np.array([np.array(attr.Get(t)) for t in attr.GetTimeSamples()])
+
+
+def test_unused_out_of_range_joint_index_names_joint_zero(tmp_path, cli):
+    """As in glTF: a slot with weight 0 may hold any index; it is read as joint 0."""
+    def unused_slots(stage, value):
+        binding = _binding(stage)
+        weights = np.array(binding.GetJointWeightsPrimvar().Get())
+        assert (weights == 0).sum() > 10
+        _edit_array(binding.GetJointIndicesPrimvar().GetAttr(),
+                    lambda i: np.where(weights == 0, value, i), np.int32)
+
+    (tmp_path / "hostile").mkdir()
+    (tmp_path / "reference").mkdir()
+    hostile = edited_character(tmp_path / "hostile", lambda st: unused_slots(st, 57))
+    reference = edited_character(tmp_path / "reference", lambda st: unused_slots(st, 0))
+    for source in (hostile, reference):
+        run = cli("bake", source, source.with_suffix(".out.usdc"), "--method", "none", "--quiet")
+        assert run.returncode == 0, run.stderr
+    assert np.array_equal(_baked_points(hostile.with_suffix(".out.usdc")),
+                          _baked_points(reference.with_suffix(".out.usdc")))
+
+
+def _repeat_first_index(stage):
+    counts = np.array(_mesh(stage).GetFaceVertexCountsAttr().Get())
+    starts = np.cumsum(counts) - counts
+    _face_indices(stage, lambda i: i[starts].repeat(counts))
+
+
+DEGENERATE = {
+    "all points equal": (lambda st: _points(st, lambda p: p * 0 + 1), "all bind-pose points"),
+    "zero geomBindTransform": (
+        lambda st: _binding(st).CreateGeomBindTransformAttr().Set(Gf.Matrix4d(0)),
+        "singular geomBindTransform"),
+    "repeated-index faces": (_repeat_first_index, "no face has area"),
+    "collinear points (zero-area faces)": (lambda st: _points(st, lambda p: p * [1, 0, 0]),
+                                           "no face has area"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(DEGENERATE))
+def test_degenerate_mesh_is_baked_as_skinned(case, tmp_path, cli):
+    edit, reason = DEGENERATE[case]
+    source = edited_character(tmp_path, edit)
+    out, plain, report = tmp_path / "out.usdc", tmp_path / "plain.usdc", tmp_path / "r.json"
+    result = cli("bake", source, out, "--report", report, "--progress", "none")
+    assert result.returncode == 0, result.stderr
+    warnings = [line for line in result.stderr.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and "baked as skinned" in warnings[0] and reason in warnings[0]
+    mesh = json.loads(report.read_text())["meshes"][0]
+    assert mesh["corrected"] is False and reason in mesh["uncorrected_reason"]
+    assert cli("bake", source, plain, "--method", "none", "--quiet").returncode == 0
+    assert np.array_equal(_baked_points(out), _baked_points(plain))
+
+
+def test_region_without_area_stays_skinned_and_the_rest_is_corrected(tmp_path, cli):
+    """Faces of the first joint's half collapse to repeated indices: that region has no rest
+    volume and is left alone, the other one is still corrected."""
+    def collapse_first_half(stage):
+        counts = np.array(_mesh(stage).GetFaceVertexCountsAttr().Get())
+        starts = np.cumsum(counts) - counts
+        half = len(counts) // 2
+
+        def edit(indices):
+            indices[:starts[half]] = indices[starts[:half]].repeat(counts[:half])
+            return indices
+        _face_indices(stage, edit)
+
+    source = edited_character(tmp_path, collapse_first_half)
+    out, report = tmp_path / "out.usda", tmp_path / "r.json"
+    result = cli("bake", source, out, "--report", report, "--progress", "none")
+    assert result.returncode == 0, result.stderr
+    assert "without rest volume stay as skinned" in result.stderr
+    frames = json.loads(report.read_text())["meshes"][0]["per_frame"]
+    reasons = {r["reason"] for f in frames for r in f["regions"] if not r["corrected"]}
+    assert reasons == {"zero rest volume"}
+    assert any(r["corrected"] for f in frames for r in f["regions"])
+    assert np.isfinite(_baked_points(out)).all()
+
+
+@pytest.mark.parametrize("arc", ["sublayer", "reference", "payload"])
+def test_missing_layer_is_refused_unless_allowed(arc, tmp_path, cli):
+    source = write_character(tmp_path / "shot.usda")
+    stage = Usd.Stage.Open(str(source))
+    layer = stage.GetRootLayer()
+    if arc == "sublayer":
+        layer.subLayerPaths.append("./gone_layer.usda")
+    else:
+        prim = stage.DefinePrim("/Character/Prop")
+        arcs = prim.GetReferences() if arc == "reference" else prim.GetPayloads()
+        (arcs.AddReference if arc == "reference" else arcs.AddPayload)("./gone_layer.usda",
+                                                                        "/Prop")
+    layer.Save()
+    out = tmp_path / "out.usdc"
+    result = cli("bake", source, out, "--method", "none", "--progress", "none")
+    assert_clean_failure(result, out, 66, f"{source}:", "missing layer", "gone_layer.usda")
+    allowed = cli("bake", source, out, "--method", "none", "--progress", "none",
+                  "--allow-missing-layers")
+    assert allowed.returncode == 0, allowed.stderr
+    assert "volskin: warning: missing layer ignored" in allowed.stderr
+    assert len(_baked_points(out)) == 24
+
+
+def test_deep_hierarchy_is_refused_before_native_traversal(tmp_path, cli):
+    source = tmp_path / "deep.usda"
+    depth = 5000  # far past the cap; 50k crashed the XformCache before the cap
+    source.write_text("#usda 1.0\n" + 'def Xform "p" {\n' * depth + "}\n" * depth)
+    out = tmp_path / "out.usdc"
+    result = cli("bake", source, out)
+    assert_clean_failure(result, out, 65, f"{source}:", "deeper than 1000 levels")
+
+
+def _flip(data: bytes, offset: int) -> bytes:
+    flipped = bytearray(data)
+    flipped[offset] ^= 0xFF
+    return bytes(flipped)
+
+
+def test_bit_flipped_crate_files_are_baked_or_refused(tmp_path):
+    """Every corruption of a real usdc either bakes or is bad input (65): never an internal
+    error, a traceback or a hang. Offsets spread over the whole file, plus known ones that
+    raised Tf errors after the stage opened (crate values, property specs)."""
+    good = tmp_path / "good.usdc"
+    Usd.Stage.Open(str(SAMPLES / "elbow.usda")).Export(str(good))
+    data = good.read_bytes()
+    offsets = sorted({*range(0, len(data), len(data) // 24), 149, 5684, 5833, 7180})
+    outcomes = {}
+    for offset in offsets:
+        source = tmp_path / f"flip{offset}.usdc"
+        source.write_bytes(_flip(data, offset))
+        out = tmp_path / f"out{offset}.usda"
+        result = subprocess.run(
+            [sys.executable, "-m", "volskin_cli", "bake", source, out, "--method", "none",
+             "--quiet"], capture_output=True, text=True, errors="replace", timeout=120)
+        errors = [line for line in result.stderr.splitlines() if line.startswith("volskin:")]
+        assert result.returncode in (0, 65), (offset, result.stderr[-500:])
+        assert "Traceback" not in result.stderr, offset
+        if result.returncode:
+            assert len(errors) == 1 and str(source) in errors[0], (offset, errors)
+            assert not out.exists()
+        outcomes[offset] = result.returncode
+    assert 0 in outcomes.values() and 65 in outcomes.values()
+
+
+def test_usd_default_frame_range_is_capped_without_building_it(tmp_path, cli):
+    def huge_range(stage):
+        stage.SetEndTimeCode(1e9)
+        rotations = _anim(stage).GetRotationsAttr()
+        rotations.Set(rotations.Get(24), 1e9)
+
+    source = edited_character(tmp_path, huge_range)
+    out = tmp_path / "out.usdc"
+    result = cli("bake", source, out, "--method", "none")
+    assert_clean_failure(result, out, 65, f"{source}:", "default frame set",
+                         "1,000,000,000 frames exceed the limit of 100,000", "--max-frames")
+
+
+def test_huge_stage_range_with_few_samples_bakes_only_those_frames(tmp_path, cli):
+    source = edited_character(tmp_path, lambda st: st.SetEndTimeCode(1e12))
+    out = tmp_path / "out.usdc"
+    result = cli("bake", source, out, "--method", "none", "--quiet")
+    assert result.returncode == 0, result.stderr
+    assert len(_baked_points(out)) == 24
+
+
+def test_max_frames_caps_default_and_explicit_frame_sets(tmp_path, cli):
+    source = SAMPLES / "elbow.usda"
+    out = tmp_path / "out.usdc"
+    result = cli("bake", source, out, "--method", "none", "--max-frames", "10")
+    assert_clean_failure(result, out, 65, f"{source}:", "24 frames exceed the limit of 10")
+    explicit = cli("bake", source, out, "--frames", "1-11", "--max-frames", "10")
+    assert explicit.returncode == 2 and "--frames" in explicit.stderr
+    assert "11 frames exceed the limit of 10" in explicit.stderr and not out.exists()
+    # The flag raises the cap, whatever its position on the command line.
+    assert cli("bake", source, out, "--frames", "1-3", "--max-frames", "3", "--method",
+               "none", "--quiet").returncode == 0
+
+
+def test_gltf_default_range_goes_through_the_same_cap(tmp_path, cli):
+    glb = KHRONOS / "RiggedSimple.gltf"
+    out = tmp_path / "out.usdc"
+    result = cli("bake", glb, out, "--method", "none", "--max-frames", "5")
+    assert_clean_failure(result, out, 65, f"{glb}:", "frames exceed the limit of 5")
+
+
+def test_long_frame_spec_is_refused_while_parsing(tmp_path, cli):
+    spec = ",".join(["1-99999999x0.5"] * 21)[:299]
+    out = tmp_path / "out.usdc"
+    result = cli("bake", SAMPLES / "elbow.usda", out, "--frames", spec)
+    assert result.returncode == 2 and "exceed the limit of 100,000" in result.stderr
+    assert not out.exists()
