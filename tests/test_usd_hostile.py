@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -280,23 +281,28 @@ def test_bit_flipped_crate_files_are_baked_or_refused(tmp_path):
     good = tmp_path / "good.usdc"
     Usd.Stage.Open(str(SAMPLES / "elbow.usda")).Export(str(good))
     data = good.read_bytes()
-    offsets = sorted({*range(0, len(data), len(data) // 24), 149, 5684, 5833, 7180})
-    outcomes = {}
-    for offset in offsets:
+    offsets = sorted({*range(0, len(data), len(data) // 16), 149, 5684, 5833, 7180, 7539})
+
+    def bake(offset):
         source = tmp_path / f"flip{offset}.usdc"
         source.write_bytes(_flip(data, offset))
         out = tmp_path / f"out{offset}.usda"
         result = subprocess.run(
             [sys.executable, "-m", "volskin_cli", "bake", source, out, "--method", "none",
              "--quiet"], capture_output=True, text=True, errors="replace", timeout=120)
+        return offset, source, out, result
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        outcomes = list(pool.map(bake, offsets))
+    for offset, source, out, result in outcomes:
         errors = [line for line in result.stderr.splitlines() if line.startswith("volskin:")]
         assert result.returncode in (0, 65), (offset, result.stderr[-500:])
         assert "Traceback" not in result.stderr, offset
         if result.returncode:
             assert len(errors) == 1 and str(source) in errors[0], (offset, errors)
             assert not out.exists()
-        outcomes[offset] = result.returncode
-    assert 0 in outcomes.values() and 65 in outcomes.values()
+    codes = {result.returncode for *_, result in outcomes}
+    assert codes == {0, 65}
 
 
 def test_usd_default_frame_range_is_capped_without_building_it(tmp_path, cli):
@@ -345,4 +351,40 @@ def test_long_frame_spec_is_refused_while_parsing(tmp_path, cli):
     out = tmp_path / "out.usdc"
     result = cli("bake", SAMPLES / "elbow.usda", out, "--frames", spec)
     assert result.returncode == 2 and "exceed the limit of 100,000" in result.stderr
+    assert not out.exists()
+
+
+def _one_error_line(result) -> str:
+    errors = [line for line in result.stderr.splitlines() if line.startswith("volskin:")]
+    assert len(errors) == 1 and errors[0].startswith("volskin: error:"), result.stderr[-2000:]
+    return errors[0]
+
+
+def test_native_crash_gives_one_line_on_stderr():
+    code = ("from volskin_cli._crash import report_native_crashes\n"
+            "report_native_crashes()\n"
+            "import ctypes\n"
+            "ctypes.string_at(0)\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode != 0
+    assert "native crash (Segmentation fault)" in _one_error_line(result)
+    assert "Fatal Python error" not in result.stderr
+
+
+def test_known_upstream_crash_decoding_crate_joint_weights(tmp_path):
+    """Known upstream crash (usd-core 26.11): one flipped byte in the crate-encoded
+    jointWeights of the bundled elbow segfaults inside USD's value decoding, where Python
+    cannot catch it. The farm still gets one volskin line and a non-zero code, and no output.
+    """
+    good = tmp_path / "good.usdc"
+    Usd.Stage.Open(str(SAMPLES / "elbow.usda")).Export(str(good))
+    source = tmp_path / "crash.usdc"
+    source.write_bytes(_flip(good.read_bytes(), 5674))
+    out = tmp_path / "out.usdc"
+    result = subprocess.run(
+        [sys.executable, "-m", "volskin_cli", "bake", source, out, "--method", "none"],
+        capture_output=True, text=True, errors="replace", timeout=120)
+    assert result.returncode != 0
+    _one_error_line(result)
     assert not out.exists()

@@ -29,7 +29,7 @@ Exit codes:
   64   bad config or preset
   65   bad input data (malformed skin, bad weights, joint index out of range,
        nothing to bake, rig does not match)
-  66   input file missing or unreadable
+  66   input file missing or unreadable, or a USD layer it needs is missing
   69   input needs an unsupported feature (e.g. a required glTF extension)
   70   internal error (a bug: please report it)
   73   cannot create the output (missing folder, permission, OUT equals IN)

@@ -20,9 +20,9 @@ from .bake import (
     check_source,
     is_correctable,
     prepare_scene_mesh,
+    read_input,
 )
 from .errors import InputError, OutputError, UnsupportedError
-from .formats import read_scene
 from .skinning import NativeSkinner
 
 
@@ -55,7 +55,7 @@ def preview(source: Path, frame: float, out: Path, options: BakeOptions = BakeOp
 def compute_preview(source: Path, frame: float, options: BakeOptions = BakeOptions(), *,
                     out: Path | None = None) -> PreviewData:
     """Bake the first correctable mesh of ``source`` and collect what the preview draws."""
-    scene = read_scene(source, options.read_options())
+    scene = read_input(source, options)
     if out is not None:
         check_outputs([out], scene.files)
     mesh = next((m for m in scene.meshes if is_correctable(m)), None)
