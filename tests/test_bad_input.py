@@ -228,3 +228,40 @@ def test_zip_bomb_rig_entry_is_refused_before_reading(tmp_path, cli):
     out = tmp_path / "out.usda"
     result = cli("bake", SAMPLES / "elbow.usda", out, "--rig", rig, "--progress", "none")
     assert_clean_failure(result, out, 65, str(rig), "entry mesh0.bin holds 553,648,128 bytes")
+
+
+def test_zero_filled_gltf_positions_bake_as_skinned(tmp_path, cli):
+    """Degenerate geometry from any format takes the same path: a glTF whose POSITION is all
+    zeros bakes as skinned, with one warning, identical to --method none."""
+    import base64
+    import json
+
+    from conftest import KHRONOS
+    from pxr import Usd
+
+    doc = json.loads((KHRONOS / "RiggedSimple.gltf").read_text())
+    accessor = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]
+    view = doc["bufferViews"][accessor["bufferView"]]
+    header, payload = doc["buffers"][view["buffer"]]["uri"].split(",", 1)
+    data = bytearray(base64.b64decode(payload))
+    start = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
+    data[start:start + 12 * accessor["count"]] = bytes(12 * accessor["count"])
+    doc["buffers"][view["buffer"]]["uri"] = f"{header},{base64.b64encode(data).decode()}"
+    accessor["min"], accessor["max"] = [0.0] * 3, [0.0] * 3
+    source = tmp_path / "zeros.gltf"
+    source.write_text(json.dumps(doc))
+    corrected, plain = tmp_path / "corrected.usda", tmp_path / "plain.usda"
+    result = cli("bake", source, corrected, "--progress", "none")
+    assert result.returncode == 0, result.stderr
+    assert "baked as skinned (uncorrected): all bind-pose points coincide" in result.stderr
+    assert cli("bake", source, plain, "--method", "none", "--quiet").returncode == 0
+
+    def points(path):
+        stage = Usd.Stage.Open(str(path))
+        return [np.array(prim.GetAttribute("points").Get(t)) for prim in stage.Traverse()
+                if prim.HasAttribute("points")
+                for t in prim.GetAttribute("points").GetTimeSamples()]
+
+    assert len(points(plain)) > 1
+    assert all(np.array_equal(a, b) for a, b in zip(points(corrected), points(plain),
+                                                     strict=True))

@@ -82,6 +82,10 @@ REFUSED = {
     "NaN animation rotation": (
         lambda st: _anim(st).GetRotationsAttr().Set(
             Vt.QuatfArray([Gf.Quatf(NAN, 0, 0, 0)] * 2), 5), ANIM, "rotations at time 5"),
+    "overflowing animation quaternion": (
+        lambda st: _anim(st).GetRotationsAttr().Set(
+            Vt.QuatfArray([Gf.Quatf(1, -1.7e38, 0, 0), Gf.Quatf(1)]), 2), ANIM,
+        "rotations at time 2: 1 quaternions have overflowing length"),
     "Inf animation translation": (
         lambda st: _anim(st).GetTranslationsAttr().Set(
             Vt.Vec3fArray([Gf.Vec3f(INF, 0, 0)] * 2), 3), ANIM, "translations at time 3"),

@@ -195,8 +195,13 @@ def _check_skeleton(path: Path, skeleton: UsdSkel.Skeleton,
     bind_matrices = _matrices(binds)
     if not np.isfinite(bind_matrices).all():
         raise InputError(path, "bindTransforms are not finite", prim=prim)
-    if len(bind_matrices) and (np.linalg.cond(bind_matrices) > 1e15).any():
-        singular = int(np.flatnonzero(np.linalg.cond(bind_matrices) > 1e15)[0])
+    # Invertibility is the 3x3 part's (translations do not matter); Gf inverts anything
+    # non-zero, so numerically singular matrices would only give huge transforms.
+    with np.errstate(all="ignore"):
+        singular_joints = np.flatnonzero(~(np.linalg.cond(bind_matrices[:, :3, :3]) <= 1e15)) \
+            if len(bind_matrices) else []
+    if len(singular_joints):
+        singular = int(singular_joints[0])
         raise InputError(path, f"bindTransforms[{singular}] ({joints[singular]}) is singular",
                          prim=prim)
     rests = skeleton.GetRestTransformsAttr().Get() or []
@@ -215,10 +220,21 @@ def _check_animation(path: Path, prim: Usd.Prim) -> None:
             continue
         for time in [Usd.TimeCode.Default(), *map(Usd.TimeCode, attr.GetTimeSamples())]:
             value = attr.Get(time)
-            if value is not None and not np.isfinite(np.asarray(value, np.float64)).all():
-                when = "default value" if time.IsDefault() else f"time {time.GetValue():g}"
+            if value is None:
+                continue
+            values = np.asarray(value, np.float64)
+            when = "default value" if time.IsDefault() else f"time {time.GetValue():g}"
+            if not np.isfinite(values).all():
                 raise InputError(path, f"{name} at {when} are not finite",
                                  prim=str(prim.GetPath()))
+            if name == "rotations" and len(values):
+                # UsdSkel turns quaternions into matrices in float: squared lengths past
+                # float range give infinities (zero gives the identity, as it does natively).
+                length = np.einsum("ij,ij->i", values, values)
+                bad = int((length > 1e30).sum())
+                if bad:
+                    raise InputError(path, f"rotations at {when}: {bad} quaternions have "
+                                           "overflowing length", prim=str(prim.GetPath()))
 
 
 def _ancestors(prim: Usd.Prim):
@@ -346,7 +362,8 @@ class _PrimReader:
                              prim=str(self.skel_prim.GetPath()))
         if not np.isfinite(_matrices(xforms)).all():
             raise InputError(self.path, f"skinning transforms at time {time.GetValue():g} are "
-                             "not finite", prim=str(self.skel_prim.GetPath()))
+                             "not finite (animation or rest values overflow)",
+                             prim=str(self.skel_prim.GetPath()))
         root = _matrix(xforms[0]) if len(xforms) else np.eye(4)
         if self.mapper is not None:
             xforms = self.mapper.RemapTransforms(xforms, Vt.Matrix4dArray(len(self.joint_names)))
