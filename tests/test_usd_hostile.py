@@ -5,6 +5,7 @@ corrupt crate files and deep hierarchies refused without a crash."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -392,3 +393,29 @@ def test_known_upstream_crash_decoding_crate_joint_weights(tmp_path):
     assert result.returncode != 0
     _one_error_line(result)
     assert not out.exists()
+
+
+# Text edits of the bundled elbow: a value of the wrong type where numbers belong.
+WRONG_TYPES = {
+    "string points": (r"point3f\[\] points = \[[^\]]*\]", 'string points = "oops"', ARM,
+                      "points holds a str value, expected point3f[]"),
+    "float faceVertexIndices": (r"int\[\] faceVertexIndices = \[", "float[] faceVertexIndices = [",
+                                ARM, "faceVertexIndices holds a FloatArray value"),
+    "float bindTransforms": (r"uniform matrix4d\[\] bindTransforms = \[[^\n]*\]",
+                             "uniform float[] bindTransforms = [1, 2]", SKELETON,
+                             "bindTransforms holds a FloatArray value, expected matrix4d[]"),
+    "string rotations": (r"quatf\[\] rotations.timeSamples = \{[^}]*\}",
+                         'string rotations = "spin"', ANIM, "rotations holds a str value"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(WRONG_TYPES))
+def test_values_of_the_wrong_type_are_refused(case, tmp_path, cli):
+    pattern, replacement, prim, needle = WRONG_TYPES[case]
+    text, count = re.subn(pattern, replacement, (SAMPLES / "elbow.usda").read_text(), count=1)
+    assert count == 1
+    source = tmp_path / "typed.usda"
+    source.write_text(text)
+    out = tmp_path / "out.usdc"
+    result = cli("bake", source, out, "--method", "none", "--progress", "none")
+    assert_clean_failure(result, out, 65, f"{source}:", prim, needle)

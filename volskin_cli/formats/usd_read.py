@@ -187,6 +187,7 @@ def _check_skeleton(path: Path, skeleton: UsdSkel.Skeleton,
     if not skel_query:
         raise InputError(path, "skeleton cannot be evaluated", prim=str(skeleton.GetPath()))
     prim = str(skeleton.GetPath())
+    _check_value_types(path, skeleton.GetPrim())
     binds = skeleton.GetBindTransformsAttr().Get() or []
     if len(binds) != len(joints):
         raise InputError(
@@ -212,8 +213,24 @@ def _check_skeleton(path: Path, skeleton: UsdSkel.Skeleton,
         _check_animation(path, anim.GetPrim())
 
 
+def _check_value_types(path: Path, prim: Usd.Prim) -> None:
+    """Every authored schema attribute of ``prim`` holds a value of its schema's type: USD
+    hands back whatever was authored (a string where points belong), so check before use."""
+    definition = prim.GetPrimDefinition()
+    for attr in prim.GetAuthoredAttributes():
+        spec = definition.GetAttributeDefinition(attr.GetName())
+        if not spec:
+            continue
+        value = attr.Get(Usd.TimeCode.EarliestTime())
+        expected = spec.GetTypeName()
+        if value is not None and not isinstance(value, type(expected.defaultValue)):
+            raise InputError(path, f"{attr.GetName()} holds a {type(value).__name__} value, "
+                                   f"expected {expected}", prim=str(prim.GetPath()))
+
+
 def _check_animation(path: Path, prim: Usd.Prim) -> None:
     """Every authored value of a SkelAnimation's numeric attributes is finite (all samples)."""
+    _check_value_types(path, prim)
     for name in ANIMATION_ATTRIBUTES:
         attr = prim.GetAttribute(name)
         if not attr or not attr.HasAuthoredValue():
@@ -275,6 +292,11 @@ class _PrimReader:
         skel_joints = skel_query.GetJointOrder()
         self.joint_names = tuple(str(j) for j in (skinning_query.GetJointOrder() or skel_joints))
         self.mapper = skinning_query.GetJointMapper()
+        _check_value_types(path, self.prim)
+        for target in UsdSkel.BindingAPI(self.prim).GetBlendShapeTargetsRel().GetForwardedTargets():
+            shape = stage.GetPrimAtPath(target)
+            if shape:
+                _check_value_types(path, shape)
 
     def error(self, problem: str) -> InputError:
         return InputError(self.path, problem, prim=self.prim_path)
