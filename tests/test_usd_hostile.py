@@ -323,6 +323,17 @@ def test_usd_default_frame_range_is_capped_without_building_it(tmp_path, cli):
                          "1,000,000,000 frames exceed the limit of 100,000", "--max-frames")
 
 
+@pytest.mark.parametrize("key,value", [("framesPerSecond", "inf"), ("timeCodesPerSecond", "inf"),
+                                       ("startTimeCode", "-inf"), ("metersPerUnit", "-1")])
+def test_bad_stage_timing_is_refused(key, value, tmp_path, cli):
+    text = re.sub(rf"{key} = [^\n]*", f"{key} = {value}", (SAMPLES / "elbow.usda").read_text())
+    source = tmp_path / "timing.usda"
+    source.write_text(text)
+    out = tmp_path / "out.usdc"
+    result = cli("bake", source, out, "--method", "none", "--progress", "none")
+    assert_clean_failure(result, out, 65, f"{source}:", f"stage metadata {key}")
+
+
 def test_huge_stage_range_with_few_samples_bakes_only_those_frames(tmp_path, cli):
     source = edited_character(tmp_path, lambda st: st.SetEndTimeCode(1e12))
     out = tmp_path / "out.usdc"

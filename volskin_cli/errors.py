@@ -9,16 +9,17 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-_NATIVE = re.compile(r"^Error in .* : '(?P<message>.*)'$")
+_NATIVE = re.compile(r"^Error in .*? : '(?P<message>.*?)'?$")
 
 
 def native_message(error: Exception) -> str:
-    """The last message line of a native (Tf) error, without its C++ function and file."""
+    """The first (most specific) message of a native (Tf) error, without its C++ function
+    and file."""
     lines = [line.strip(" \t-") for line in str(error).strip().splitlines() if line.strip()]
     if not lines:
         return type(error).__name__
-    match = _NATIVE.match(lines[-1])
-    return match["message"].strip() if match else lines[-1]
+    match = _NATIVE.match(lines[0])
+    return match["message"].strip() if match else lines[0]
 
 
 class VolskinError(Exception):

@@ -65,9 +65,9 @@ def read_usd(path: Path, *, frames: Sequence[float] | None = None,
     stage = open_stage(path)
     warnings = _check_composition(path, stage, allow_missing_layers)
     try:
+        info = _stage_info(path, stage)
         meshes, rigid = _read_skinned(path, stage, frames, max_frames)
         files = tuple(Path(layer.realPath) for layer in stage.GetUsedLayers() if layer.realPath)
-        info = _stage_info(stage)
     except Tf.ErrorException as error:
         raise InputError(path, f"USD error while reading ({native_message(error)})") from None
     if not meshes and not rigid:
@@ -166,8 +166,19 @@ def _influence_problem(binding: UsdSkel.BindingAPI, num_points: int,
     return None
 
 
-def _stage_info(stage: Usd.Stage) -> StageInfo:
+def _stage_info(path: Path, stage: Usd.Stage) -> StageInfo:
     has_range = stage.HasAuthoredTimeCodeRange()
+    rates = {"timeCodesPerSecond": stage.GetTimeCodesPerSecond(),
+             "framesPerSecond": stage.GetFramesPerSecond(),
+             "metersPerUnit": UsdGeom.GetStageMetersPerUnit(stage)}
+    for name, value in rates.items():
+        if not (np.isfinite(value) and value > 0):
+            raise InputError(path, f"stage metadata {name} = {value:g} is not a positive "
+                                   "finite number")
+    for name, value in (("startTimeCode", stage.GetStartTimeCode()),
+                        ("endTimeCode", stage.GetEndTimeCode())):
+        if has_range and not np.isfinite(value):
+            raise InputError(path, f"stage metadata {name} is not finite")
     return StageInfo(
         time_codes_per_second=stage.GetTimeCodesPerSecond(),
         frames_per_second=stage.GetFramesPerSecond(),
