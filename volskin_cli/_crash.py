@@ -18,6 +18,9 @@ _pipe = None  # the write end, kept open for faulthandler for the whole run
 def report_native_crashes() -> None:
     """Install the watcher; call once, early, before any thread starts."""
     global _pipe
+    if not hasattr(os, "fork"):  # no watcher without fork: the plain dump is better than none
+        faulthandler.enable()
+        return
     read_end, write_end = os.pipe()
     if os.fork() == 0:  # the watcher: no Python state beyond this function
         signal.signal(signal.SIGINT, signal.SIG_IGN)
