@@ -265,3 +265,57 @@ def test_zero_filled_gltf_positions_bake_as_skinned(tmp_path, cli):
     assert len(points(plain)) > 1
     assert all(np.array_equal(a, b) for a, b in zip(points(corrected), points(plain),
                                                      strict=True))
+
+
+def test_rig_entry_decoding_past_the_cap_is_refused(elbow_rig, tmp_path):
+    """The arrays inside an entry are compressed again: their decoded size is checked too."""
+    import io
+    import zipfile
+
+    from volskin_cli.regions import Precomputed
+
+    with zipfile.ZipFile(io.BytesIO(elbow_rig)) as archive:
+        entry = archive.read("mesh0.bin")
+    assert Precomputed.from_bytes(entry).num_points > 0
+    with pytest.raises(ValueError, match="stored arrays decode to .* bytes"):
+        Precomputed.from_bytes(entry, max_bytes=len(entry))
+
+
+def _nan_first(name):
+    def edit(mesh):
+        values = np.array(getattr(mesh, name), dtype=np.float64)
+        values.flat[0] = np.nan
+        return {name: values}
+    return edit
+
+
+def _bad_index(mesh):
+    indices = np.array(mesh.face_vertex_indices)
+    indices[2] = mesh.num_points
+    return {"face_vertex_indices": indices}
+
+
+MODEL_DEFECTS = {
+    "skinning_xforms": (_nan_first("skinning_xforms"), "skinning_xforms: 1 values are not finite"),
+    "skel_to_mesh": (_nan_first("skel_to_mesh"), "skel_to_mesh: 1 values are not finite"),
+    "rest_points": (_nan_first("rest_points"), "rest_points: 1 values are not finite"),
+    "face index": (_bad_index, "face_vertex_indices: 1 indices outside"),
+    "weighted joint": (lambda m: {"joint_indices": np.full_like(m.joint_indices, 9)},
+                       "weighted influences refer to a joint outside 0..1"),
+    "negative weight": (lambda m: {"joint_weights": -np.abs(m.joint_weights) - 1},
+                        "joint_weights:"),
+}
+
+
+@pytest.mark.parametrize("defect", sorted(MODEL_DEFECTS))
+def test_model_names_what_is_not_valid(defect):
+    """One list of what valid means, for every format (readers check earlier where they can)."""
+    from dataclasses import replace
+
+    from volskin_cli import read_scene
+    from volskin_cli.model import mesh_problem
+
+    mesh = read_scene(SAMPLES / "elbow.usda").meshes[0]
+    assert mesh_problem(mesh) is None
+    edit, message = MODEL_DEFECTS[defect]
+    assert message in mesh_problem(replace(mesh, **edit(mesh)))
