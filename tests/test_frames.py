@@ -66,3 +66,17 @@ def test_frame_cap_problem_counts_arithmetically():
     assert frame_cap_problem(MAX_FRAMES) is None
     assert "1,000,000,000 frames exceed the limit of 100,000" in frame_cap_problem(1e9)
     assert "unbounded" in frame_cap_problem(float("inf"))
+
+
+def test_library_callers_get_the_same_cap_before_any_read(tmp_path):
+    from conftest import SAMPLES
+
+    from volskin_cli.bake import BakeOptions, bake
+    from volskin_cli.errors import InputError
+
+    out = tmp_path / "out.usdc"
+    for frames, message in (((1.0, 2.0, 3.0), "3 frames exceed the limit of 2"),
+                            ((1.0, float("nan")), "some are not finite")):
+        with pytest.raises(InputError, match=message):
+            bake(SAMPLES / "elbow.usda", out, BakeOptions(frames=frames, max_frames=2))
+    assert not out.exists()

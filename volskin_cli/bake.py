@@ -82,7 +82,13 @@ def output_paths(target: Path) -> list[Path]:
 
 def read_input(source: Path, options: BakeOptions) -> Scene:
     """Read ``source``, refusing what no format may hand on: more frames than the cap, or a
-    mesh or rigid prim that is not valid input (``model.mesh_problem``)."""
+    mesh or rigid prim that is not valid input (``model.mesh_problem``). Requested frames
+    are counted before anything is read."""
+    problem = frame_cap_problem(len(options.frames or ()), options.max_frames)
+    if problem is None and not np.isfinite(np.asarray(options.frames or (), float)).all():
+        problem = "some are not finite"
+    if problem:
+        raise InputError(source, f"requested frames: {problem}")
     scene = read_scene(source, options.read_options())
     for prim in (*scene.meshes, *scene.rigid_prims):
         problem = frame_cap_problem(len(prim.times), options.max_frames)
