@@ -164,6 +164,18 @@ def _baked_points(path, prim=ARM):
     return np.array([np.array(attr.Get(t)) for t in attr.GetTimeSamples()])
 
 
+def test_static_skeleton_still_bakes_at_the_default_time(tmp_path, cli):
+    """No animation and no time samples: one frame at USD's default time (NaN), as before."""
+    source = tmp_path / "static.usda"
+    source.write_text("".join(line for line in (SAMPLES / "elbow.usda").read_text()
+                              .splitlines(keepends=True) if "animationSource" not in line))
+    out = tmp_path / "out.usda"
+    result = cli("bake", source, out, "--progress", "none")
+    assert result.returncode == 0, result.stderr
+    stage = Usd.Stage.Open(str(out))
+    assert np.isfinite(np.array(stage.GetPrimAtPath(ARM).GetAttribute("points").Get())).all()
+
+
 def test_unused_out_of_range_joint_index_names_joint_zero(tmp_path, cli):
     """As in glTF: a slot with weight 0 may hold any index; it is read as joint 0."""
     def unused_slots(stage, value):

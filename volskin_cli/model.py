@@ -149,7 +149,8 @@ class SkinnedMesh:
         return points @ self.geom_bind[0, :3, :3] + self.geom_bind[0, 3, :3]
 
 
-_FINITE_FIELDS = ("times", "rest_points", "joint_weights", "joint_bind_xforms", "skinning_xforms",
+# ``times`` is not among them: a static USD input is sampled once at the default time (NaN).
+_FINITE_FIELDS = ("rest_points", "joint_weights", "joint_bind_xforms", "skinning_xforms",
                   "geom_bind", "skel_to_mesh", "root_motion", "posed_rest_points", "normals",
                   "posed_rest_normals", "bind_shape")
 
@@ -159,9 +160,10 @@ def mesh_problem(mesh: SkinnedMesh) -> str | None:
     valid means, checked for every format after its reader (readers check earlier with their
     own field names where they can).
 
-    Valid: every float array finite; weights non-negative; every weighted influence names one
-    of the prim's joints; polygon counts non-negative and adding up to the index list; every
-    polygon index names a point; curve counts adding up to the points.
+    Valid: every float array finite (``times`` may hold USD's default time); weights
+    non-negative; every weighted influence names one of the prim's joints; polygon counts
+    non-negative and adding up to the index list; every polygon index names a point; curve
+    counts adding up to the points.
     """
     for name in _FINITE_FIELDS:
         array = getattr(mesh, name)
