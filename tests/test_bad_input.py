@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
-from conftest import SAMPLES
+from conftest import SAMPLES, run_cli
 from make_samples import write_character
 from pxr import Usd, UsdGeom, UsdSkel, Vt
 
@@ -146,3 +147,175 @@ def test_failed_bake_keeps_previous_output(tmp_path, cli):
     source = edited_character(tmp_path, DEFECTS["non-finite weight"][0])
     assert cli("bake", source, out).returncode == 65
     assert out.read_text() == "previous"
+
+
+def _rewrite_rig_entry(rig, edit):
+    """Rewrite the first mesh entry of ``rig`` with ``edit(arrays)``, keeping its fingerprint."""
+    import io
+    import zipfile
+
+    with zipfile.ZipFile(rig) as archive:
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    with np.load(io.BytesIO(entries["mesh0.bin"])) as npz:
+        arrays = {name: npz[name] for name in npz.files}
+    edit(arrays)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    entries["mesh0.bin"] = buffer.getvalue()
+    with zipfile.ZipFile(rig, "w") as archive:
+        for name, data in entries.items():
+            archive.writestr(name, data)
+
+
+def _gamma(value):
+    def edit(arrays):
+        arrays["welded_gamma"] = arrays["welded_gamma"].copy()
+        arrays["welded_gamma"][3] = value
+    return edit
+
+
+def _region(arrays):
+    arrays["face_regions"] = arrays["face_regions"] + 5
+
+
+def _triangles(arrays):
+    arrays["triangles"] = arrays["triangles"].astype(np.float64)
+
+
+RIG_TAMPERING = {
+    "gamma above one": (_gamma(5.0), "welded_gamma holds values outside [0, 1]"),
+    "NaN gamma": (_gamma(float("nan")), "welded_gamma holds non-finite values"),
+    "region id out of range": (_region, "face_regions holds values outside"),
+    "float triangles": (_triangles, "triangles has dtype float64"),
+}
+
+
+@pytest.fixture(scope="module")
+def elbow_rig(tmp_path_factory):
+    rig = tmp_path_factory.mktemp("rig") / "elbow.rig"
+    run_cli("prepare", SAMPLES / "elbow.usda", rig, "--quiet", check=True)
+    return rig.read_bytes()
+
+
+@pytest.mark.parametrize("tampering", sorted(RIG_TAMPERING))
+def test_tampered_rig_is_refused(tampering, elbow_rig, tmp_path, cli):
+    """A rig's fingerprint covers the input mesh only: its own arrays are checked on load."""
+    edit, needle = RIG_TAMPERING[tampering]
+    rig = tmp_path / "elbow.rig"
+    rig.write_bytes(elbow_rig)
+    _rewrite_rig_entry(rig, edit)
+    out = tmp_path / "out.usda"
+    result = cli("bake", SAMPLES / "elbow.usda", out, "--rig", rig, "--progress", "none")
+    assert_clean_failure(result, out, 65, str(rig), "entry for /Character/Arm is invalid",
+                         needle)
+
+
+def test_zip_bomb_rig_entry_is_refused_before_reading(tmp_path, cli):
+    import zipfile
+
+    from volskin_cli.regions import MAX_STORED_BYTES
+
+    rig = tmp_path / "bomb.rig"
+    with zipfile.ZipFile(rig, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as archive:
+        archive.writestr("manifest.json", '{"volskin_rig": 1, "meshes": [{"prim_path": '
+                                          '"/Character/Arm", "entry": "mesh0.bin", '
+                                          '"fingerprint": "x"}]}')
+        with archive.open("mesh0.bin", "w", force_zip64=True) as entry:
+            chunk = bytes(2**24)
+            for _ in range(MAX_STORED_BYTES // len(chunk) + 1):
+                entry.write(chunk)
+    assert rig.stat().st_size < 2**23  # a few MiB on disk, over 512 MiB inflated
+    out = tmp_path / "out.usda"
+    result = cli("bake", SAMPLES / "elbow.usda", out, "--rig", rig, "--progress", "none")
+    assert_clean_failure(result, out, 65, str(rig), "entry mesh0.bin holds 553,648,128 bytes")
+
+
+def test_zero_filled_gltf_positions_bake_as_skinned(tmp_path, cli):
+    """Degenerate geometry from any format takes the same path: a glTF whose POSITION is all
+    zeros bakes as skinned, with one warning, identical to --method none."""
+    import base64
+    import json
+
+    from conftest import KHRONOS
+    from pxr import Usd
+
+    doc = json.loads((KHRONOS / "RiggedSimple.gltf").read_text())
+    accessor = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]
+    view = doc["bufferViews"][accessor["bufferView"]]
+    header, payload = doc["buffers"][view["buffer"]]["uri"].split(",", 1)
+    data = bytearray(base64.b64decode(payload))
+    start = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
+    data[start:start + 12 * accessor["count"]] = bytes(12 * accessor["count"])
+    doc["buffers"][view["buffer"]]["uri"] = f"{header},{base64.b64encode(data).decode()}"
+    accessor["min"], accessor["max"] = [0.0] * 3, [0.0] * 3
+    source = tmp_path / "zeros.gltf"
+    source.write_text(json.dumps(doc))
+    corrected, plain = tmp_path / "corrected.usda", tmp_path / "plain.usda"
+    result = cli("bake", source, corrected, "--progress", "none")
+    assert result.returncode == 0, result.stderr
+    assert "baked as skinned (uncorrected): all bind-pose points coincide" in result.stderr
+    assert cli("bake", source, plain, "--method", "none", "--quiet").returncode == 0
+
+    def points(path):
+        stage = Usd.Stage.Open(str(path))
+        return [np.array(prim.GetAttribute("points").Get(t)) for prim in stage.Traverse()
+                if prim.HasAttribute("points")
+                for t in prim.GetAttribute("points").GetTimeSamples()]
+
+    assert len(points(plain)) > 1
+    assert all(np.array_equal(a, b) for a, b in zip(points(corrected), points(plain),
+                                                     strict=True))
+
+
+def test_rig_entry_decoding_past_the_cap_is_refused(elbow_rig, tmp_path):
+    """The arrays inside an entry are compressed again: their decoded size is checked too."""
+    import io
+    import zipfile
+
+    from volskin_cli.regions import Precomputed
+
+    with zipfile.ZipFile(io.BytesIO(elbow_rig)) as archive:
+        entry = archive.read("mesh0.bin")
+    assert Precomputed.from_bytes(entry).num_points > 0
+    with pytest.raises(ValueError, match="stored arrays decode to .* bytes"):
+        Precomputed.from_bytes(entry, max_bytes=len(entry))
+
+
+def _nan_first(name):
+    def edit(mesh):
+        values = np.array(getattr(mesh, name), dtype=np.float64)
+        values.flat[0] = np.nan
+        return {name: values}
+    return edit
+
+
+def _bad_index(mesh):
+    indices = np.array(mesh.face_vertex_indices)
+    indices[2] = mesh.num_points
+    return {"face_vertex_indices": indices}
+
+
+MODEL_DEFECTS = {
+    "skinning_xforms": (_nan_first("skinning_xforms"), "skinning_xforms: 1 values are not finite"),
+    "skel_to_mesh": (_nan_first("skel_to_mesh"), "skel_to_mesh: 1 values are not finite"),
+    "rest_points": (_nan_first("rest_points"), "rest_points: 1 values are not finite"),
+    "face index": (_bad_index, "face_vertex_indices: 1 indices outside"),
+    "weighted joint": (lambda m: {"joint_indices": np.full_like(m.joint_indices, 9)},
+                       "weighted influences refer to a joint outside 0..1"),
+    "negative weight": (lambda m: {"joint_weights": -np.abs(m.joint_weights) - 1},
+                        "joint_weights:"),
+}
+
+
+@pytest.mark.parametrize("defect", sorted(MODEL_DEFECTS))
+def test_model_names_what_is_not_valid(defect):
+    """One list of what valid means, for every format (readers check earlier where they can)."""
+    from dataclasses import replace
+
+    from volskin_cli import read_scene
+    from volskin_cli.model import mesh_problem
+
+    mesh = read_scene(SAMPLES / "elbow.usda").meshes[0]
+    assert mesh_problem(mesh) is None
+    edit, message = MODEL_DEFECTS[defect]
+    assert message in mesh_problem(replace(mesh, **edit(mesh)))

@@ -373,3 +373,28 @@ def test_a_singular_system_leaves_the_frame_as_skinned_and_says_why(direction, m
     np.testing.assert_array_equal(out, case.skinned)
     assert all(reason.startswith("singular system") for reason in diag.uncorrected.values())
     assert len(diag.uncorrected) == 3
+
+
+def test_the_inside_of_a_bend_takes_no_volume():
+    """A 2-bone tube along +y bends by 2 rad about +z at its joint (y = 2): the bend's inside
+    is the sum of the two unit bones leaving the joint, brought back to bind time on each side.
+    Points that far inside it stay exactly as skinned; the shell still gets its volume back."""
+    case = bent(16, 24, angle=2.0)
+    pre = case.prepare()
+    rot = meshgen.rotation((0, 0, 1), 2.0)
+    back, on = np.array([0.0, -1.0, 0.0]), np.array([0.0, 1.0, 0.0]) @ rot
+    bends = np.zeros((2, 2, 3))
+    bends[1] = [back + on, (back + on) @ rot.T]
+    out, diag = correct_frame(pre, case.skinned, joint_bends=bends)
+    np.testing.assert_allclose(whole_volume(out, case.mesh),
+                               whole_volume(case.mesh.points, case.mesh), rtol=1e-9)
+    offset = case.mesh.points - [0.0, 2.0, 0.0]
+    unit = offset / np.linalg.norm(offset, axis=1, keepdims=True)
+    inside = np.einsum("ij,ij->i", unit, np.where(offset[:, 1:2] >= 0, bends[1, 1], bends[1, 0]))
+    zone = pre.welded_constraint[pre.weld_map] == pre.constraint_joints.index("j1")
+    deep = zone & (inside >= 4 / 3)
+    assert deep.sum() > 10
+    np.testing.assert_array_equal(out[deep], case.skinned[deep])
+    assert np.linalg.norm(out - case.skinned, axis=1).max() > 0 and diag.converged
+    plain, _ = correct_frame(pre, case.skinned)
+    assert np.linalg.norm(plain - case.skinned, axis=1)[deep].max() > 0  # without: it moves

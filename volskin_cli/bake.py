@@ -19,7 +19,7 @@ import numpy as np
 
 from ._atomic import atomic_outputs
 from .config import Settings
-from .errors import InputMissingError, OutputError, RigError, WriteError
+from .errors import InputError, InputMissingError, OutputError, RigError, WriteError
 from .formats import (
     ReadOptions,
     companion_files,
@@ -29,7 +29,8 @@ from .formats import (
     write_rig,
     write_scene,
 )
-from .model import HYBRID, MESH, BakedScene, MeshCache, Scene, SkinnedMesh
+from .frames import MAX_FRAMES, frame_cap_problem
+from .model import HYBRID, MESH, BakedScene, MeshCache, Scene, SkinnedMesh, mesh_problem
 from .report import BakeReport, MeshReport
 from .skinning import NativeSkinner, compute_extent
 
@@ -50,6 +51,8 @@ class BakeOptions:
     animation: str | int | None = None
     rig: Path | None = None
     debug_colors: str | None = None
+    max_frames: int = MAX_FRAMES
+    allow_missing_layers: bool = False
 
     @property
     def corrects(self) -> bool:
@@ -57,7 +60,8 @@ class BakeOptions:
 
     def read_options(self) -> ReadOptions:
         return ReadOptions(frames=self.frames, fps=self.settings.fps, animation=self.animation,
-                           weights=self.settings.weights)
+                           weights=self.settings.weights, max_frames=self.max_frames,
+                           allow_missing_layers=self.allow_missing_layers)
 
     def describe(self) -> dict:
         return {**self.settings.describe(), "frames": self.frames, "animation": self.animation,
@@ -74,6 +78,27 @@ def check_source(source: Path) -> None:
 def output_paths(target: Path) -> list[Path]:
     """Every file a bake to ``target`` writes, companions (a ``.gltf``'s ``.bin``) first."""
     return [*companion_files(target), target]
+
+
+def read_input(source: Path, options: BakeOptions) -> Scene:
+    """Read ``source``, refusing what no format may hand on: more frames than the cap, or a
+    mesh or rigid prim that is not valid input (``model.mesh_problem``). Requested frames
+    are counted before anything is read."""
+    problem = frame_cap_problem(len(options.frames or ()), options.max_frames)
+    if problem is None and not np.isfinite(np.asarray(options.frames or (), float)).all():
+        problem = "some are not finite"
+    if problem:
+        raise InputError(source, f"requested frames: {problem}")
+    scene = read_scene(source, options.read_options())
+    for prim in (*scene.meshes, *scene.rigid_prims):
+        problem = frame_cap_problem(len(prim.times), options.max_frames)
+        if problem is None and isinstance(prim, SkinnedMesh):
+            problem = mesh_problem(prim)
+        elif problem is None and not np.isfinite(prim.local_xforms).all():
+            problem = "rigid transforms are not finite"
+        if problem:
+            raise InputError(source, problem, prim=prim.prim_path)
+    return scene
 
 
 def check_outputs(outputs: Iterable[Path], inputs: Iterable[Path]) -> None:
@@ -93,6 +118,21 @@ def is_correctable(mesh: SkinnedMesh) -> bool:
     are baked as skinned."""
     return mesh.kind == MESH and len(mesh.face_vertex_counts) > 0 \
         and mesh.influences_per_point > 0
+
+
+def degenerate_meshes(scene: Scene) -> dict[str, str]:
+    """Correctable meshes whose bind shape encloses nothing (all points at one place, only
+    zero-area faces), with the reason: they are baked as skinned, with a warning."""
+    from .regions import degenerate_reason
+
+    reasons = {}
+    for mesh in scene.meshes:
+        if is_correctable(mesh):
+            reason = degenerate_reason(mesh.bind_points(), mesh.face_vertex_counts,
+                                       mesh.face_vertex_indices)
+            if reason:
+                reasons[mesh.prim_path] = reason
+    return reasons
 
 
 def _rest_data(mesh: SkinnedMesh, settings: Settings) -> tuple[tuple, dict]:
@@ -124,20 +164,26 @@ def prepare(source: str | Path, rig: str | Path, options: BakeOptions = BakeOpti
     source, rig = Path(source), Path(rig)
     check_source(source)
     check_outputs([rig], [source])
-    scene = read_scene(source, options.read_options())
+    scene = read_input(source, options)
     check_outputs([rig], scene.files)
+    degenerate = degenerate_meshes(scene)
     entries = {mesh.prim_path: prepare_scene_mesh(mesh, options.settings)
-               for mesh in scene.meshes if is_correctable(mesh)}
+               for mesh in scene.meshes
+               if is_correctable(mesh) and mesh.prim_path not in degenerate}
     if not entries:
-        raise RigError(source, "nothing to prepare: no skinned polygon mesh")
+        why = f" ({'; '.join(degenerate.values())})" if degenerate else ""
+        raise RigError(source, f"nothing to prepare: no skinned polygon mesh with volume{why}")
     with atomic_outputs([rig]) as (temporary,):
         write_rig(temporary, entries)
     return {path: pre.fingerprint for path, pre in entries.items()}
 
 
-def _precomputes(scene: Scene, options: BakeOptions) -> dict[str, Precomputed]:
-    """The precompute per correctable mesh: from ``options.rig`` (checked) or computed."""
-    meshes = [m for m in scene.meshes if is_correctable(m)]
+def _precomputes(scene: Scene, options: BakeOptions,
+                 skip: Iterable[str] = ()) -> dict[str, Precomputed]:
+    """The precompute per correctable mesh not in ``skip``: from ``options.rig`` (checked) or
+    computed."""
+    skip = set(skip)
+    meshes = [m for m in scene.meshes if is_correctable(m) and m.prim_path not in skip]
     if options.rig is None:
         return {m.prim_path: prepare_scene_mesh(m, options.settings) for m in meshes}
     stored = read_rig(options.rig)
@@ -149,6 +195,13 @@ def _precomputes(scene: Scene, options: BakeOptions) -> dict[str, Precomputed]:
         if pre.fingerprint != fingerprint(mesh, options.settings):
             raise RigError(options.rig, f"rig does not match {mesh.prim_path} (different "
                                         "topology, weights, joints or region settings)")
+        if (pre.num_points != mesh.num_points
+                or len(pre.face_regions) != len(mesh.face_vertex_counts)
+                or not set(pre.region_joints) <= set(mesh.joint_names)
+                or not set(pre.constraint_joints) <= set(mesh.joint_names)
+                or np.any(pre.constraint_joint_index >= len(mesh.joint_names))):
+            raise RigError(options.rig, f"entry for {mesh.prim_path} does not fit the mesh "
+                                        "its fingerprint names (points, faces or joints)")
         result[mesh.prim_path] = pre
     return result
 
@@ -164,7 +217,7 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
     check_source(source)
     format_of(target, for_writing=True)
     check_outputs(output_paths(target), [source])
-    scene = read_scene(source, options.read_options())
+    scene = read_input(source, options)
     check_outputs(output_paths(target), scene.files)
     report = BakeReport(source=str(source), target=str(target), method=options.settings.method,
                         settings=options.describe(),
@@ -174,18 +227,36 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
     if scene.rigid_prims and format_of(target, for_writing=True).name == "gltf":
         report.warnings.append(f"{len(scene.rigid_prims)} rigidly bound prim(s) have no mesh "
                                "geometry and are not written to glTF")
-    precomputes = _precomputes(scene, options) if options.corrects else {}
+    degenerate = degenerate_meshes(scene) if options.corrects else {}
+    report.warnings.extend(f"{prim}: baked as skinned (uncorrected): {reason}"
+                           for prim, reason in degenerate.items())
+    precomputes = _precomputes(scene, options, degenerate) if options.corrects else {}
+    report.warnings.extend(_flat_regions(precomputes))
     counter = _Counter(progress, sum(len(m.times) for m in scene.meshes))
     caches = []
     for mesh in scene.meshes:
         cache, mesh_report = bake_mesh(mesh, options, precomputes.get(mesh.prim_path),
-                                       counter.step)
+                                       counter.step, source=source)
         caches.append(cache)
+        mesh_report.uncorrected_reason = degenerate.get(mesh.prim_path)
         report.meshes.append(mesh_report)
     baked = BakedScene(scene=scene, meshes=tuple(caches), settings=options.describe())
     write_baked(baked, target)
     report.seconds = time.perf_counter() - started
     return report
+
+
+def _flat_regions(precomputes: dict[str, Precomputed]) -> list[str]:
+    """Warnings for regions without rest volume (degenerate faces): the solver leaves them as
+    skinned and names the reason per frame in the report."""
+    warnings = []
+    for prim, pre in precomputes.items():
+        flat = [pre.constraint_joints[r] for r in range(pre.num_constraints)
+                if not abs(pre.rest_volumes[r]) > 1e-12 * pre.scale**3]
+        if flat:
+            warnings.append(f"{prim}: {len(flat)} joint zone(s) without rest volume stay as "
+                            f"skinned ({', '.join(flat[:3])}{', ...' if len(flat) > 3 else ''})")
+    return warnings
 
 
 def _ignored_options(scene: Scene, options: BakeOptions) -> list[str]:
@@ -225,8 +296,13 @@ class _Counter:
 
 
 def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
-              step: Callable[[], None]) -> tuple[MeshCache, MeshReport]:
-    """Skin one mesh at every frame with the native kernel, correcting it when ``pre`` is set."""
+              step: Callable[[], None], *, source: Path | None = None,
+              ) -> tuple[MeshCache, MeshReport]:
+    """Skin one mesh at every frame with the native kernel, correcting it when ``pre`` is set.
+
+    Last guard, whatever the format: a frame whose points, normals or extent are not finite
+    (finite input that overflows) is refused, naming the prim and time, and nothing is written.
+    """
     if pre is not None:
         from .solver import correct_frame
 
@@ -261,17 +337,21 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
                 root_rotation=mesh.root_motion[frame, :3, :3],
                 joint_bends=skinner.joint_bends(frame))
             diagnostics = {"time": float(mesh.times[frame]), **solved.to_dict()}
-            if follow and not np.array_equal(skinned, reference):
-                before, after = (vertex_normals(np.asarray(p, np.float64), triangles,
-                                                mesh.num_points)[owners]
-                                 for p in (reference, skinned))
+        if follow and not np.array_equal(skinned, reference):
+            before, after = (vertex_normals(np.asarray(p, np.float64), triangles,
+                                            mesh.num_points)[owners]
+                             for p in (reference, skinned))
 
-                def turn(values):
-                    return rotate_between(values, before, after)
+            def turn(values):
+                return rotate_between(values, before, after)
         points[frame] = skinner.to_mesh_space(skinned, frame)
         extents[frame] = compute_extent(points[frame])
         if normals is not None:
             normals[frame] = skinner.skin_normals(frame, turn)
+        for name, values in (("points", points), ("extent", extents), ("normals", normals)):
+            if values is not None and not np.isfinite(values[frame]).all():
+                raise InputError(source, f"time {mesh.times[frame]:g}: skinned {name} are not "
+                                 "finite (input values overflow)", prim=mesh.prim_path)
         return diagnostics
 
     # Frames are independent (farm.md §2), so corrected ones share the cores; numpy releases

@@ -10,10 +10,11 @@ from pathlib import Path
 import click
 
 from . import __version__
+from ._crash import report_native_crashes
 from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, prepare
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
-from .frames import FrameSpecError, parse_frames
+from .frames import MAX_FRAMES, FrameSpecError, parse_frames
 from .options import DIRECTIONS, HOLDS, METRICS, NORMALS, SKINNING
 
 EXIT_SOFTWARE = 70
@@ -28,7 +29,7 @@ Exit codes:
   64   bad config or preset
   65   bad input data (malformed skin, bad weights, joint index out of range,
        nothing to bake, rig does not match)
-  66   input file missing or unreadable
+  66   input file missing or unreadable, or a USD layer it needs is missing
   69   input needs an unsupported feature (e.g. a required glTF extension)
   70   internal error (a bug: please report it)
   73   cannot create the output (missing folder, permission, OUT equals IN)
@@ -77,7 +78,7 @@ def _frames(ctx, param, value):
     if value is None:
         return None
     try:
-        return parse_frames(value)
+        return parse_frames(value, ctx.params.get("max_frames") or MAX_FRAMES)
     except FrameSpecError as error:
         raise click.BadParameter(str(error)) from None
 
@@ -138,6 +139,12 @@ def settings_options(command):
                           "combinations. Default: the times UsdSkel.BakeSkinning would bake "
                           "(every time sample that drives the skinning, plus the stage's frames "
                           "between them); for glTF, the animation's range at --fps."),
+        click.option("--max-frames", type=click.IntRange(min=1), default=MAX_FRAMES,
+                     show_default=True, is_eager=True, metavar="N",
+                     help="Refuse to bake more frames than this (requested or default)."),
+        click.option("--allow-missing-layers", is_flag=True,
+                     help="USD: bake even when a sublayer, reference or payload is missing "
+                          "(with a warning) instead of refusing the input."),
         click.option("--debug", is_flag=True, help="Show tracebacks for internal errors."),
     ]
     for option in reversed(options):
@@ -146,7 +153,8 @@ def settings_options(command):
 
 
 def _options(preset, config_path, method, skinning, normals, hold, direction, metric,
-             smoothing, animation, fps, weights, frames, **extra) -> BakeOptions:
+             smoothing, animation, fps, weights, frames, max_frames, allow_missing_layers,
+             **extra) -> BakeOptions:
     settings = load_settings(preset=preset, config=config_path)
     flags = {"method": method, "skinning": skinning, "normals": normals, "hold": hold,
              "direction": direction, "metric": metric,
@@ -154,7 +162,8 @@ def _options(preset, config_path, method, skinning, normals, hold, direction, me
     settings = replace(settings, **{k: v for k, v in flags.items() if v is not None})
     if animation is not None and animation.isdigit():
         animation = int(animation)
-    return BakeOptions(settings=settings, frames=frames, animation=animation, **extra)
+    return BakeOptions(settings=settings, frames=frames, animation=animation,
+                       max_frames=max_frames, allow_missing_layers=allow_missing_layers, **extra)
 
 
 @cli.command(epilog=EXIT_CODES_HELP)
@@ -280,6 +289,7 @@ def _fail(message: str, code: int):
 
 
 def main() -> None:
+    report_native_crashes()
     signal.signal(signal.SIGTERM, _raise_on_sigterm)
     try:
         cli(standalone_mode=True)

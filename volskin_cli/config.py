@@ -102,9 +102,10 @@ class Settings:
 
     def skinning_method(self, prim_method: str) -> str:
         """The kernel under the correction (or the plain bake) for a prim skinned by
-        ``prim_method``: ``auto`` corrects on top of dual quaternions, which keep a twisted
-        limb round (linear blending pinches it to a line that no volume correction along the
-        normals can reopen), and leaves plain bakes as the prim asks."""
+        ``prim_method``: ``auto`` corrects on top of the hybrid kernel, dual quaternions where
+        a limb twists (linear blending pinches it to a line that no volume correction along the
+        normals can reopen) and linear where it bends, and leaves plain bakes as the prim
+        asks."""
         choice = self.skinning
         if choice == "auto":
             choice = "input" if self.method == "none" else "hybrid"

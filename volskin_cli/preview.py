@@ -21,9 +21,9 @@ from .bake import (
     check_source,
     is_correctable,
     prepare_scene_mesh,
+    read_input,
 )
 from .errors import InputError, OutputError, UnsupportedError
-from .formats import read_scene
 from .model import SkinnedMesh
 from .skinning import NativeSkinner
 
@@ -90,7 +90,7 @@ def choose_mesh(source: Path, meshes: tuple[SkinnedMesh, ...], pattern: str | No
 def compute_preview(source: Path, frame: float, options: BakeOptions = BakeOptions(), *,
                     mesh: str | None = None, out: Path | None = None) -> PreviewData:
     """Bake the chosen mesh of ``source`` and collect what the preview draws."""
-    scene = read_scene(source, options.read_options())
+    scene = read_input(source, options)
     if out is not None:
         check_outputs([out], scene.files)
     chosen = choose_mesh(source, scene.meshes, mesh)

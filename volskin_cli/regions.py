@@ -19,23 +19,32 @@ Merging
     While some region has fewer than ``min_region_faces`` faces, the smallest (ties: lowest joint
     index) merges into the neighbour it shares the most edges with (ties: lowest joint index).
     A small region with no neighbour (a separate shell) is kept.
+Joint zones (the volume constraints, ``constraints = "zones"``)
+    A vertex of bone ``d`` belongs to the zone of ``d`` or of the child it projects farthest
+    towards, whichever is nearer along the bone (:func:`_joint_zones`); faces take the zone
+    most of their corners have, and small zones merge like regions. Zones are centred on joints
+    and bounded half-way along the bones, where skin moves rigidly. ``constraints = "regions"``
+    uses the regions instead.
 Overrides (keyed by exact joint name)
     ``merge_into`` relabels the joint's vertices before segmentation (chains are followed);
     ``exclude`` takes the joint's faces out of every region: no constraint, and its vertices get
     γ = 0; ``pin`` sets γ = 0 on the joint's vertices, and a region whose own joint is pinned is
     reported, not solved; ``mix`` changes the µ weights for the joint's vertices.
 γ (method.md §5)
-    ``γ = µ_uniform·uniform + µ_joint·joint + µ_bulge·bulge`` with µ normalised to sum 1, where
-    ``joint = 1 − max w`` rescaled to peak at 1 over each region's faces, ``bulge = (4t(1−t))²``
-    with ``t`` the position along the region's bone (joint → mean of its children; for a leaf,
-    the extent of the region's faces along parent → joint), and ``uniform = 1``. Peaks and
-    extents are taken over all vertices of a region's faces, border included, so they converge
-    with mesh resolution.
+    ``γ = µ_uniform·uniform + µ_joint·joint + µ_bulge·bulge`` with µ normalised to sum 1. With
+    zones, ``s`` is a vertex's place in its zone (0 at the joint, 1 on the border):
+    ``uniform = (1 − s²)²``, ``joint = (1 − Σ w²)² · uniform`` rescaled to peak at 1 over each
+    zone's faces, and ``bulge = (4s(1−s))²``; all vanish, flat, on zone borders, and the joint
+    field has no kink on the 50/50 line. With regions, ``uniform = 1``, the joint field is
+    ``(1 − Σ w²)²`` per region and ``bulge = (4t(1−t))²`` with ``t`` the position along the
+    region's bone (joint → mean of its children; for a leaf, the extent of the region's faces
+    along parent → joint). Peaks and extents are taken over all vertices of a constraint's faces,
+    border included, so they converge with mesh resolution.
 Hard-skinned rigs
     With one influence per point the joint field is zero everywhere. The default mix keeps a
-    bulge and a uniform share, so γ > 0 on every region; and whatever the mix, a region whose γ
-    comes out all zero falls back to its bulge field (or uniform where that is zero too), so a
-    region never stays uncorrected merely because its weights are rigid (``region_fallback``).
+    bulge and a uniform share, so γ > 0 in every constraint; and whatever the mix, a constraint
+    whose γ comes out all zero falls back to its bulge field (or uniform where that is zero too),
+    so it never stays uncorrected merely because its weights are rigid (``constraint_fallback``).
 """
 
 from __future__ import annotations
@@ -55,6 +64,7 @@ from volskin_cli.options import RegionOptions
 from volskin_cli.volume import CappedVolumes, cross_rows
 
 FORMAT_VERSION = 2
+MAX_STORED_BYTES = 512 * 2**20  # decoded arrays of one saved precompute (~4M-point meshes)
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
@@ -272,18 +282,92 @@ class Precomputed:
         return buffer.getvalue()
 
     @classmethod
-    def from_bytes(cls, data: bytes) -> Precomputed:
-        """Load :meth:`to_bytes` output; a different format version raises ``ValueError``."""
+    def from_bytes(cls, data: bytes, *, max_bytes: int = MAX_STORED_BYTES) -> Precomputed:
+        """Load :meth:`to_bytes` output. A different format version, arrays decoding to more
+        than ``max_bytes``, or stored data that :func:`stored_problem` refuses raise
+        ``ValueError``: a rig file is checked, not trusted."""
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            decoded = sum(info.file_size for info in npz.zip.infolist())
+            if decoded > max_bytes:
+                raise ValueError(f"stored arrays decode to {decoded:,} bytes "
+                                 f"(at most {max_bytes:,})")
             meta = json.loads(npz["meta"].tobytes().decode())
-            if meta.get("format_version") != FORMAT_VERSION:
-                raise ValueError(f"precompute format version {meta.get('format_version')!r}, "
+            if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
+                version = meta.get("format_version") if isinstance(meta, dict) else None
+                raise ValueError(f"precompute format version {version!r}, "
                                  f"expected {FORMAT_VERSION}")
             arrays = {name: npz[name] for name in _STORED}
-        return cls(num_points=int(meta["num_points"]),
-                   region_joints=tuple(meta["region_joints"]),
-                   constraint_joints=tuple(meta["constraint_joints"]),
-                   scale=float(meta["scale"]), fingerprint=meta["fingerprint"], **arrays)
+        problem = stored_problem(meta, arrays)
+        if problem:
+            raise ValueError(problem)
+        pre = cls(num_points=int(meta["num_points"]),
+                  region_joints=tuple(meta["region_joints"]),
+                  constraint_joints=tuple(meta["constraint_joints"]),
+                  scale=float(meta["scale"]), fingerprint=meta["fingerprint"], **arrays)
+        if not np.isfinite(pre.rest_volumes).all():
+            raise ValueError("stored geometry gives non-finite rest volumes")
+        return pre
+
+
+def stored_problem(meta: dict, arrays: dict[str, np.ndarray]) -> str | None:
+    """Why saved precompute data is not what :func:`prepare_mesh` can produce, or None:
+    kinds, shapes, index ranges, finiteness, γ in [0, 1] (the shapes :class:`Precomputed`
+    documents). A tampered or corrupt rig then fails here, never inside the solver."""
+    if not (isinstance(meta.get("num_points"), int) and meta["num_points"] >= 0):
+        return "num_points is not a non-negative integer"
+    joints = meta.get("region_joints")
+    if not (isinstance(joints, list) and all(isinstance(j, str) for j in joints)):
+        return "region_joints is not a list of joint names"
+    zones = meta.get("constraint_joints")
+    if not (isinstance(zones, list) and all(isinstance(j, str) for j in zones)):
+        return "constraint_joints is not a list of joint names"
+    if not isinstance(meta.get("fingerprint"), str):
+        return "fingerprint is not a string"
+    scale = meta.get("scale")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) \
+            or not (np.isfinite(scale) and scale >= 0):
+        return "scale is not a finite non-negative number"
+    kinds = {"weld_map": "iu", "triangles": "iu", "triangle_face": "iu", "face_regions": "iu",
+             "region_pinned": "b", "face_constraints": "iu", "constraint_pinned": "b",
+             "constraint_fallback": "b", "constraint_joint_index": "iu",
+             "constraint_centres": "f", "constraint_axes": "f", "welded_constraint": "iu",
+             "welded_points": "f", "welded_gamma": "f", "vertex_area": "f", "edge_length": "f"}
+    for name, kind in kinds.items():
+        if arrays[name].dtype.kind not in kind:
+            return f"{name} has dtype {arrays[name].dtype}"
+    welded, regions, constraints = len(arrays["welded_gamma"]), len(joints), len(zones)
+    faces = len(arrays["face_regions"])
+    shapes = {"weld_map": (meta["num_points"],), "welded_points": (welded, 3),
+              "triangles": (-1, 3), "triangle_face": (len(arrays["triangles"]),),
+              "face_regions": (-1,), "region_pinned": (regions,),
+              "face_constraints": (faces,), "constraint_pinned": (constraints,),
+              "constraint_fallback": (constraints,), "constraint_joint_index": (constraints,),
+              "constraint_centres": (constraints, 3), "constraint_axes": (constraints, 3),
+              "welded_constraint": (welded,),
+              "welded_gamma": (welded,), "vertex_area": (welded,), "edge_length": (welded,)}
+    for name, shape in shapes.items():
+        got = arrays[name].shape
+        if len(got) != len(shape) or any(s not in (-1, n) for s, n in zip(shape, got)):
+            return f"{name} has shape {got}, expected {shape}"
+    ranges = {"weld_map": (0, welded), "triangles": (0, welded),
+              "triangle_face": (0, faces), "face_regions": (-1, regions),
+              "face_constraints": (-1, constraints), "welded_constraint": (-1, constraints),
+              "constraint_joint_index": (0, 2**31)}
+    for name, (low, high) in ranges.items():
+        values = arrays[name]
+        if values.size and (values.min() < low or values.max() >= high):
+            return f"{name} holds values outside {low}..{high - 1}"
+    for name in ("welded_points", "welded_gamma", "vertex_area", "edge_length",
+                 "constraint_centres", "constraint_axes"):
+        if not np.isfinite(arrays[name]).all():
+            return f"{name} holds non-finite values"
+    gamma = arrays["welded_gamma"]
+    if gamma.size and (gamma.min() < 0 or gamma.max() > 1):
+        return "welded_gamma holds values outside [0, 1]"
+    for name in ("vertex_area", "edge_length"):
+        if arrays[name].size and arrays[name].min() < 0:
+            return f"{name} holds negative values"
+    return None
 
 
 def compute_fingerprint(bind_points, face_vertex_counts, face_vertex_indices, joint_indices,
@@ -519,6 +603,8 @@ def _bulge(points, members, closure, joint, positions, parents, scale) -> np.nda
     parent = parents[joint]
     axis = start - positions[parent] if parent >= 0 else np.zeros(3)
     extent = points[closure]
+    if len(extent) == 0:  # every face of the region is degenerate: no extent, no bulge
+        return np.zeros(len(p))
     if np.linalg.norm(axis) <= 1e-9 * scale:
         centred = extent - extent.mean(axis=0)
         axis = np.linalg.svd(centred, full_matrices=False)[2][0] if len(extent) > 1 else axis
@@ -655,6 +741,34 @@ def _lumped_area_and_edge_length(points, triangles, counts, indices, weld_map):
     total = np.bincount(edges.ravel(), weights=np.repeat(length, 2), minlength=n)
     count = np.bincount(edges.ravel(), minlength=n)
     return lumped, np.divide(total, count, out=np.zeros(n), where=count > 0)
+
+
+def degenerate_reason(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
+                      face_vertex_indices: np.ndarray) -> str | None:
+    """Why a mesh's bind shape encloses nothing a correction could keep, or None.
+
+    Such a mesh (all points at one place, e.g. a zero scale or a singular geomBindTransform;
+    or only zero-area, repeated-index or two-corner faces) is baked as skinned; the caller
+    reports the reason. Degenerate single regions are left to the solver, which leaves a
+    region without rest volume uncorrected and says so per frame.
+    """
+    points = np.asarray(bind_points, dtype=np.float64)
+    if len(points) == 0:
+        return "the mesh has no points"
+    if not np.isfinite(points).all():
+        return "bind-pose points are not finite"
+    scale = float(np.linalg.norm(np.ptp(points, axis=0)))
+    if not np.isfinite(scale):
+        return "the bind-pose shape is too large to measure"
+    if scale == 0:
+        return "all bind-pose points coincide (zero scale or singular geomBindTransform)"
+    corners, _ = _triangulate(np.asarray(face_vertex_counts, np.int64),
+                              np.asarray(face_vertex_indices, np.int64))
+    a, b, c = (points[corners[:, k]] for k in range(3))
+    area = np.linalg.norm(cross_rows(b - a, c - a), axis=1)
+    if not (area > (1e-9 * scale) ** 2).any():
+        return "no face has area (zero-area, repeated-index or two-corner faces)"
+    return None
 
 
 def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,

@@ -15,6 +15,7 @@ class MeshReport:
     frames: int
     skinning_method: str
     corrected: bool = False
+    uncorrected_reason: str | None = None
     regions: list[dict] = field(default_factory=list)
     constraints: list[dict] = field(default_factory=list)
     per_frame: list[dict] = field(default_factory=list)
@@ -73,7 +74,7 @@ class BakeReport:
                      f"{s['worst_volume_error_before']['rel_error']:.2%} before, "
                      f"{s['worst_volume_error_after']['rel_error']:.1e} after")
             if s["uncorrected_constraint_frames"]:
-                line += f"; {s['uncorrected_region_frames']} constraint-frames left uncorrected"
+                line += f"; {s['uncorrected_constraint_frames']} constraint-frames left uncorrected"
         return line
 
     def to_dict(self) -> dict:

@@ -166,7 +166,7 @@ class NativeSkinner:
     def skin_normals(self, frame: int, turn=None) -> np.ndarray | None:
         """(N, 3) float32 normals in the mesh's own space, as the bake skins them, or None.
 
-        The hybrid kernel skins normals linearly: ``turn`` carries them onto the surface.
+        The hybrid kernel skins normals linearly (the bake then turns them onto its surface).
         ``turn``, if given, maps the (N, 3) skeleton-space normals to new ones before they go
         to the mesh's space (the corrected surface's tilt, :mod:`volskin_cli.normals`).
         """

@@ -1,7 +1,13 @@
 """Per-frame correction back to rest volume (method.md §6): pure numpy/scipy, no I/O, no logging.
 
-The skinned points ``P`` move along fixed direction fields, ``X = P + Σ_s α_s D_s``, with one
-unknown per region, and all regions are solved together for ``V_r(X) = V̄_r``. Every field has
+By default (``hold = "shells"``, :func:`_correct_shells`) every connected shell of the mesh gets
+its rest volume back exactly, and the joint zones only steer where: the zones that lost volume
+(when their shell did) move outward along their fields, scaled by one Newton-solved factor per
+shell, and the inside of a bend takes none.
+
+With ``hold = "each"`` the skinned points ``P`` move along fixed direction fields,
+``X = P + Σ_s α_s D_s``, with one unknown per constraint (a joint zone or a region), and all
+are solved together for ``V_r(X) = V̄_r``. Every field has
 the form ``D_s,i = c_s,i u_i``: ``u_i`` is the skinned vertex normal (``normal``) or one axis of
 the root frame (``axes``) and ``c_s,i = (γ_i / m_i) (u_i · ∂V_s/∂p_i)``. With ``smoothing = k``
 the factor ``u · ∂V_s/∂p`` is averaged k times with its mesh neighbours (½ self, ½ neighbour
