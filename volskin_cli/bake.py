@@ -50,6 +50,7 @@ class BakeOptions:
     animation: str | int | None = None
     rig: Path | None = None
     debug_colors: str | None = None
+    allow_outside_assets: bool = False
 
     @property
     def corrects(self) -> bool:
@@ -57,7 +58,8 @@ class BakeOptions:
 
     def read_options(self) -> ReadOptions:
         return ReadOptions(frames=self.frames, fps=self.settings.fps, animation=self.animation,
-                           weights=self.settings.weights)
+                           weights=self.settings.weights,
+                           allow_outside_assets=self.allow_outside_assets)
 
     def describe(self) -> dict:
         return {**self.settings.describe(), "frames": self.frames, "animation": self.animation,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import signal
 import sys
 from dataclasses import replace
@@ -82,6 +83,24 @@ def _frames(ctx, param, value):
         raise click.BadParameter(str(error)) from None
 
 
+class _FiniteFps(click.ParamType):
+    """A positive, finite frame rate (``inf`` and ``nan`` are usage errors, not input errors)."""
+
+    name = "FPS"
+
+    def convert(self, value, param, ctx):
+        try:
+            fps = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(fps) or fps <= 0:
+            self.fail(f"{value!r} is not a positive finite number", param, ctx)
+        return fps
+
+
+FPS = _FiniteFps()
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="volskin")
 def cli() -> None:
@@ -114,7 +133,7 @@ def settings_options(command):
                      help="Laplacian passes on the direction fields (the result stays exact)."),
         click.option("--animation", metavar="NAME|INDEX",
                      help="glTF: the animation to bake, by name or index (default: the first)."),
-        click.option("--fps", type=click.FloatRange(min=0, min_open=True),
+        click.option("--fps", type=FPS,
                      help="glTF: frames per second to sample the animation at (default 24)."),
         click.option("--weights", type=click.Choice(["normalize", "keep"]),
                      help="glTF: renormalise skin weights that do not sum to 1 (default, with a "
@@ -124,6 +143,9 @@ def settings_options(command):
                           "combinations. Default: the times UsdSkel.BakeSkinning would bake "
                           "(every time sample that drives the skinning, plus the stage's frames "
                           "between them); for glTF, the animation's range at --fps."),
+        click.option("--allow-outside-assets", is_flag=True,
+                     help="glTF: let buffer and image URIs name files outside the asset's "
+                          "folder (absolute paths, '..', symlinks); refused by default."),
         click.option("--debug", is_flag=True, help="Show tracebacks for internal errors."),
     ]
     for option in reversed(options):
@@ -132,14 +154,15 @@ def settings_options(command):
 
 
 def _options(preset, config_path, method, direction, metric, smoothing, animation, fps,
-             weights, frames, **extra) -> BakeOptions:
+             weights, frames, allow_outside_assets, **extra) -> BakeOptions:
     settings = load_settings(preset=preset, config=config_path)
     flags = {"method": method, "direction": direction, "metric": metric,
              "smoothing": smoothing, "fps": fps, "weights": weights}
     settings = replace(settings, **{k: v for k, v in flags.items() if v is not None})
     if animation is not None and animation.isdigit():
         animation = int(animation)
-    return BakeOptions(settings=settings, frames=frames, animation=animation, **extra)
+    return BakeOptions(settings=settings, frames=frames, animation=animation,
+                       allow_outside_assets=allow_outside_assets, **extra)
 
 
 @cli.command(epilog=EXIT_CODES_HELP)

@@ -191,6 +191,9 @@ class Scene:
     stage: StageInfo = StageInfo()
     warnings: tuple[str, ...] = ()
     files: tuple[Path, ...] = ()  # every file the reader read (layers, buffers), never to write
+    # The reader's parsed, validated input (format-specific), for a writer that rewrites its
+    # own format's input without reading the files a second time.
+    source_data: object = None
 
 
 @dataclass(frozen=True, eq=False)

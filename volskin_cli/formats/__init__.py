@@ -21,12 +21,14 @@ class ReadOptions:
     ``fps``: frames per second for formats timed in seconds (glTF).
     ``animation``: glTF animation name or index (None: the first).
     ``weights``: "normalize" renormalises influences that do not sum to 1; "keep" uses them.
+    ``allow_outside_assets``: glTF URIs may name files outside the asset's folder.
     """
 
     frames: tuple[float, ...] | None = None
     fps: float = 24.0
     animation: str | int | None = None
     weights: str = "normalize"
+    allow_outside_assets: bool = False
 
 
 @dataclass(frozen=True)

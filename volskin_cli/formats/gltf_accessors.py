@@ -20,8 +20,10 @@ TYPE_SHAPES = {"SCALAR": (1, 1), "VEC2": (1, 2), "VEC3": (1, 3), "VEC4": (1, 4),
 INDEX_TYPES = (5121, 5123, 5125)
 
 
-# A zero-filled accessor costs memory without costing file size: bound it (100M elements).
-MAX_ZERO_FILLED = 100_000_000
+# Decoded data per file, in bytes (8 per component: float64 or int64). A zero-filled or sparse
+# accessor costs memory without costing file size, so a 3 KB file could otherwise ask for
+# gigabytes; no real character comes near this.
+MAX_DECODED_BYTES = 2 << 30
 
 class AccessorReader:
     """Decodes accessors of one file on demand, caching each result (read-only arrays)."""
@@ -29,6 +31,7 @@ class AccessorReader:
     def __init__(self, gltf: GltfFile):
         self.gltf = gltf
         self._cache: dict[int, np.ndarray] = {}
+        self._decoded = 0  # bytes of decoded data so far, against MAX_DECODED_BYTES
 
     def read(self, index: int) -> np.ndarray:
         """(count, components): float64 for float or normalized data, int64 otherwise."""
@@ -61,10 +64,13 @@ class AccessorReader:
         count = accessor.get("count")
         if not isinstance(count, int) or count < 1:
             raise self.gltf.error(f"{what}: count {count!r} is not a positive integer")
-        if "bufferView" not in accessor and count > MAX_ZERO_FILLED:
-            raise self.gltf.error(f"{what}: count {count:,} without a bufferView is beyond "
-                                  f"{MAX_ZERO_FILLED:,} elements")
         columns, rows = TYPE_SHAPES[accessor["type"]]
+        needed = count * columns * rows * 8
+        if self._decoded + needed > MAX_DECODED_BYTES:
+            raise self.gltf.error(
+                f"accessors[{index}]: decoding {count:,} {accessor['type']} needs {needed:,} "
+                f"decoded bytes, beyond the cap of {MAX_DECODED_BYTES:,} decoded bytes per file")
+        self._decoded += needed
         offset = _non_negative(self.gltf, accessor.get("byteOffset", 0), f"{what}: byteOffset")
         if "bufferView" in accessor:
             raw = self._strided(accessor["bufferView"], offset, count, component, columns, rows,

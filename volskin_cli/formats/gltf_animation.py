@@ -74,7 +74,8 @@ def sample(keys: np.ndarray, values: np.ndarray, interpolation: str, times: np.n
               + (-2 * u3 + 3 * u2)[:, None] * values[i + 1, 1]
               + td * (u3 - u2)[:, None] * values[i + 1, 0])
     if rotation:
-        result /= np.linalg.norm(result, axis=1, keepdims=True)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            result /= np.linalg.norm(result, axis=1, keepdims=True)
     return result
 
 
@@ -90,36 +91,43 @@ class AnimationSampler:
 
     def _decode(self, index: int) -> None:
         animation = self.gltf.item("animations", index, "animation")
-        samplers = animation.get("samplers") or []
-        for c, channel in enumerate(animation.get("channels") or []):
-            target = channel.get("target") or {}
-            node, path = target.get("node"), target.get("path")
+        samplers = animation.get("samplers", [])
+        for c, channel in enumerate(animation.get("channels", [])):
+            target = channel["target"]
+            node, path = target.get("node"), target["path"]
             if node is None or path not in (*TRS_PATHS, "weights"):
                 continue  # no node, or an extension-defined target: ignored (gltf.md §3)
-            what = f"animation {index} channel {c}"
-            self.gltf.item("nodes", node, f"{what}: node")
-            sampler_index = channel.get("sampler")
-            if not isinstance(sampler_index, int) or not 0 <= sampler_index < len(samplers):
-                raise self.gltf.error(f"{what}: sampler {sampler_index!r} out of range")
-            sampler = samplers[sampler_index]
+            what = f"animations[{index}].channels[{c}]"
+            sampler = samplers[channel["sampler"]]
+            at = f"animations[{index}].samplers[{channel['sampler']}]"
             interpolation = sampler.get("interpolation", "LINEAR")
             if interpolation not in INTERPOLATIONS:
-                raise self.gltf.error(f"{what}: unknown interpolation {interpolation!r}")
-            keys = self.accessors.read(sampler.get("input"))[:, 0].astype(np.float64)
-            if not np.isfinite(keys).all() or (np.diff(keys) < 0).any():
-                raise self.gltf.error(f"{what}: key times are not finite and increasing")
-            output = self.accessors.read(sampler.get("output")).astype(np.float64)
+                raise self.gltf.error(f"{at}.interpolation: unknown {interpolation!r}")
+            keys = self.accessors.read(sampler["input"])[:, 0].astype(np.float64)
+            if not np.isfinite(keys).all():
+                raise self.gltf.error(f"{at}.input (accessor {sampler['input']}): key times "
+                                      "are not finite")
+            if (np.diff(keys) < 0).any():
+                raise self.gltf.error(f"{at}.input (accessor {sampler['input']}): key times "
+                                      "decrease")
+            output = self.accessors.read(sampler["output"]).astype(np.float64)
+            if not np.isfinite(output).all():
+                kind = "values or tangents" if interpolation == "CUBICSPLINE" else "values"
+                raise self.gltf.error(f"{at}.output (accessor {sampler['output']}): key "
+                                      f"{kind} are not finite")
             per_key = 3 if interpolation == "CUBICSPLINE" else 1
             width = TRS_PATHS.get(path) or output.size // max(len(keys) * per_key, 1)
             if output.size != len(keys) * per_key * width or width < 1:
-                raise self.gltf.error(f"{what}: {output.size} output values do not match "
-                                      f"{len(keys)} keys")
+                raise self.gltf.error(f"{at}.output: {output.size} values do not match "
+                                      f"{len(keys)} keys of {what}")
             shape = (len(keys), 3, width) if per_key == 3 else (len(keys), width)
             output = output.reshape(shape)
             if path == "rotation" and per_key == 1:  # slerp is defined on unit quaternions
-                norms = np.linalg.norm(output, axis=-1, keepdims=True)
-                if not (norms > 0).all():
-                    raise self.gltf.error(f"{what}: a rotation key is the zero quaternion")
+                with np.errstate(over="ignore", invalid="ignore"):
+                    norms = np.linalg.norm(output, axis=-1, keepdims=True)
+                if not (np.isfinite(norms) & (norms > 0)).all():
+                    raise self.gltf.error(f"{at}.output (accessor {sampler['output']}): a "
+                                          "rotation key is the zero quaternion or too large")
                 output = output / norms
             self.channels[(node, path)] = (keys, output, interpolation)
 
@@ -139,10 +147,8 @@ class AnimationSampler:
         """(T, 4, 4) node local transforms (static ``matrix`` or animated TRS)."""
         node = self.gltf.item("nodes", node_index, "node")
         count = len(times)
-        if "matrix" in node:
+        if "matrix" in node:  # gltf_schema: 16 finite numbers
             matrix = np.asarray(node["matrix"], np.float64)
-            if matrix.shape != (16,):
-                raise self.gltf.error(f"node {node_index}: matrix does not have 16 numbers")
             return np.broadcast_to(matrix.reshape(4, 4), (count, 4, 4)).copy()
         defaults = {"translation": [0, 0, 0], "rotation": [0, 0, 0, 1], "scale": [1, 1, 1]}
         parts = {}
@@ -150,44 +156,73 @@ class AnimationSampler:
             sampled = self.value(node_index, path, times)
             if sampled is None:
                 value = np.asarray(node.get(path, default), np.float64)
-                if value.shape != (len(default),):
-                    raise self.gltf.error(f"node {node_index}: bad {path}")
                 sampled = np.broadcast_to(value, (count, len(default)))
             parts[path] = sampled
         return trs_matrices(parts["translation"], parts["rotation"], parts["scale"])
 
 
 def node_parents(gltf: GltfFile) -> np.ndarray:
-    """(N,) parent node index per node (-1 for roots); shared children and cycles are errors."""
+    """(N,) parent node index per node (-1 for roots); shared children and cycles are errors.
+
+    Linear in the node count: with at most one parent each, the nodes not reachable from a
+    root are exactly those on or below a cycle.
+    """
     nodes = gltf.items("nodes")
     parents = np.full(len(nodes), -1, np.int64)
     for index, node in enumerate(nodes):
-        for child in node.get("children") or []:
-            gltf.item("nodes", child, f"node {index}: child")
-            if parents[child] != -1 or child == index:
-                raise gltf.error(f"node {child} has more than one parent")
+        for child in node.get("children", []):  # gltf_schema: node indices
+            if child == index:
+                raise gltf.error(f"nodes[{index}].children: node {index} is its own child "
+                                 "(a cycle)")
+            if parents[child] == index:
+                raise gltf.error(f"nodes[{index}].children: lists node {child} twice")
+            if parents[child] != -1:
+                raise gltf.error(f"node {child} has two parents (nodes {parents[child]} and "
+                                 f"{index}); glTF nodes form a tree")
             parents[child] = index
-    for index in range(len(nodes)):  # a chain longer than the node count is a cycle
-        seen, current = 0, index
-        while current != -1:
-            current, seen = parents[current], seen + 1
-            if seen > len(nodes):
-                raise gltf.error(f"node hierarchy has a cycle through node {index}")
+    children: list[list[int]] = [[] for _ in nodes]
+    for child, parent in enumerate(parents):
+        if parent != -1:
+            children[parent].append(child)
+    reached = np.zeros(len(nodes), bool)
+    stack = [i for i in range(len(nodes)) if parents[i] == -1]
+    while stack:
+        node = stack.pop()
+        reached[node] = True
+        stack.extend(children[node])
+    if not reached.all():
+        current = int(np.argmin(reached))
+        seen = set()
+        while current not in seen:  # walk up until the walk repeats: that node is on the cycle
+            seen.add(current)
+            current = int(parents[current])
+        raise gltf.error(f"node hierarchy has a cycle through node {current}")
     return parents
 
 
 def global_xforms(sampler: AnimationSampler, parents: np.ndarray, wanted: list[int],
                   times: np.ndarray) -> dict[int, np.ndarray]:
-    """(T, 4, 4) global transforms of ``wanted`` nodes and their ancestors, keyed by node."""
+    """(T, 4, 4) global transforms of ``wanted`` nodes and their ancestors, keyed by node.
+
+    Iterative (a chain of any depth), each node computed once; a transform that overflows or
+    turns non-finite (huge scales along a chain, a degenerate CUBICSPLINE rotation) is an
+    error naming the node.
+    """
     result: dict[int, np.ndarray] = {}
-
-    def compute(node: int) -> np.ndarray:
-        if node not in result:
-            local = sampler.local_xforms(node, times)
-            parent = parents[node]
-            result[node] = local if parent == -1 else local @ compute(int(parent))
-        return result[node]
-
     for node in wanted:
-        compute(node)
+        chain = []
+        while node != -1 and node not in result:
+            chain.append(node)
+            node = int(parents[node])
+        for current in reversed(chain):
+            parent = int(parents[current])
+            with np.errstate(over="ignore", invalid="ignore"):
+                local = sampler.local_xforms(current, times)
+                value = local if parent == -1 else local @ result[parent]
+            if not np.isfinite(value).all():
+                frame = int(np.argmin(np.isfinite(value).all(axis=(1, 2))))
+                raise sampler.gltf.error(
+                    f"nodes[{current}]: transform is not finite at {times[frame]:g} s "
+                    "(overflowing scale or a degenerate animated rotation)")
+            result[current] = value
     return result

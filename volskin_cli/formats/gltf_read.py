@@ -10,6 +10,7 @@ warning.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..frames import check_frame_count
 from ..model import LINEAR, MESH, Scene, SkinnedMesh, StageInfo
 from . import ReadOptions
 from .gltf_accessors import AccessorReader
@@ -26,6 +28,7 @@ from .gltf_file import GltfFile, load_gltf
 WEIGHT_SUM_TOLERANCE = 1e-4  # |Σw − 1| beyond this is an authoring problem, not float noise
 FRAME_TOLERANCE = 1e-3  # of a frame: float32 key times just short of a frame keep that frame
 TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
+FLOAT32_MAX = float(np.finfo(np.float32).max)  # the model stores points as float32
 
 
 def read_gltf(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
@@ -42,14 +45,14 @@ def read_gltf(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
 
 
 def _read_gltf(path: Path, options: ReadOptions) -> Scene:
-    gltf = load_gltf(path)
+    gltf = load_gltf(path, allow_outside_assets=options.allow_outside_assets)
     skinned = [i for i, node in enumerate(gltf.items("nodes"))
                if isinstance(node, dict) and "mesh" in node and "skin" in node]
     if not skinned:
         raise gltf.error("nothing to bake: no skinned mesh (no node has both a mesh and a skin)")
     accessors = AccessorReader(gltf)
     sampler = AnimationSampler(gltf, accessors, _animation_index(gltf, options.animation))
-    frames = _frames(sampler, options)
+    frames = _frames(gltf, sampler, options)
     reader = _SceneReader(gltf, accessors, sampler, frames, options)
     meshes = [mesh for node in skinned for mesh in reader.read_node(node)]
     if not meshes:
@@ -58,7 +61,8 @@ def _read_gltf(path: Path, options: ReadOptions) -> Scene:
                       start_time_code=float(frames[0]), end_time_code=float(frames[-1]),
                       up_axis="Y", meters_per_unit=1.0)
     return Scene(source=Path(path), format="gltf", meshes=tuple(meshes), stage=stage,
-                 warnings=tuple(reader.warnings), files=gltf.external_files())
+                 warnings=tuple(reader.warnings), files=gltf.external_files(),
+                 source_data=gltf)
 
 
 def _animation_index(gltf: GltfFile, wanted: str | int | None) -> int | None:
@@ -76,12 +80,18 @@ def _animation_index(gltf: GltfFile, wanted: str | int | None) -> int | None:
     return names.index(wanted)
 
 
-def _frames(sampler: AnimationSampler, options: ReadOptions) -> np.ndarray:
-    """Frame numbers to bake: the requested ones, else 0 … last key at ``fps`` (§8)."""
+def _frames(gltf: GltfFile, sampler: AnimationSampler, options: ReadOptions) -> np.ndarray:
+    """Frame numbers to bake: the requested ones, else 0 … last key at ``fps`` (§8), counted
+    and capped (``frames.check_frame_count``) before anything is allocated."""
     if options.frames is not None:
         return np.array(sorted(set(options.frames)), np.float64)
-    last = int(np.floor(sampler.end_time * options.fps + FRAME_TOLERANCE))
-    return np.arange(last + 1, dtype=np.float64)
+    span = sampler.end_time * options.fps  # key times are finite (AnimationSampler)
+    if not math.isfinite(span):
+        raise gltf.error(f"the animation's last key ({sampler.end_time:g} s) at "
+                         f"{options.fps:g} fps is not a finite frame count")
+    count = max(math.floor(span + FRAME_TOLERANCE), 0) + 1
+    check_frame_count(count, gltf.path)
+    return np.arange(count, dtype=np.float64)
 
 
 def unique_names(labels: list[str], indices: list[int]) -> list[str]:
@@ -104,6 +114,7 @@ class _Skin:
     names: tuple[str, ...]
     parents: np.ndarray
     inverse_binds: np.ndarray  # (J, 4, 4) Gf form
+    binds: np.ndarray  # (J, 4, 4): their inverses
     skinning: np.ndarray  # (T, J, 4, 4)
     root: int
     bind_transform: np.ndarray | None  # (4, 4): see _common_rest_transform
@@ -120,6 +131,7 @@ class _SceneReader:
         self.seconds = frames / options.fps
         self.parents = node_parents(gltf)
         self.skins: dict[int, _Skin] = {}
+        self._ancestors: dict[int, int] = {}  # see _joint_ancestor (one skin at a time)
         self.warnings: list[str] = []
         nodes = gltf.items("nodes")
         node_ids = list(range(len(nodes)))
@@ -138,54 +150,64 @@ class _SceneReader:
 
     def _read_skin(self, index: int) -> _Skin:
         skin = self.gltf.item("skins", index, "skin")
-        joints = skin.get("joints")
-        if not isinstance(joints, list) or not joints:
-            raise self.gltf.error(f"skin {index} has no joints")
-        for joint in joints:
-            self.gltf.item("nodes", joint, f"skin {index}: joint node")
+        joints = skin["joints"]  # gltf_schema: a non-empty list of node indices
         if len(set(joints)) != len(joints):
-            raise self.gltf.error(f"skin {index} lists a joint node twice")
+            raise self.gltf.error(f"skins[{index}].joints lists a joint node twice")
+        where = f"skins[{index}].inverseBindMatrices"
         if "inverseBindMatrices" in skin:
+            where += f" (accessor {skin['inverseBindMatrices']})"
             ibm = self.accessors.read(skin["inverseBindMatrices"])
             if ibm.shape[1] != 16 or len(ibm) < len(joints):
-                raise self.gltf.error(f"skin {index}: inverseBindMatrices is not {len(joints)} "
-                                      "MAT4")
+                raise self.gltf.error(f"{where}: not {len(joints)} MAT4")
             inverse_binds = ibm[: len(joints)].reshape(-1, 4, 4).astype(np.float64)
         else:
             inverse_binds = np.broadcast_to(np.eye(4), (len(joints), 4, 4)).copy()
         if not np.isfinite(inverse_binds).all():
-            raise self.gltf.error(f"skin {index}: inverseBindMatrices are not finite")
-        singular = np.abs(np.linalg.det(inverse_binds[:, :3, :3])) < 1e-12
+            raise self.gltf.error(f"{where}: values are not finite")
+        with np.errstate(over="ignore", invalid="ignore"):
+            singular = ~(np.abs(np.linalg.det(inverse_binds[:, :3, :3])) >= 1e-12)
         if singular.any():
-            raise self.gltf.error(f"skin {index}: inverse bind matrix of joint "
-                                  f"{int(np.argmax(singular))} is singular")
+            raise self.gltf.error(f"{where}: the matrix of joint {int(np.argmax(singular))} "
+                                  "is singular")
         globals_ = global_xforms(self.sampler, self.parents, joints, self.seconds)
         rest = global_xforms(self.rest_sampler, self.parents, joints, self.seconds[:1])
-        rest_skinning = inverse_binds @ np.stack([rest[j][0] for j in joints])
         joint_globals = np.stack([globals_[j] for j in joints], axis=1)  # (T, J, 4, 4)
+        with np.errstate(over="ignore", invalid="ignore"):
+            rest_skinning = inverse_binds @ np.stack([rest[j][0] for j in joints])
+            skinning = inverse_binds[None] @ joint_globals
+            binds = np.linalg.inv(inverse_binds)
+        if not (np.isfinite(skinning).all() and np.isfinite(rest_skinning).all()
+                and np.isfinite(binds).all()):
+            raise self.gltf.error(f"{where}: skinning transforms overflow (the matrices times "
+                                  "the joints' transforms are not finite)")
         position = {node: j for j, node in enumerate(joints)}
-        parents = []
-        for node in joints:
-            ancestor = int(self.parents[node])
-            while ancestor != -1 and ancestor not in position:
-                ancestor = int(self.parents[ancestor])
-            parents.append(position.get(ancestor, -1))
-        parents = np.array(parents, np.int32)
+        self._ancestors = {}
+        parents = np.array([self._joint_ancestor(node, position) for node in joints], np.int32)
         root = next(j for j, node in enumerate(joints) if int(self.parents[node]) not in position)
         return _Skin(joints=joints, names=tuple(unique_names(
             [self.node_labels[j] for j in joints], joints)), parents=parents,
-            inverse_binds=inverse_binds, skinning=inverse_binds[None] @ joint_globals, root=root,
+            inverse_binds=inverse_binds, binds=binds, skinning=skinning, root=root,
             bind_transform=_common_rest_transform(rest_skinning))
+
+    def _joint_ancestor(self, node: int, position: dict[int, int]) -> int:
+        """The skin position of ``node``'s nearest ancestor joint (-1: none); each non-joint
+        node is walked once per reader, so a skin costs time linear in the hierarchy."""
+        path, current = [], int(self.parents[node])
+        while current != -1 and current not in position and current not in self._ancestors:
+            path.append(current)
+            current = int(self.parents[current])
+        found = -1 if current == -1 else position.get(current, self._ancestors.get(current, -1))
+        for passed in path:
+            self._ancestors[passed] = found
+        return found
 
     # -- meshes -----------------------------------------------------------------------------
     def read_node(self, node_index: int) -> list[SkinnedMesh]:
         node = self.gltf.items("nodes")[node_index]
-        mesh_index = node["mesh"]
+        mesh_index = node["mesh"]  # gltf_schema: indices in range, primitives not empty
         mesh = self.gltf.item("meshes", mesh_index, f"node {node_index}: mesh")
         skin = self.skin(node["skin"])
-        primitives = mesh.get("primitives")
-        if not isinstance(primitives, list) or not primitives:
-            raise self.gltf.error(f"mesh {mesh_index} has no primitives")
+        primitives = mesh["primitives"]
         result = []
         for k, primitive in enumerate(primitives):
             prim_path = (f"/{self.root_label}/{self.node_labels[node_index]}/"
@@ -201,21 +223,23 @@ class _SceneReader:
 
     def _attribute(self, attributes: dict, name: str, what: str, count: int | None,
                    width: int) -> np.ndarray:
+        """The accessor of attribute ``name``: its shape checked, its values finite."""
         array = self.accessors.read(attributes[name])
         if array.shape[1] != width or (count is not None and len(array) != count):
             raise self.gltf.error(f"{what}: {name} has {len(array)}×{array.shape[1]} values, "
                                   f"expected {count or 'any'}×{width}")
+        if not np.isfinite(array).all():
+            raise self.gltf.error(f"{what}: {name} (accessor {attributes[name]}) has "
+                                  "non-finite values")
         return array
 
     def _read_primitive(self, prim_path: str, node_index: int, mesh_index: int, k: int,
                         primitive: dict, skin: _Skin) -> SkinnedMesh:
-        what = f"mesh {mesh_index} primitive {k}"
-        attributes = primitive.get("attributes") or {}
+        what = f"meshes[{mesh_index}].primitives[{k}]"
+        attributes = primitive["attributes"]
         if "POSITION" not in attributes:
             raise self.gltf.error(f"{what} has no POSITION")
         points = self._attribute(attributes, "POSITION", what, None, 3)
-        if not np.isfinite(points).all():
-            raise self.gltf.error(f"{what}: POSITION has non-finite values")
         count = len(points)
         faces = self._faces(primitive, count, what)
         indices, weights = self._influences(attributes, count, len(skin.joints), what)
@@ -226,12 +250,20 @@ class _SceneReader:
                                            what)
         frames = len(self.frames)
         identity = np.broadcast_to(np.eye(4), (frames, 4, 4))
-        binds = np.linalg.inv(skin.inverse_binds)
+        binds = skin.binds
         bind_shape = None
         if skin.bind_transform is not None:  # rest shape and joints in scene units alike
-            bind_shape = (points.astype(np.float64) @ skin.bind_transform[:3, :3]
-                          + skin.bind_transform[3, :3])
-            binds = binds @ skin.bind_transform
+            with np.errstate(over="ignore", invalid="ignore"):
+                bind_shape = (points.astype(np.float64) @ skin.bind_transform[:3, :3]
+                              + skin.bind_transform[3, :3])
+                binds = binds @ skin.bind_transform
+            if not (np.isfinite(bind_shape).all() and np.isfinite(binds).all()):
+                raise self.gltf.error(f"{what}: POSITION through the skin's rest transform "
+                                      "overflows")
+        reach = np.abs(points if posed is None else posed).max(initial=0.0) + 1.0
+        if np.abs(skin.skinning).max() * reach * 4 > FLOAT32_MAX:
+            raise self.gltf.error(f"{what}: skinned points would overflow float32 (the skin's "
+                                  "transforms times POSITION are too large)")
         return SkinnedMesh(
             prim_path=prim_path, kind=MESH, rest_points=points,
             face_vertex_counts=np.full(len(faces) // 3, 3, np.int32), face_vertex_indices=faces,
@@ -334,10 +366,15 @@ class _SceneReader:
         count = len(points)
 
         def blend(base: np.ndarray, name: str) -> np.ndarray:
-            deltas = np.stack([self._attribute(t, name, f"{what} target {m}", count, 3)
+            deltas = np.stack([self._attribute(t, name, f"{what}.targets[{m}]", count, 3)
                                if name in t else np.zeros((count, 3))
                                for m, t in enumerate(targets)])
-            return base[None] + np.einsum("tm,mvc->tvc", weights, deltas)
+            with np.errstate(over="ignore", invalid="ignore"):
+                blended = base[None] + np.einsum("tm,mvc->tvc", weights, deltas)
+            if not np.isfinite(blended).all() or np.abs(blended).max() > FLOAT32_MAX:
+                raise self.gltf.error(f"{what}: morph targets times their weights overflow "
+                                      f"({name})")
+            return blended
 
         posed = blend(points, "POSITION")
         posed_normals = None
@@ -357,7 +394,7 @@ class _SceneReader:
             return sampled
         node = self.gltf.items("nodes")[node_index]
         default = node.get("weights", self.gltf.items("meshes")[mesh_index].get("weights"))
-        if default is None:
+        if default is None:  # gltf_schema: else a list of finite numbers
             return np.zeros((len(self.frames), targets))
         default = np.asarray(default, np.float64)
         if default.shape != (targets,):

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 from .gltf_builder import BufferBuilder, triangulate
-from .gltf_file import load_gltf, read_uri
+from .gltf_file import GltfFile
 
 ANIMATION_NAME = "volskin"
 GAMMA_ATTRIBUTE = "_VOLSKIN_GAMMA"
@@ -60,18 +60,24 @@ def write_gltf(baked: BakedScene, path: Path) -> None:
 
 # -- documents ------------------------------------------------------------------------------
 def _source_document(baked: BakedScene, builder: BufferBuilder) -> tuple[dict, list[list]]:
-    """The input's JSON with its buffers merged into ours and its skinned nodes detached."""
-    source = load_gltf(baked.scene.source)
+    """The input's JSON with its buffers merged into ours and its skinned nodes detached.
+
+    The JSON is the reader's own, already checked by ``gltf_schema`` (never the file read
+    again), so every index used here is in range.
+    """
+    source = baked.scene.source_data
+    if not isinstance(source, GltfFile):
+        raise TypeError("a glTF scene without the reader's GltfFile")
     doc = json.loads(json.dumps(source.doc))
     builder.bind(doc)
     bases = [builder.append_raw(source.buffer(i)) for i in range(len(source.items("buffers")))]
     for view in doc.get("bufferViews", []):
         view["byteOffset"] = bases[view["buffer"]] + view.get("byteOffset", 0)
         view["buffer"] = 0
-    for image in doc.get("images", []):
+    for index, image in enumerate(doc.get("images", [])):
         uri = image.get("uri")
         if uri is not None:  # embedded in our buffer: the output stands alone, GLB or not
-            image["bufferView"] = builder.add_view(read_uri(source.path, uri, "image"))
+            image["bufferView"] = builder.add_view(source.image(index))
             image["mimeType"] = image.get("mimeType") or _image_type(uri)
             del image["uri"]
     detached = {cache.mesh.source_ref[0] for cache in baked.meshes}
