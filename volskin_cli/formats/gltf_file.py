@@ -89,6 +89,13 @@ class GltfFile:
             self._buffers[index] = self._load_buffer(index)
         return self._buffers[index]
 
+    def check_images(self) -> None:
+        """Every image URI names a file ``image`` will read (checked, not read)."""
+        for index, image in enumerate(self.items("images")):
+            if "uri" in image:
+                check_uri_file(self.path, image["uri"], f"images[{index}].uri",
+                               limit=MAX_IMAGE_BYTES, allow_outside=self.allow_outside_assets)
+
     def image(self, index: int) -> bytes:
         """The bytes behind ``images[index].uri`` (same rules as buffers, capped in size)."""
         uri = self.item("images", index, "image")["uri"]
@@ -128,6 +135,23 @@ def read_uri(path: Path, uri: str, what: str, *, limit: int, exact: bool,
         except (binascii.Error, ValueError):
             raise InputError(path, f"{what}: data URI holds invalid base64") from None
         return _capped(path, what, data, limit, exact)
+    target, name, inside = _file_target(path, uri, what, allow_outside)
+    return _read_regular_file(path, target, name, what, limit, exact, inside)
+
+
+def check_uri_file(path: Path, uri, what: str, *, limit: int, allow_outside: bool) -> None:
+    """Refuse, without reading it, a file URI ``read_uri`` would refuse (of at most ``limit``
+    bytes), so a bad image fails before any work rather than in the writer."""
+    if not isinstance(uri, str):
+        raise InputError(path, f"{what}: uri is not a string")
+    if not uri.startswith("data:"):
+        target, name, _ = _file_target(path, uri, what, allow_outside)
+        _stat_regular(path, target, name, what, limit, False)
+
+
+def _file_target(path: Path, uri: str, what: str, allow_outside: bool
+                 ) -> tuple[Path, str, str | None]:
+    """(file, its unquoted name, the folder it must stay in or None) for a non-data URI."""
     if _SCHEME.match(uri) or uri.startswith("//"):
         raise InputError(path, f"{what}: remote URI {uri.split('?')[0][:60]!r} refused "
                                "(volskin reads only embedded data and relative files)")
@@ -135,15 +159,36 @@ def read_uri(path: Path, uri: str, what: str, *, limit: int, exact: bool,
     if "\0" in name or not name:
         raise InputError(path, f"{what}: {uri[:60]!r} is not a file name")
     target = path.parent / name
-    if not allow_outside:
-        if os.path.isabs(name):
-            raise InputError(path, f"{what}: absolute path {name[:60]!r} refused {_OUTSIDE_HINT}")
-        folder = os.path.realpath(path.parent)
-        if os.path.commonpath([folder, os.path.realpath(target)]) != folder:
-            raise InputError(path, f"{what}: {name[:60]!r} lies outside the asset's folder "
-                                   f"{_OUTSIDE_HINT}")
-    return _read_regular_file(path, target, name, what, limit, exact,
-                              None if allow_outside else os.path.realpath(path.parent))
+    if allow_outside:
+        return target, name, None
+    if os.path.isabs(name):
+        raise InputError(path, f"{what}: absolute path {name[:60]!r} refused {_OUTSIDE_HINT}")
+    folder = os.path.realpath(path.parent)
+    if os.path.commonpath([folder, os.path.realpath(target)]) != folder:
+        raise InputError(path, f"{what}: {name[:60]!r} lies outside the asset's folder "
+                               f"{_OUTSIDE_HINT}")
+    return target, name, folder
+
+
+def _stat_regular(path: Path, target: Path, name: str, what: str, limit: int,
+                  exact: bool) -> os.stat_result:
+    """``target``'s status, which must be a regular file of the right size (never opened)."""
+    label = repr(name[:60])
+    try:
+        info = os.stat(target)
+    except FileNotFoundError:
+        raise InputMissingError(path, f"{what}: file {label} not found") from None
+    except OSError as error:
+        raise InputMissingError(path, f"{what}: cannot read {label} ({error.strerror})") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise InputError(path, f"{what}: {label} is not a regular file (a directory, device "
+                               "or FIFO is never read)")
+    if exact and info.st_size < limit:
+        raise InputError(path, f"{what}: file {label} holds {info.st_size} bytes, byteLength "
+                               f"says {limit}")
+    if not exact and info.st_size > limit:
+        raise InputError(path, f"{what}: file {label} is larger than {limit:,} bytes")
+    return info
 
 
 def _read_regular_file(path: Path, target: Path, name: str, what: str, limit: int, exact: bool,
@@ -151,21 +196,11 @@ def _read_regular_file(path: Path, target: Path, name: str, what: str, limit: in
     """At most ``limit`` bytes of ``target``, which must be a regular file (checked before
     opening, and again on the open descriptor, so a FIFO or device is never read)."""
     label = repr(name[:60])
+    before = _stat_regular(path, target, name, what, limit, exact)
     try:
-        before = os.stat(target)
-        if not stat.S_ISREG(before.st_mode):
-            raise InputError(path, f"{what}: {label} is not a regular file (a directory, "
-                                   "device or FIFO is never read)")
-        if exact and before.st_size < limit:
-            raise InputError(path, f"{what}: file {label} holds {before.st_size} bytes, "
-                                   f"byteLength says {limit}")
-        if not exact and before.st_size > limit:
-            raise InputError(path, f"{what}: file {label} is larger than {limit:,} bytes")
         fd = os.open(target, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
-    except FileNotFoundError:
-        raise InputMissingError(path, f"{what}: file {label} not found") from None
     except OSError as error:
-        raise InputMissingError(path, f"{what}: cannot read {label} ({error.strerror})") from None
+        raise InputMissingError(path, f"{what}: cannot open {label} ({error.strerror})") from None
     try:
         opened = os.fstat(fd)
         if (opened.st_dev, opened.st_ino) != (before.st_dev, before.st_ino) or (
@@ -219,7 +254,7 @@ def load_gltf(path: Path, *, allow_outside_assets: bool = False) -> GltfFile:
         raise InputMissingError(path, f"cannot read ({error.strerror})") from None
     if not stat.S_ISREG(info.st_mode):
         raise InputMissingError(path, "not a regular file (a directory, device or FIFO)")
-    data = _read_regular_file(path, path, path.name, "input", info.st_size, True, None)
+    data = _read_regular_file(path, path, path.name, "input", info.st_size, False, None)
     glb_bin = None
     if data[:4] == GLB_MAGIC:
         text, glb_bin = _split_glb(path, data)

@@ -46,6 +46,7 @@ def read_gltf(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
 
 def _read_gltf(path: Path, options: ReadOptions) -> Scene:
     gltf = load_gltf(path, allow_outside_assets=options.allow_outside_assets)
+    gltf.check_images()
     skinned = [i for i, node in enumerate(gltf.items("nodes"))
                if isinstance(node, dict) and "mesh" in node and "skin" in node]
     if not skinned:
