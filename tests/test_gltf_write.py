@@ -7,7 +7,7 @@ import re
 import numpy as np
 import pytest
 from conftest import KHRONOS, OPENUSD, run_cli
-from gltf_reference import Reference, validator_errors
+from gltf_reference import Reference, glb_chunks, validator_errors
 from pxr import Usd, UsdGeom
 from test_gltf_read import FPS, SAMPLES, expected_prim_path
 
@@ -137,3 +137,41 @@ def test_usd_to_glb_keeps_counts_topology_and_positions(name, tmp_path):
     meters = UsdGeom.GetStageMetersPerUnit(Usd.Stage.Open(str(source)))
     expected_root = np.diag([meters, meters, meters, 1.0]).ravel().tolist()
     assert (root.matrix or np.eye(4).ravel().tolist()) == pytest.approx(expected_root)
+
+
+def spec_decoded_frames(path) -> dict[str, list[bytes]]:
+    """{mesh name: per-frame float32 points as bytes}, decoded by the spec's morph formula
+    (POSITION + Σ wᵢ·targetᵢ, float32, one-hot weights) from the GLB with struct and numpy."""
+    doc, blob = glb_chunks(path)
+
+    def floats(index):
+        accessor = doc["accessors"][index]
+        view = doc["bufferViews"][accessor["bufferView"]]
+        start = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
+        return np.frombuffer(blob, "<f4", accessor["count"] * 3, start).reshape(-1, 3)
+
+    result = {}
+    for mesh in doc["meshes"]:
+        if "volskin" not in mesh.get("extras", {}):
+            continue
+        prim = mesh["primitives"][0]
+        base = floats(prim["attributes"]["POSITION"])
+        result[mesh["name"]] = [(base + np.float32(1) * floats(t["POSITION"])).tobytes()
+                                for t in prim["targets"]]
+    return result
+
+
+def test_chunks_decode_to_the_same_bytes_as_one_whole_bake(tmp_path):
+    """Issue 13 item 17: deltas against a chunk-independent base, so 1-10 == 1-5 + 6-10."""
+    source = KHRONOS / "RiggedSimple.gltf"
+    whole, first, second = (tmp_path / f"{n}.glb" for n in ("whole", "first", "second"))
+    for target, frames in ((whole, "1-10"), (first, "1-5"), (second, "6-10")):
+        run_cli("bake", source, target, "--frames", frames, "--progress", "none", "-q",
+                check=True)
+    whole_frames = spec_decoded_frames(whole)
+    chunked = spec_decoded_frames(first)
+    for name, frames in spec_decoded_frames(second).items():
+        chunked[name] = chunked[name] + frames
+    assert whole_frames.keys() == chunked.keys() and whole_frames
+    for name, frames in whole_frames.items():
+        assert len(frames) == 10 and frames == chunked[name], name

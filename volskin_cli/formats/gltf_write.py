@@ -1,9 +1,11 @@
 """Write a baked scene as a glTF 2.0 point cache: one morph target per frame (gltf.md §6).
 
 Each baked mesh becomes an unskinned mesh on a node with identity transform at the scene root:
-POSITION is the first frame, target ``k`` holds frame ``k`` minus POSITION (NORMAL too when the
-mesh has vertex normals), and the animation ``volskin`` drives the weights with STEP, one-hot
-per key, its output stored sparse so the file grows linearly with frames. A glTF input keeps
+POSITION is the mesh's rest shape, target ``k`` holds frame ``k`` minus POSITION (NORMAL too
+when the mesh has vertex normals; the base never depends on which frames are baked, so farm
+chunks decode to the same bytes as one whole bake), and the animation ``volskin`` drives the
+weights with STEP, one-hot per key, its output stored sparse so the file grows linearly with
+frames. A glTF input keeps
 its scene, nodes, materials, textures and other meshes; its skinned nodes lose their mesh and
 skin (the cache replaces them). A USD input gets a fresh asset, triangulated, under a root node
 that converts the stage's units and up axis to glTF's metres and +Y.
@@ -141,10 +143,14 @@ def _add_cache(doc: dict, builder: BufferBuilder, cache: MeshCache, settings: di
     points = np.asarray(cache.points, np.float32)
     primitive = _primitive(doc, builder, cache)
     attributes = primitive["attributes"]
-    attributes["POSITION"] = builder.add_accessor(points[0], target="vertex", bounds=True)
+    base = np.asarray(mesh.rest_points if mesh.bind_shape is None else mesh.bind_shape,
+                      np.float32)
+    attributes["POSITION"] = builder.add_accessor(base, target="vertex", bounds=True)
     normals = _vertex_normals(cache)
+    base_normals = None
     if normals is not None:
-        attributes["NORMAL"] = builder.add_accessor(normals[0], target="vertex")
+        base_normals = _unit(np.asarray(mesh.normals, np.float64))
+        attributes["NORMAL"] = builder.add_accessor(base_normals, target="vertex")
     if cache.point_gamma is not None:
         attributes[GAMMA_ATTRIBUTE] = builder.add_accessor(
             np.asarray(cache.point_gamma, np.float32), target="vertex")
@@ -153,10 +159,11 @@ def _add_cache(doc: dict, builder: BufferBuilder, cache: MeshCache, settings: di
             np.clip(np.asarray(cache.point_colors, np.float32), 0, 1), target="vertex")
     targets = []
     for frame in range(len(points)):
-        target = {"POSITION": builder.add_accessor(points[frame] - points[0], target="vertex",
+        target = {"POSITION": builder.add_accessor(points[frame] - base, target="vertex",
                                                    bounds=True)}
         if normals is not None:
-            target["NORMAL"] = builder.add_accessor(normals[frame] - normals[0], target="vertex")
+            target["NORMAL"] = builder.add_accessor(normals[frame] - base_normals,
+                                                    target="vertex")
         targets.append(target)
     primitive["targets"] = targets
     frames = [float(t) if np.isfinite(t) else 0.0 for t in cache.times]
@@ -197,8 +204,12 @@ def _vertex_normals(cache: MeshCache) -> np.ndarray | None:
     if (cache.normals is None or mesh.normals_interpolation not in ("vertex", "varying")
             or cache.normals.shape[1] != mesh.num_points):
         return None
-    normals = np.asarray(cache.normals, np.float64)
-    lengths = np.linalg.norm(normals, axis=2, keepdims=True)
+    return _unit(np.asarray(cache.normals, np.float64))
+
+
+def _unit(normals: np.ndarray) -> np.ndarray:
+    """float32 unit vectors along the last axis (zero vectors stay zero)."""
+    lengths = np.linalg.norm(normals, axis=-1, keepdims=True)
     return (normals / np.where(lengths > 0, lengths, 1.0)).astype(np.float32)
 
 
