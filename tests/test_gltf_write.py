@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import re
+import subprocess
+import sys
+from urllib.parse import quote, unquote
 
 import numpy as np
 import pytest
@@ -80,11 +85,24 @@ def test_glb_cache_matches_spec_formula_and_validates(sample, tmp_path):
         assert out.gltf.nodes[node_index].mesh is None and out.gltf.nodes[node_index].skin is None
 
 
-def test_gltf_output_publishes_its_bin_under_the_final_name(tmp_path):
+def published_pair(target) -> tuple[str, bytes]:
+    """(the .bin's name, its bytes) of a .gltf output, checked to belong together: named
+    ``<stem>.<sha256 prefix>.bin`` after its own bytes, and as long as the .gltf says."""
+    doc = json.loads(target.read_text())
+    (buffer,) = doc["buffers"]
+    name = unquote(buffer["uri"])
+    data = (target.parent / name).read_bytes()
+    assert name == f"{target.stem}.{hashlib.sha256(data).hexdigest()[:16]}.bin"
+    assert len(data) == buffer["byteLength"]
+    return name, data
+
+
+def test_gltf_output_publishes_a_content_named_bin(tmp_path):
     target = tmp_path / "cesium man.gltf"
     out = bake(KHRONOS / "CesiumMan.gltf", target)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["cesium man.bin", "cesium man.gltf"]
-    assert out.gltf.buffers[0].uri == "cesium%20man.bin"
+    name, _ = published_pair(target)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([name, "cesium man.gltf"])
+    assert out.gltf.buffers[0].uri == quote(name)
     assert validator_errors(target) == []
     glb = bake(KHRONOS / "CesiumMan.gltf", tmp_path / "same.glb")
     (_, a), = cache_meshes(out).values()
@@ -175,3 +193,61 @@ def test_chunks_decode_to_the_same_bytes_as_one_whole_bake(tmp_path):
     assert whole_frames.keys() == chunked.keys() and whole_frames
     for name, frames in whole_frames.items():
         assert len(frames) == 10 and frames == chunked[name], name
+
+
+def test_rebaking_a_gltf_replaces_the_pair_and_removes_the_stale_bin(tmp_path):
+    target = tmp_path / "out.gltf"
+    keep = tmp_path / "out.bin"  # not of volskin's naming: never removed
+    keep.write_bytes(b"user data")
+    bake(KHRONOS / "RiggedSimple.gltf", target)
+    first, _ = published_pair(target)
+    bake(KHRONOS / "RiggedSimple.gltf", target, "--frames", "1-3")
+    second, _ = published_pair(target)
+    assert first != second
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["out.bin", second, "out.gltf"])
+    bake(KHRONOS / "RiggedSimple.gltf", target, "--frames", "1-3")  # same bytes, same name
+    assert published_pair(target)[0] == second and keep.read_bytes() == b"user data"
+
+
+def test_concurrent_gltf_bakes_leave_a_consistent_pair(tmp_path):
+    """Issue 13 item 4: two bakes of different content into one .gltf, both exit 0, and the
+    .gltf always names the .bin written with it (the old code mixed them)."""
+    target = tmp_path / "out.gltf"
+    for _ in range(3):
+        runs = [subprocess.Popen([sys.executable, "-m", "volskin_cli", "bake",
+                                  str(KHRONOS / "RiggedSimple.gltf"), str(target), "--method",
+                                  "none", "--progress", "none", "-q", "--frames", frames],
+                                 stderr=subprocess.PIPE, text=True)
+                for frames in ("1-20", "1-21")]
+        for run in runs:
+            assert run.wait(timeout=300) == 0, run.stderr.read()
+        name, _ = published_pair(target)
+        frames = json.loads(target.read_text())["meshes"][-1]["extras"]["volskin"]["frames"]
+        assert len(frames) in (20, 21)
+        leftovers = sorted(p.name for p in tmp_path.iterdir())
+        assert leftovers == sorted(["out.gltf", name]), leftovers
+
+
+def test_a_failure_between_the_bin_and_the_gltf_keeps_the_old_pair(tmp_path, monkeypatch):
+    """The new .bin is published, then the .gltf's rename fails: the old .gltf and its .bin
+    stay exactly as they were and the new .bin is removed."""
+    import os
+
+    from volskin_cli.bake import BakeOptions
+    from volskin_cli.bake import bake as bake_library
+    from volskin_cli.errors import WriteError
+
+    target = tmp_path / "out.gltf"
+    bake(KHRONOS / "RiggedSimple.gltf", target)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    real_replace = os.replace
+
+    def failing_replace(source, destination):
+        if str(destination).endswith(".gltf"):
+            raise OSError(28, "No space left on device")
+        return real_replace(source, destination)
+
+    monkeypatch.setattr(os, "replace", failing_replace)
+    with pytest.raises(WriteError, match="No space left on device"):
+        bake_library(KHRONOS / "RiggedSimple.gltf", target, BakeOptions(frames=(1.0, 2.0)))
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before

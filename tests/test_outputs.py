@@ -71,8 +71,11 @@ def test_gltf_output_may_not_overwrite_the_inputs_buffer(tmp_path, cli):
     shutil.copy(tmp_path / "Animation_Skin_01.gltf", source)
     buffer = tmp_path / "Animation_Skin_01.bin"
     before = buffer.read_bytes()
-    assert_refused(cli("bake", source, tmp_path / "Animation_Skin_01.gltf"), buffer, before,
-                   "overwrite the input")
+    # The output's .bin is named after its content (<stem>.<sha256 prefix>.bin), so it never
+    # takes an input buffer's name, and the .bin the replaced .gltf used is kept (an input).
+    result = cli("bake", source, tmp_path / "Animation_Skin_01.gltf", "--method", "none")
+    assert result.returncode == 0, result.stderr
+    assert buffer.read_bytes() == before
 
 
 def test_frame_spec_too_large_is_a_usage_error(source, tmp_path, cli):

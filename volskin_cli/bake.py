@@ -22,7 +22,6 @@ from .config import Settings
 from .errors import InputMissingError, OutputError, RigError, WriteError
 from .formats import (
     ReadOptions,
-    companion_files,
     format_of,
     read_rig,
     read_scene,
@@ -74,8 +73,9 @@ def check_source(source: Path) -> None:
 
 
 def output_paths(target: Path) -> list[Path]:
-    """Every file a bake to ``target`` writes, companions (a ``.gltf``'s ``.bin``) first."""
-    return [*companion_files(target), target]
+    """The files a bake to ``target`` names up front (a ``.gltf``'s ``.bin`` is named after its
+    content when it is written, so it can never be an input)."""
+    return [target]
 
 
 def check_outputs(outputs: Iterable[Path], inputs: Iterable[Path]) -> None:
@@ -207,9 +207,14 @@ def _ignored_options(scene: Scene, options: BakeOptions) -> list[str]:
 def write_baked(baked: BakedScene, target: Path) -> None:
     """Publish ``baked`` at ``target`` atomically (the writer sees a temporary path).
 
-    Companion files (a ``.gltf``'s ``.bin``) are published with it, before it.
+    A format of several files (a ``.gltf`` and its ``.bin``) publishes them itself, in an
+    order that keeps them consistent.
     """
+    fmt = format_of(target, for_writing=True)
     try:
+        if fmt.publish is not None:
+            fmt.publish(baked, target)
+            return
         with atomic_outputs(output_paths(target)) as temporaries:
             write_scene(baked, temporaries[-1], suffix_of=target)
     except OSError as error:

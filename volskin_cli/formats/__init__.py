@@ -33,12 +33,16 @@ class ReadOptions:
 
 @dataclass(frozen=True)
 class Format:
+    """A format's reader and its writer: ``write`` writes one file to a temporary path the
+    pipeline then renames; ``publish`` instead writes and publishes the output's files itself,
+    for outputs of several files that must change together (a ``.gltf`` and its ``.bin``)."""
+
     name: str
     read_suffixes: tuple[str, ...]
     write_suffixes: tuple[str, ...]
     read: Callable[[Path, ReadOptions], Scene]
-    write: Callable[[BakedScene, Path], None]
-    companions: Callable[[Path], list[Path]] = lambda target: []
+    write: Callable[[BakedScene, Path], None] | None = None
+    publish: Callable[[BakedScene, Path], None] | None = None
 
 
 _FORMATS: list[Format] = []
@@ -73,11 +77,6 @@ def read_scene(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
     return format_of(path).read(path, options)
 
 
-def companion_files(target: Path) -> list[Path]:
-    """Files a writer puts beside ``target`` (a ``.gltf``'s ``.bin``), to publish with it."""
-    return format_of(target, for_writing=True).companions(target)
-
-
 def write_scene(baked: BakedScene, path: Path, *, suffix_of: Path | None = None) -> None:
     """Write ``baked`` to ``path`` with the writer chosen by ``suffix_of`` (default ``path``)."""
     format_of(suffix_of or path, for_writing=True).write(baked, path)
@@ -109,7 +108,7 @@ def _write_usd(baked: BakedScene, path: Path) -> None:
 
 
 register(Format("usd", (".usd", ".usda", ".usdc", ".usdz"), (".usd", ".usda", ".usdc"),
-                _read_usd, _write_usd))
+                _read_usd, write=_write_usd))
 
 
 def _read_gltf(path: Path, options: ReadOptions) -> Scene:
@@ -118,17 +117,11 @@ def _read_gltf(path: Path, options: ReadOptions) -> Scene:
     return read_gltf(path, options)
 
 
-def _write_gltf(baked: BakedScene, path: Path) -> None:
-    from .gltf_write import write_gltf
+def _publish_gltf(baked: BakedScene, target: Path) -> None:
+    from .gltf_write import publish_gltf
 
-    write_gltf(baked, path)
-
-
-def _gltf_companions(target: Path) -> list[Path]:
-    from .gltf_write import companion_files as gltf_companions
-
-    return gltf_companions(target)
+    publish_gltf(baked, target)
 
 
-register(Format("gltf", (".gltf", ".glb"), (".gltf", ".glb"), _read_gltf, _write_gltf,
-                _gltf_companions))
+register(Format("gltf", (".gltf", ".glb"), (".gltf", ".glb"), _read_gltf,
+                publish=_publish_gltf))

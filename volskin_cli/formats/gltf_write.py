@@ -13,14 +13,27 @@ that converts the stage's units and up axis to glTF's metres and +Y.
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
+import math
+import os
 import re
+import stat
 import struct
+from collections.abc import Iterator
 from pathlib import Path
-from urllib.parse import quote
+from urllib.parse import quote, unquote
 
 import numpy as np
 
+try:
+    import fcntl
+except ImportError:  # not POSIX: no folder lock (see _folder_lock)
+    fcntl = None
+
+from .._atomic import atomic_outputs
+from ..errors import InputError
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 from .gltf_builder import BufferBuilder, triangulate
 from .gltf_file import GltfFile
@@ -30,21 +43,82 @@ GAMMA_ATTRIBUTE = "_VOLSKIN_GAMMA"
 DROPPED_ATTRIBUTES = re.compile(r"^(POSITION|NORMAL|TANGENT|JOINTS_\d+|WEIGHTS_\d+)$")
 IMAGE_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg",
                ".webp": "image/webp", ".ktx2": "image/ktx2"}
-_TEMPORARY = re.compile(r"\.tmp-\d+$")  # the tag _atomic.temporary_sibling inserts
+DIGEST_CHARS = 16  # of the .bin's SHA-256 in its name: ``<stem>.<digest>.bin``
+MAX_PREVIOUS_JSON = 1 << 30  # a bigger file at the target is not a .gltf volskin wrote
 
 
-def companion_files(target: Path) -> list[Path]:
-    """Files written beside ``target``: the ``.bin`` of a ``.gltf``, published with it."""
-    return [target.with_suffix(".bin")] if target.suffix.lower() == ".gltf" else []
+def publish_gltf(baked: BakedScene, target: Path) -> None:
+    """Write ``baked`` to ``target`` and publish it: a ``.glb`` by one atomic rename; a
+    ``.gltf`` with its buffer in a content-named ``<stem>.<sha256 prefix>.bin``.
 
-
-def write_gltf(baked: BakedScene, path: Path) -> None:
-    """Write ``baked`` to ``path``: ``.glb`` self-contained, ``.gltf`` with a ``.bin`` beside it.
-
-    ``path`` may be a temporary sibling from ``_atomic.atomic_outputs``; the ``.bin`` is then
-    written to the matching temporary name and referenced by its final name.
+    The pair is always consistent, old or new, also under concurrent bakes: the new ``.bin``
+    is published first (a name no old ``.gltf`` uses, unless it holds the same bytes), the
+    ``.gltf`` last, then the ``.bin`` the replaced ``.gltf`` used is removed if it was ours.
+    A folder lock orders these steps between volskin processes; on failure the new ``.bin``
+    goes again and the old pair stays untouched.
     """
-    path = Path(path)
+    target = Path(target)
+    doc, blob = _document(baked)
+    if target.suffix.lower() == ".glb":
+        with atomic_outputs([target]) as (temporary,):
+            _save_glb(baked, doc, blob, temporary)
+        return
+    digest = hashlib.sha256(blob).hexdigest()[:DIGEST_CHARS]
+    buffer = target.with_name(f"{target.stem}.{digest}.bin")
+    doc["buffers"] = [{"byteLength": len(blob), "uri": quote(buffer.name)}]
+    text = _json(baked, doc, indent=1)
+    inputs = {os.path.realpath(p) for p in baked.scene.files}
+    with _folder_lock(target.parent):
+        stale = _previous_buffer(target)
+        created = not buffer.exists()
+        try:
+            with atomic_outputs([buffer]) as (temporary,):
+                temporary.write_bytes(blob)
+            with atomic_outputs([target]) as (temporary,):
+                temporary.write_text(text)
+        except BaseException:
+            if created:
+                buffer.unlink(missing_ok=True)
+            raise
+        if stale is not None and stale != buffer and os.path.realpath(stale) not in inputs:
+            stale.unlink(missing_ok=True)
+
+
+def _previous_buffer(target: Path) -> Path | None:
+    """The content-named ``.bin`` the current ``target`` refers to, if it is one of ours."""
+    ours = re.compile(rf"{re.escape(target.stem)}\.[0-9a-f]{{{DIGEST_CHARS}}}\.bin")
+    try:
+        info = os.stat(target)
+        if not stat.S_ISREG(info.st_mode) or info.st_size > MAX_PREVIOUS_JSON:
+            return None
+        uri = json.loads(target.read_bytes())["buffers"][0]["uri"]
+    except (OSError, ValueError, RecursionError, TypeError, KeyError, IndexError):
+        return None
+    name = unquote(uri) if isinstance(uri, str) else ""
+    return target.with_name(name) if ours.fullmatch(name) else None
+
+
+@contextlib.contextmanager
+def _folder_lock(folder: Path) -> Iterator[None]:
+    """An exclusive ``flock`` on ``folder`` itself (no lock file), held by one publisher at a
+    time; where folders cannot be locked the steps' order alone keeps each pair whole."""
+    try:
+        if fcntl is None:
+            raise OSError("no flock")
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        yield
+        return
+    try:
+        with contextlib.suppress(OSError):
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _document(baked: BakedScene) -> tuple[dict, bytes]:
+    """The output JSON (without ``buffers``) and the bytes of its one buffer."""
     builder = BufferBuilder()
     if baked.scene.format == "gltf":
         doc, roots = _source_document(baked, builder)
@@ -52,12 +126,15 @@ def write_gltf(baked: BakedScene, path: Path) -> None:
         doc, roots = _fresh_document(baked.scene.stage)
         builder.bind(doc)
     fps = baked.scene.stage.time_codes_per_second or 24.0
-    nodes = [_add_cache(doc, builder, cache, baked.settings, fps) for cache in baked.meshes]
+    if not (math.isfinite(fps) and fps > 0):
+        raise InputError(baked.scene.source, f"frame rate {fps!r} is not positive and finite")
+    nodes = [_add_cache(doc, builder, cache, baked.settings, fps, baked.scene.source)
+             for cache in baked.meshes]
     for scene_nodes in roots:
         scene_nodes.extend(nodes)
     if baked.meshes:
         _add_animation(doc, builder, baked.meshes[0].times, fps, nodes)
-    _save(doc, builder.data(), path)
+    return doc, builder.data()
 
 
 # -- documents ------------------------------------------------------------------------------
@@ -137,14 +214,16 @@ def _fresh_document(stage: StageInfo) -> tuple[dict, list[list]]:
 
 # -- caches ---------------------------------------------------------------------------------
 def _add_cache(doc: dict, builder: BufferBuilder, cache: MeshCache, settings: dict,
-               fps: float) -> int:
+               fps: float, baked_source: Path) -> int:
     """Add one cache mesh and its node; return the node index."""
     mesh = cache.mesh
     points = np.asarray(cache.points, np.float32)
     primitive = _primitive(doc, builder, cache)
     attributes = primitive["attributes"]
-    base = np.asarray(mesh.rest_points if mesh.bind_shape is None else mesh.bind_shape,
-                      np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):
+        base = np.asarray(mesh.rest_points if mesh.bind_shape is None else mesh.bind_shape,
+                          np.float32)
+    _check_finite(baked_source, cache, None, base)
     attributes["POSITION"] = builder.add_accessor(base, target="vertex", bounds=True)
     normals = _vertex_normals(cache)
     base_normals = None
@@ -159,11 +238,13 @@ def _add_cache(doc: dict, builder: BufferBuilder, cache: MeshCache, settings: di
             np.clip(np.asarray(cache.point_colors, np.float32), 0, 1), target="vertex")
     targets = []
     for frame in range(len(points)):
-        target = {"POSITION": builder.add_accessor(points[frame] - base, target="vertex",
-                                                   bounds=True)}
-        if normals is not None:
-            target["NORMAL"] = builder.add_accessor(normals[frame] - base_normals,
-                                                    target="vertex")
+        with np.errstate(over="ignore", invalid="ignore"):
+            delta = points[frame] - base
+            normal_delta = None if normals is None else normals[frame] - base_normals
+        _check_finite(baked_source, cache, frame, points[frame], delta, normal_delta)
+        target = {"POSITION": builder.add_accessor(delta, target="vertex", bounds=True)}
+        if normal_delta is not None:
+            target["NORMAL"] = builder.add_accessor(normal_delta, target="vertex")
         targets.append(target)
     primitive["targets"] = targets
     frames = [float(t) if np.isfinite(t) else 0.0 for t in cache.times]
@@ -179,6 +260,16 @@ def _add_cache(doc: dict, builder: BufferBuilder, cache: MeshCache, settings: di
         "extras": {"targetNames": [f"frame {f:g}" for f in frames], "volskin": record}})
     doc.setdefault("nodes", []).append({"name": name, "mesh": len(doc["meshes"]) - 1})
     return len(doc["nodes"]) - 1
+
+
+def _check_finite(source: Path, cache: MeshCache, frame: int | None,
+                  *arrays: np.ndarray | None) -> None:
+    """The last guard: a non-finite point, delta or normal is never published."""
+    if all(a is None or np.isfinite(a).all() for a in arrays):
+        return
+    where = "the rest shape" if frame is None else f"frame {cache.times[frame]:g}"
+    raise InputError(source, f"baked points or normals are not finite at {where} (nothing "
+                             "was written)", prim=cache.mesh.prim_path)
 
 
 def _primitive(doc: dict, builder: BufferBuilder, cache: MeshCache) -> dict:
@@ -234,19 +325,20 @@ def _jsonable(value):
 
 
 # -- files ----------------------------------------------------------------------------------
-def _save(doc: dict, blob: bytes, path: Path) -> None:
-    buffer = {"byteLength": len(blob)}
-    if path.suffix.lower() == ".glb":
-        doc["buffers"] = [buffer]
-        text = json.dumps(doc, separators=(",", ":")).encode()
-        text += b" " * (-len(text) % 4)
-        blob += b"\0" * (-len(blob) % 4)
-        chunks = (struct.pack("<II", len(text), 0x4E4F534A) + text
-                  + struct.pack("<II", len(blob), 0x004E4942) + blob)
-        path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks)
-        return
-    final_stem = _TEMPORARY.sub("", path.stem)
-    buffer["uri"] = quote(f"{final_stem}.bin")
-    doc["buffers"] = [buffer]
-    path.with_suffix(".bin").write_bytes(blob)
-    path.write_text(json.dumps(doc, indent=1))
+def _json(baked: BakedScene, doc: dict, **layout) -> str:
+    """The output JSON; a non-finite number in it (never valid JSON) is refused."""
+    try:
+        return json.dumps(doc, allow_nan=False, **layout)
+    except ValueError as error:
+        raise InputError(baked.scene.source, f"the output JSON would hold a non-finite number "
+                                             f"({error})") from None
+
+
+def _save_glb(baked: BakedScene, doc: dict, blob: bytes, path: Path) -> None:
+    doc["buffers"] = [{"byteLength": len(blob)}]
+    text = _json(baked, doc, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 4)
+    blob += b"\0" * (-len(blob) % 4)
+    chunks = (struct.pack("<II", len(text), 0x4E4F534A) + text
+              + struct.pack("<II", len(blob), 0x004E4942) + blob)
+    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks)
