@@ -251,3 +251,24 @@ def test_a_failure_between_the_bin_and_the_gltf_keeps_the_old_pair(tmp_path, mon
     with pytest.raises(WriteError, match="No space left on device"):
         bake_library(KHRONOS / "RiggedSimple.gltf", target, BakeOptions(frames=(1.0, 2.0)))
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_the_writer_never_publishes_a_non_finite_point(bad, tmp_path):
+    """The writer's last guard (item 3): whatever reached it, nothing non-finite is written."""
+    from volskin_cli.bake import write_baked
+    from volskin_cli.errors import InputError
+    from volskin_cli.formats import ReadOptions, read_scene
+    from volskin_cli.model import BakedScene, MeshCache
+
+    scene = read_scene(KHRONOS / "RiggedSimple.gltf", ReadOptions(frames=(1.0, 2.0)))
+    (mesh,) = scene.meshes
+    points = np.zeros((2, mesh.num_points, 3), np.float32)
+    points[1, 5, 1] = bad
+    cache = MeshCache(mesh=mesh, points=points, extents=np.zeros((2, 2, 3), np.float32))
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("o.glb", "o.gltf"):
+        with pytest.raises(InputError, match="not finite at frame 2"):
+            write_baked(BakedScene(scene=scene, meshes=(cache,)), out / name)
+    assert list(out.iterdir()) == []

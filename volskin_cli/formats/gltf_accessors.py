@@ -104,7 +104,7 @@ class AccessorReader:
 
     def _strided(self, view_index: int, offset: int, count: int, component: int, columns: int,
                  rows: int, what: str, *, packed: bool = False) -> np.ndarray:
-        """(count, columns·rows) raw components, gathered byte-wise so any layout is exact."""
+        """(count, columns·rows) raw components, read byte-wise so any layout is exact."""
         data, start, length, stride = self._view(view_index, what)
         size = np.dtype(COMPONENT_DTYPES[component]).itemsize
         column_bytes = rows * size
@@ -120,12 +120,11 @@ class AccessorReader:
             raise self.gltf.error(
                 f"{what}: {count} elements need {end} bytes of bufferView {view_index}, "
                 f"which has {length}")
-        component_offsets = (np.arange(columns)[:, None] * column_bytes
-                             + np.arange(rows)[None, :] * size).ravel()
-        byte_index = (start + offset + np.arange(count)[:, None, None] * step
-                      + component_offsets[None, :, None] + np.arange(size)[None, None, :])
-        raw = np.frombuffer(data, np.uint8)[byte_index]
-        return raw.reshape(count, -1).view(COMPONENT_DTYPES[component]).copy()
+        # A strided byte view of the buffer (bounds checked above), copied once: memory is the
+        # raw components alone, whatever the stride or padding.
+        raw = np.ndarray((count, columns, rows * size), np.uint8, data, start + offset,
+                         (step, column_bytes, 1))
+        return np.ascontiguousarray(raw).reshape(count, -1).view(COMPONENT_DTYPES[component])
 
     def _overlay_sparse(self, sparse: dict, raw: np.ndarray, component: int, columns: int,
                         rows: int, what: str) -> np.ndarray:

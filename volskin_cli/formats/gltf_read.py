@@ -261,8 +261,8 @@ class _SceneReader:
             if not (np.isfinite(bind_shape).all() and np.isfinite(binds).all()):
                 raise self.gltf.error(f"{what}: POSITION through the skin's rest transform "
                                       "overflows")
-        reach = np.abs(points if posed is None else posed).max(initial=0.0) + 1.0
-        if np.abs(skin.skinning).max() * reach * 4 > FLOAT32_MAX:
+        reach = float(np.abs(points if posed is None else posed).max(initial=0.0)) + 1.0
+        if float(np.abs(skin.skinning).max()) * reach * 4 > FLOAT32_MAX:
             raise self.gltf.error(f"{what}: skinned points would overflow float32 (the skin's "
                                   "transforms times POSITION are too large)")
         return SkinnedMesh(

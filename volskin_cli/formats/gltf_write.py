@@ -173,7 +173,9 @@ def _source_document(baked: BakedScene, builder: BufferBuilder) -> tuple[dict, l
             animations.append(animation)
     doc["animations"] = animations
     doc.setdefault("asset", {})["generator"] = "volskin"
-    scenes = doc.setdefault("scenes", [{"nodes": []}])
+    scenes = doc.setdefault("scenes", [])
+    if not scenes:
+        scenes.append({"nodes": []})
     containing = [s.setdefault("nodes", []) for s in scenes
                   if detached & _scene_nodes(doc, s.get("nodes", []))]
     default = doc.get("scene", 0)
