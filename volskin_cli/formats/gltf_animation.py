@@ -14,6 +14,7 @@ from .gltf_accessors import AccessorReader
 from .gltf_file import GltfFile
 
 TRS_PATHS = {"translation": 3, "rotation": 4, "scale": 3}
+TRS_DEFAULTS = {"translation": [0, 0, 0], "rotation": [0, 0, 0, 1], "scale": [1, 1, 1]}
 INTERPOLATIONS = ("LINEAR", "STEP", "CUBICSPLINE")
 
 
@@ -143,20 +144,36 @@ class AnimationSampler:
         keys, values, interpolation = self.channels[(node, path)]
         return sample(keys, values, interpolation, times, rotation=path == "rotation")
 
-    def local_xforms(self, node_index: int, times: np.ndarray) -> np.ndarray:
-        """(T, 4, 4) node local transforms (static ``matrix`` or animated TRS)."""
-        node = self.gltf.item("nodes", node_index, "node")
-        count = len(times)
-        if "matrix" in node:  # gltf_schema: 16 finite numbers
-            matrix = np.asarray(node["matrix"], np.float64)
-            return np.broadcast_to(matrix.reshape(4, 4), (count, 4, 4)).copy()
-        defaults = {"translation": [0, 0, 0], "rotation": [0, 0, 0, 1], "scale": [1, 1, 1]}
+    def animated(self, node_index: int) -> bool:
+        """Whether the node's local transform changes over time (a ``matrix`` never does)."""
+        return "matrix" not in self.gltf.items("nodes")[node_index] and any(
+            (node_index, path) in self.channels for path in TRS_PATHS)
+
+    def static_locals(self, indices: list[int]) -> np.ndarray:
+        """(N, 4, 4) local transforms of un-animated nodes, built in one batch (a long node
+        chain must not cost one round of small numpy calls per node)."""
+        nodes = self.gltf.items("nodes")  # gltf_schema: matrix and TRS of finite numbers
+        result = np.empty((len(indices), 4, 4))
+        matrix = [k for k, i in enumerate(indices) if "matrix" in nodes[i]]
+        trs = [k for k, i in enumerate(indices) if "matrix" not in nodes[i]]
+        if matrix:
+            result[matrix] = np.array([nodes[indices[k]]["matrix"] for k in matrix],
+                                      np.float64).reshape(-1, 4, 4)
+        if trs:
+            result[trs] = trs_matrices(*(
+                np.array([nodes[indices[k]].get(path, default) for k in trs], np.float64)
+                for path, default in TRS_DEFAULTS.items()))
+        return result
+
+    def animated_locals(self, node_index: int, times: np.ndarray) -> np.ndarray:
+        """(T, 4, 4) local transforms of an animated node (TRS, unanimated parts as authored)."""
+        node = self.gltf.items("nodes")[node_index]
         parts = {}
-        for path, default in defaults.items():
+        for path, default in TRS_DEFAULTS.items():
             sampled = self.value(node_index, path, times)
             if sampled is None:
-                value = np.asarray(node.get(path, default), np.float64)
-                sampled = np.broadcast_to(value, (count, len(default)))
+                sampled = np.broadcast_to(np.asarray(node.get(path, default), np.float64),
+                                          (len(times), len(default)))
             parts[path] = sampled
         return trs_matrices(parts["translation"], parts["rotation"], parts["scale"])
 
@@ -208,21 +225,31 @@ def global_xforms(sampler: AnimationSampler, parents: np.ndarray, wanted: list[i
     turns non-finite (huge scales along a chain, a degenerate CUBICSPLINE rotation) is an
     error naming the node.
     """
-    result: dict[int, np.ndarray] = {}
+    order: list[int] = []  # every node needed, each after its parent
+    listed: set[int] = set()
     for node in wanted:
         chain = []
-        while node != -1 and node not in result:
+        while node != -1 and node not in listed:
             chain.append(node)
+            listed.add(node)
             node = int(parents[node])
-        for current in reversed(chain):
-            parent = int(parents[current])
-            with np.errstate(over="ignore", invalid="ignore"):
-                local = sampler.local_xforms(current, times)
-                value = local if parent == -1 else local @ result[parent]
-            if not np.isfinite(value).all():
-                frame = int(np.argmin(np.isfinite(value).all(axis=(1, 2))))
-                raise sampler.gltf.error(
-                    f"nodes[{current}]: transform is not finite at {times[frame]:g} s "
-                    "(overflowing scale or a degenerate animated rotation)")
-            result[current] = value
+        order.extend(reversed(chain))
+    static = [node for node in order if not sampler.animated(node)]
+    with np.errstate(over="ignore", invalid="ignore"):
+        static_locals = dict(zip(static, sampler.static_locals(static)))
+    result: dict[int, np.ndarray] = {}
+    for current in order:
+        parent = int(parents[current])
+        with np.errstate(over="ignore", invalid="ignore"):
+            if current in static_locals:
+                local = np.broadcast_to(static_locals[current], (len(times), 4, 4)).copy()
+            else:
+                local = sampler.animated_locals(current, times)
+            value = local if parent == -1 else local @ result[parent]
+        if not np.isfinite(value).all():
+            frame = int(np.argmin(np.isfinite(value).all(axis=(1, 2))))
+            raise sampler.gltf.error(
+                f"nodes[{current}]: transform is not finite at {times[frame]:g} s "
+                "(overflowing scale or a degenerate animated rotation)")
+        result[current] = value
     return result

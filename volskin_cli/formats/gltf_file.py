@@ -60,14 +60,9 @@ class GltfFile:
         return InputError(self.path, problem)
 
     def items(self, key: str) -> list:
-        """A top-level array of objects (``nodes``, ``scenes``, …), checked once for its shape."""
-        value = self.doc.get(key, [])
-        if not isinstance(value, list):
-            raise self.error(f"'{key}' is not an array")
-        bad = next((i for i, item in enumerate(value) if not isinstance(item, dict)), None)
-        if bad is not None:
-            raise self.error(f"{key}[{bad}] is not an object")
-        return value
+        """A top-level array of objects (``nodes``, ``scenes``, …; ``gltf_schema.ARRAYS``),
+        whose shape ``check_document`` has checked: a constant-time look-up."""
+        return self.doc.get(key, [])
 
     def item(self, key: str, index, what: str | None = None) -> dict:
         """``doc[key][index]`` as a dict, or an error naming the bad reference."""
