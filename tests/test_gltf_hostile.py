@@ -303,3 +303,45 @@ def test_fps_must_be_positive_and_finite(fps, tmp_path):
     assert result.returncode == 2, result.stderr
     assert "--fps" in result.stderr and str(path) not in result.stderr
     assert not (tmp_path / "baked.glb").exists()
+
+
+# -- CUBICSPLINE (item 3) ----------------------------------------------------------------------
+def cubic_file(tmp_path: Path, path: str, values: np.ndarray) -> Path:
+    """``strip_file`` with its joint's channel replaced by a CUBICSPLINE on ``path`` whose
+    (2 keys × [in-tangent, value, out-tangent]) output is ``values``, in a second buffer."""
+    source, _ = strip_file(tmp_path, 5)
+    doc = json.loads(source.read_text())
+    data = np.asarray(values, "<f4").tobytes()
+    doc["buffers"].append({"uri": "data:application/gltf-buffer;base64,"
+                           + base64.b64encode(data).decode(), "byteLength": len(data)})
+    doc["bufferViews"].append({"buffer": 1, "byteLength": len(data)})
+    doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": 5126,
+                             "count": 6, "type": "VEC4" if path == "rotation" else "VEC3"})
+    doc["animations"][0]["samplers"][0].update(output=len(doc["accessors"]) - 1,
+                                               interpolation="CUBICSPLINE")
+    doc["animations"][0]["channels"][0]["target"]["path"] = path
+    source.write_text(json.dumps(doc))
+    return source
+
+
+def test_a_nan_cubicspline_tangent_is_refused(tmp_path):
+    values = np.zeros((6, 3))
+    values[2, 1] = np.nan  # the first key's out-tangent
+    source = cubic_file(tmp_path, "translation", values)
+    out = tmp_path / "out"
+    out.mkdir()
+    assert_refused(bake(source, out / "baked.glb"), source, out,
+                   "animations[0].samplers[0].output (accessor 6): key values or tangents are "
+                   "not finite")
+
+
+def test_a_cubicspline_rotation_through_zero_is_refused(tmp_path):
+    """q and -q with zero tangents: the Hermite value at t = 0.5 s is the zero quaternion."""
+    values = np.zeros((6, 4))
+    values[1] = [0, 0, 0, 1]
+    values[4] = [0, 0, 0, -1]
+    source = cubic_file(tmp_path, "rotation", values)
+    out = tmp_path / "out"
+    out.mkdir()
+    assert_refused(bake(source, out / "baked.glb", "--fps", "2"), source, out,
+                   "nodes[1]: transform is not finite at 0.5 s")
