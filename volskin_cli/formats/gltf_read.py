@@ -177,10 +177,10 @@ class _SceneReader:
             rest_skinning = inverse_binds @ np.stack([rest[j][0] for j in joints])
             skinning = inverse_binds[None] @ joint_globals
             binds = np.linalg.inv(inverse_binds)
-        if not (np.isfinite(skinning).all() and np.isfinite(rest_skinning).all()
-                and np.isfinite(binds).all()):
-            raise self.gltf.error(f"{where}: skinning transforms overflow (the matrices times "
-                                  "the joints' transforms are not finite)")
+        if not _within_float32(skinning, rest_skinning, binds):
+            raise self.gltf.error(f"{where}: skinning transforms overflow (the matrices, their "
+                                  "inverses or their products with the joints' transforms lie "
+                                  "beyond float32)")
         position = {node: j for j, node in enumerate(joints)}
         self._ancestors = {}
         parents = np.array([self._joint_ancestor(node, position) for node in joints], np.int32)
@@ -258,7 +258,7 @@ class _SceneReader:
                 bind_shape = (points.astype(np.float64) @ skin.bind_transform[:3, :3]
                               + skin.bind_transform[3, :3])
                 binds = binds @ skin.bind_transform
-            if not (np.isfinite(bind_shape).all() and np.isfinite(binds).all()):
+            if not _within_float32(bind_shape, binds):
                 raise self.gltf.error(f"{what}: POSITION through the skin's rest transform "
                                       "overflows")
         reach = float(np.abs(points if posed is None else posed).max(initial=0.0)) + 1.0
@@ -402,6 +402,13 @@ class _SceneReader:
             raise self.gltf.error(f"node {node_index}: {default.size} default weights for "
                                   f"{targets} morph targets")
         return np.broadcast_to(default, (len(self.frames), targets))
+
+
+def _within_float32(*arrays: np.ndarray) -> bool:
+    """Finite and inside float32's range: what the skinning kernel and the model store, and
+    small enough that the precompute's products of two or three values stay finite."""
+    return all(np.isfinite(a).all() and float(np.abs(a).max(initial=0.0)) <= FLOAT32_MAX
+               for a in arrays)
 
 
 def _common_rest_transform(rest_skinning: np.ndarray) -> np.ndarray | None:
