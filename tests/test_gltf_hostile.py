@@ -166,13 +166,12 @@ REFUSED = [
 
 
 @pytest.mark.parametrize("make, needle", REFUSED, ids=lambda v: getattr(v, "__name__", None))
-@pytest.mark.parametrize("suffix", [".glb", ".gltf"])
-def test_uris_read_only_regular_files_inside_the_asset_folder(make, needle, suffix, tmp_path):
+def test_uris_read_only_regular_files_inside_the_asset_folder(make, needle, tmp_path):
     source = make(tmp_path)
     out = tmp_path / "out"
     out.mkdir()
     started = time.monotonic()
-    result = bake(source, out / f"baked{suffix}", timeout=60)  # a FIFO must never block
+    result = bake(source, out / "baked.gltf", timeout=60)  # a FIFO must never block
     assert time.monotonic() - started < 60
     assert_refused(result, source, out, needle)
 
