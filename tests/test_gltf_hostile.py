@@ -344,3 +344,14 @@ def test_a_cubicspline_rotation_through_zero_is_refused(tmp_path):
     out.mkdir()
     assert_refused(bake(source, out / "baked.glb", "--fps", "2"), source, out,
                    "nodes[1]: transform is not finite at 0.5 s")
+
+
+def test_prepare_honours_the_folder_rule_and_the_flag(tmp_path):
+    source = _dot_dot(tmp_path)
+    rig = tmp_path / "rigs" / "skin.rig"
+    rig.parent.mkdir()
+    refused = run_cli("prepare", source, rig)
+    assert_refused(refused, source, rig.parent, "lies outside the asset's folder")
+    allowed = run_cli("prepare", source, rig, "--allow-outside-assets", "-q")
+    assert allowed.returncode == 0, allowed.stderr
+    assert rig.exists()
