@@ -228,13 +228,18 @@ def test_concurrent_gltf_bakes_leave_a_consistent_pair(tmp_path):
         assert leftovers == sorted(["out.gltf", name]), leftovers
 
 
-def test_a_failure_between_the_bin_and_the_gltf_keeps_the_old_pair(tmp_path, monkeypatch):
+@pytest.mark.parametrize("same_content", [False, True])
+def test_a_failure_between_the_bin_and_the_gltf_keeps_the_old_pair(same_content, tmp_path,
+                                                                    monkeypatch):
     """The new .bin is published, then the .gltf's rename fails: the old .gltf and its .bin
-    stay exactly as they were and the new .bin is removed."""
+    stay exactly as they were, and the new .bin is removed (unless it is the old one: the same
+    content, the same name)."""
     import os
+    from dataclasses import replace
 
     from volskin_cli.bake import BakeOptions
     from volskin_cli.bake import bake as bake_library
+    from volskin_cli.config import load_settings
     from volskin_cli.errors import WriteError
 
     target = tmp_path / "out.gltf"
@@ -248,8 +253,10 @@ def test_a_failure_between_the_bin_and_the_gltf_keeps_the_old_pair(tmp_path, mon
         return real_replace(source, destination)
 
     monkeypatch.setattr(os, "replace", failing_replace)
+    options = BakeOptions(settings=replace(load_settings(), method="none"),
+                          frames=None if same_content else (1.0, 2.0))
     with pytest.raises(WriteError, match="No space left on device"):
-        bake_library(KHRONOS / "RiggedSimple.gltf", target, BakeOptions(frames=(1.0, 2.0)))
+        bake_library(KHRONOS / "RiggedSimple.gltf", target, options)
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
 
 
