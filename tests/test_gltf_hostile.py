@@ -286,7 +286,7 @@ def test_a_far_key_is_capped_before_any_frame_is_built(seconds, tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     result = bake(source, out / "baked.glb", timeout=60)
-    assert_refused(result, source, out, "frames (at most")
+    assert_refused(result, source, out, "frames exceed the limit of")
 
 
 def test_a_far_key_bakes_with_explicit_frames(tmp_path):

@@ -8,9 +8,6 @@ The result is sorted and de-duplicated, so output never depends on the order of 
 from __future__ import annotations
 
 import re
-from pathlib import Path
-
-from .errors import InputError
 
 _NUMBER = r"-?\d+(?:\.\d+)?"
 _TERM = re.compile(
@@ -22,14 +19,6 @@ MAX_FRAMES = 1_000_000
 
 class FrameSpecError(ValueError):
     """A malformed frame spec; the message says which part is wrong."""
-
-
-def check_frame_count(count: int, source: str | Path) -> None:
-    """Refuse a default frame set (a reader's natural range) of more than ``MAX_FRAMES``
-    frames, the same cap a frame spec has, before any per-frame array is allocated."""
-    if count > MAX_FRAMES:
-        raise InputError(source, f"the default frame range has {count:,} frames (at most "
-                                 f"{MAX_FRAMES:,}; pass --frames to bake part of it)")
 
 
 def _inclusive_range(start: float, end: float, step: float) -> list[float]:

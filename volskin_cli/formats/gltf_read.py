@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..frames import check_frame_count
+from ..frames import MAX_FRAMES
 from ..model import LINEAR, MESH, Scene, SkinnedMesh, StageInfo
 from . import ReadOptions
 from .gltf_accessors import AccessorReader
@@ -83,7 +83,7 @@ def _animation_index(gltf: GltfFile, wanted: str | int | None) -> int | None:
 
 def _frames(gltf: GltfFile, sampler: AnimationSampler, options: ReadOptions) -> np.ndarray:
     """Frame numbers to bake: the requested ones, else 0 … last key at ``fps`` (§8), counted
-    and capped (``frames.check_frame_count``) before anything is allocated."""
+    and capped (``frames.MAX_FRAMES``, as frame specs are) before anything is allocated."""
     if options.frames is not None:
         return np.array(sorted(set(options.frames)), np.float64)
     span = sampler.end_time * options.fps  # key times are finite (AnimationSampler)
@@ -91,7 +91,9 @@ def _frames(gltf: GltfFile, sampler: AnimationSampler, options: ReadOptions) -> 
         raise gltf.error(f"the animation's last key ({sampler.end_time:g} s) at "
                          f"{options.fps:g} fps is not a finite frame count")
     count = max(math.floor(span + FRAME_TOLERANCE), 0) + 1
-    check_frame_count(count, gltf.path)
+    if count > MAX_FRAMES:
+        raise gltf.error(f"animation range at {options.fps:g} fps: {count:,} frames exceed the "
+                         f"limit of {MAX_FRAMES:,} (pass --frames to bake part of it)")
     return np.arange(count, dtype=np.float64)
 
 
