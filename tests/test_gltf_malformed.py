@@ -23,13 +23,13 @@ def _joints(doc):
 
 
 def set_float(doc: dict, accessor: int, element: int, component: int, value: float) -> None:
-    """Overwrite one float32 component of ``accessor`` in RiggedSimple's data-URI buffer."""
+    """Overwrite one float32 component of ``accessor`` in a data-URI buffer."""
     acc = doc["accessors"][accessor]
     view = doc["bufferViews"][acc["bufferView"]]
     buffer = doc["buffers"][view["buffer"]]
     head, payload = buffer["uri"].split(",", 1)
     raw = bytearray(base64.b64decode(payload))
-    width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}[acc["type"]]
+    width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}[acc["type"]]
     stride = view.get("byteStride", 4 * width)
     start = view.get("byteOffset", 0) + acc.get("byteOffset", 0) + element * stride
     struct.pack_into("<f", raw, start + 4 * component, value)
@@ -182,3 +182,12 @@ def test_json_text_the_encoder_cannot_write(literal, needle, tmp_path):
     doc["nodes"][2]["translation"][0] = "@VALUE@"
     source, out, result = bake_edited(tmp_path, json.dumps(doc).replace('"@VALUE@"', literal))
     assert_one_line_error(result, source, out, needle)
+
+
+def test_a_non_finite_value_the_output_would_carry_is_refused(tmp_path):
+    """CesiumMan's TEXCOORD_0 (accessor 4) is copied into a glTF output as it is: a NaN there
+    is refused too, naming the accessor."""
+    doc = json.loads((KHRONOS / "CesiumMan.gltf").read_text())
+    set_float(doc, 4, 10, 1, math.nan)
+    source, out, result = bake_edited(tmp_path, json.dumps(doc))
+    assert_one_line_error(result, source, out, "accessors[4]: non-finite values")

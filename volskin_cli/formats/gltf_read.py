@@ -28,6 +28,7 @@ from .gltf_file import GltfFile, load_gltf
 WEIGHT_SUM_TOLERANCE = 1e-4  # |Σw − 1| beyond this is an authoring problem, not float noise
 FRAME_TOLERANCE = 1e-3  # of a frame: float32 key times just short of a frame keep that frame
 TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
+FLOAT = 5126
 FLOAT32_MAX = float(np.finfo(np.float32).max)  # the model stores points as float32
 
 
@@ -58,12 +59,21 @@ def _read_gltf(path: Path, options: ReadOptions) -> Scene:
     meshes = [mesh for node in skinned for mesh in reader.read_node(node)]
     if not meshes:
         raise gltf.error("nothing to bake: skinned meshes have no triangle primitives")
+    _check_float_accessors(gltf, accessors)
     stage = StageInfo(time_codes_per_second=options.fps, frames_per_second=options.fps,
                       start_time_code=float(frames[0]), end_time_code=float(frames[-1]),
                       up_axis="Y", meters_per_unit=1.0)
     return Scene(source=Path(path), format="gltf", meshes=tuple(meshes), stage=stage,
                  warnings=tuple(reader.warnings), files=gltf.external_files(),
                  source_data=gltf)
+
+
+def _check_float_accessors(gltf: GltfFile, accessors: AccessorReader) -> None:
+    """Every float accessor is finite: a glTF output carries the input's other data (texture
+    coordinates, other meshes, other animations) through, so none may be NaN or infinite."""
+    for index, accessor in enumerate(gltf.items("accessors")):
+        if accessor["componentType"] == FLOAT and not np.isfinite(accessors.read(index)).all():
+            raise gltf.error(f"accessors[{index}]: non-finite values")
 
 
 def _animation_index(gltf: GltfFile, wanted: str | int | None) -> int | None:
