@@ -2,24 +2,36 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import re
 import signal
 import sys
+import tempfile
+import threading
+import time
+import warnings
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
 import click
 
 from . import __version__
+from ._atomic import abort, defer_signal, published_paths
 from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, prepare
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
 from .frames import FrameSpecError, parse_frames
 from .options import DIRECTIONS, METRICS
 
+EXIT_USAGE = 2
 EXIT_SOFTWARE = 70
 EXIT_IOERR = 74
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
+NATIVE_GRACE = 1.0  # s: a signal not handled by then means native code holds the main thread
+UNWIND_GRACE = 10.0  # s: cleanup after a handled signal may take this long, then we force
 
 EXIT_CODES_HELP = """\b
 Exit codes:
@@ -51,26 +63,87 @@ class Progress:
 
     def __call__(self, done: int, total: int) -> None:
         percent = 100 * done // max(total, 1)
-        if self.mode == "bar":
+        if self.mode == "bar":  # to the terminal itself: library work has stderr captured
             width = 30
             filled = width * done // max(total, 1)
-            sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {percent:3d}% "
-                             f"{done}/{total} frames")
-            if done == total:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
+            bar = (f"\r[{'#' * filled}{'.' * (width - filled)}] {percent:3d}% "
+                   f"{done}/{total} frames{chr(10) if done == total else ''}")
+            os.write(_terminal_stderr, bar.encode())
         elif self.mode == "lines" and percent != self.last:
             sys.stdout.write(f"ALF_PROGRESS {percent}%\n")
             sys.stdout.flush()
         self.last = percent
 
 
+class Interrupted(BaseException):
+    """SIGINT, raised where the process is so that temporary files are cleaned up (our own
+    class, not KeyboardInterrupt, so that click never turns it into 'Aborted!')."""
+
+
 class Terminated(BaseException):
     """SIGTERM, raised where the process is so that temporary files are cleaned up."""
 
 
-def _raise_on_sigterm(signum, frame):  # noqa: ARG001 - signal handler signature
-    raise Terminated
+_SIGNALS = {signal.SIGINT: (Interrupted, EXIT_SIGINT, "interrupted (SIGINT)"),
+            signal.SIGTERM: (Terminated, EXIT_SIGTERM, "terminated (SIGTERM)")}
+_handled_signals = 0  # how many signals the Python-level handler has seen
+_terminal_stderr = 2  # the real stderr while library work writes fd 2 into a capture file
+
+
+def _on_signal(signum, frame):  # noqa: ARG001 - signal handler signature
+    global _handled_signals
+    _handled_signals += 1
+    if not defer_signal(signum):  # a publish in progress re-raises it once complete
+        raise _SIGNALS[signum][0]
+
+
+def _signal_message(signum: int) -> str:
+    written = published_paths()
+    what = _SIGNALS[signum][2]
+    if written:
+        return f"{what} after writing {', '.join(map(str, written))}"
+    return f"{what}; no output was written"
+
+
+def _install_signal_handling() -> None:
+    """Python runs signal handlers only between bytecodes, so a signal that lands while the
+    main thread is inside a long native call (a USD parse or export) would wait for it. The
+    C-level handler also writes the signal number to a wakeup pipe: a watcher thread sees it,
+    and if the Python handler has not run within NATIVE_GRACE (or the process has not ended
+    within UNWIND_GRACE after it did) it removes every temporary file (waiting for a publish
+    under way, forbidding new ones), prints the one line and exits with the signal's code."""
+    global _terminal_stderr
+    _terminal_stderr = os.dup(2)
+    read_end, write_end = os.pipe()
+    os.set_blocking(write_end, False)
+    signal.set_wakeup_fd(write_end, warn_on_full_buffer=False)
+    for signum in _SIGNALS:
+        signal.signal(signum, _on_signal)
+    threading.Thread(target=_watch_signals, args=(read_end,), daemon=True,
+                     name="volskin-signals").start()
+
+
+def _watch_signals(read_end: int) -> None:
+    received = 0
+    while True:
+        for signum in os.read(read_end, 64):
+            if signum not in _SIGNALS:
+                continue
+            received += 1
+            deadline = time.monotonic() + NATIVE_GRACE
+            while _handled_signals < received and time.monotonic() < deadline:
+                time.sleep(0.02)
+            if _handled_signals < received:
+                _force_exit(signum)
+            timer = threading.Timer(UNWIND_GRACE, _force_exit, (signum,))
+            timer.daemon = True
+            timer.start()
+
+
+def _force_exit(signum: int) -> None:
+    abort()
+    os.write(_terminal_stderr, f"volskin: error: {_signal_message(signum)}\n".encode())
+    os._exit(_SIGNALS[signum][1])
 
 
 def _frames(ctx, param, value):
@@ -173,11 +246,11 @@ def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mo
     progress = None if quiet or progress_mode == "none" \
         else Progress(progress_mode, stdout_taken=to_stdout)
     report = _run(lambda: bake(source, target, options, progress=progress), debug)
+    report.warnings[:] = dict.fromkeys([*report.warnings, *_take_warnings()])
     if report_path is not None:
         _run(lambda: _write_report(report_path, report.to_json()), debug)
     if not quiet:
-        for warning in report.warnings:
-            click.echo(f"volskin: warning: {warning}", err=True)
+        _print_warnings(report.warnings)
         click.echo(report.summary_line(), err=True)
 
 
@@ -194,6 +267,7 @@ def prepare_command(source: Path, rig: Path, quiet: bool, debug: bool, **setting
     options = _run(lambda: _options(**settings), debug)
     fingerprints = _run(lambda: prepare(source, rig, options), debug)
     if not quiet:
+        _print_warnings(_take_warnings())
         click.echo(f"volskin: prepared {len(fingerprints)} mesh(es) -> {rig}", err=True)
 
 
@@ -211,6 +285,7 @@ def preview_command(source: Path, frame: float, out: Path, debug: bool, **settin
 
     options = _run(lambda: _options(**settings), debug)
     _run(lambda: preview(source, frame, out, options), debug)
+    _print_warnings(_take_warnings())
 
 
 cli.add_command(bake_command, name="bake")
@@ -232,13 +307,14 @@ def _write_report(path: Path, text: str) -> None:
 def _run(work, debug: bool):
     """Run library work, turning every failure into one stderr line and an exit code."""
     try:
-        return work()
+        with _captured_stderr(debug):
+            return work()
     except VolskinError as error:
         _fail(str(error), error.exit_code)
-    except KeyboardInterrupt:
-        _fail("interrupted", EXIT_SIGINT)
+    except (KeyboardInterrupt, Interrupted):
+        _fail(_signal_message(signal.SIGINT), EXIT_SIGINT)
     except Terminated:
-        _fail("terminated (SIGTERM); no output was written", EXIT_SIGTERM)
+        _fail(_signal_message(signal.SIGTERM), EXIT_SIGTERM)
     except OSError as error:
         if debug:
             raise
@@ -250,16 +326,78 @@ def _run(work, debug: bool):
               EXIT_SOFTWARE)
 
 
+_POINTER = re.compile(r"\s*<0x[0-9a-fA-F]+>")
+_captured: dict[str, int] = {}  # warning text -> how often it came, in first-seen order
+_TF_DIAGNOSTIC = re.compile(r"^\s*(?:[\w ]*(?:Warning|Error|Status)): in .*? at line \d+ of "
+                            r".*? -- (?P<message>.*)$")
+
+
+@contextlib.contextmanager
+def _captured_stderr(debug: bool) -> Iterator[None]:
+    """Collect what native code (USD's Tf diagnostics) writes to fd 2 and Python warnings
+    (numpy's RuntimeWarnings) during library work, to be printed as deduplicated one-line
+    ``volskin: warning:`` lines. With ``--debug`` they go straight to stderr."""
+    if debug:
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as capture, warnings.catch_warnings(record=True) as caught:
+        os.dup2(capture.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            capture.seek(0)
+            lines = capture.read().decode(errors="replace").splitlines()
+            for line in lines:
+                match = _TF_DIAGNOSTIC.match(line)
+                _note(f"USD: {match['message']}" if match else line)
+            for warning in caught:
+                _note(f"{warning.category.__name__}: {warning.message}")
+
+
+def _note(text: str) -> None:
+    text = " ".join(_POINTER.sub("", text).split())  # addresses differ between repeats
+    if text:
+        _captured[text] = _captured.get(text, 0) + 1
+
+
+def _take_warnings() -> list[str]:
+    """The captured warnings so far, each once (with how often it repeated), and forget them."""
+    taken = [text if count == 1 else f"{text} (repeated {count} times)"
+             for text, count in _captured.items()]
+    _captured.clear()
+    return taken
+
+
+def _print_warnings(texts: list[str]) -> None:
+    for text in dict.fromkeys(texts):
+        click.echo(f"volskin: warning: {' '.join(text.split())}", err=True)
+
+
 def _fail(message: str, code: int):
     click.echo(f"volskin: error: {' '.join(message.split())}", err=True)
     sys.exit(code)
 
 
 def main() -> None:
-    signal.signal(signal.SIGTERM, _raise_on_sigterm)
+    """The ``volskin`` entry point: every outcome is one stderr line and a documented code."""
+    _install_signal_handling()
     try:
-        cli(standalone_mode=True)
-    except KeyboardInterrupt:
-        _fail("interrupted", EXIT_SIGINT)
+        code = cli.main(standalone_mode=False, prog_name="volskin")
+    except click.exceptions.NoArgsIsHelpError as error:
+        error.show()
+        code = EXIT_USAGE
+    except click.UsageError as error:
+        where = error.ctx.command_path if error.ctx is not None else "volskin"
+        _fail(f"{error.format_message().rstrip('.')} (see '{where} --help')", EXIT_USAGE)
+    except click.ClickException as error:
+        _fail(error.format_message(), error.exit_code)
+    except (click.Abort, KeyboardInterrupt, Interrupted):
+        _fail(_signal_message(signal.SIGINT), EXIT_SIGINT)
     except Terminated:
-        _fail("terminated (SIGTERM)", EXIT_SIGTERM)
+        _fail(_signal_message(signal.SIGTERM), EXIT_SIGTERM)
+    sys.exit(code if isinstance(code, int) else 0)

@@ -28,7 +28,6 @@ GAMMA_ATTRIBUTE = "_VOLSKIN_GAMMA"
 DROPPED_ATTRIBUTES = re.compile(r"^(POSITION|NORMAL|TANGENT|JOINTS_\d+|WEIGHTS_\d+)$")
 IMAGE_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg",
                ".webp": "image/webp", ".ktx2": "image/ktx2"}
-_TEMPORARY = re.compile(r"\.tmp-\d+$")  # the tag _atomic.temporary_sibling inserts
 
 
 def companion_files(target: Path) -> list[Path]:
@@ -39,8 +38,8 @@ def companion_files(target: Path) -> list[Path]:
 def write_gltf(baked: BakedScene, path: Path) -> None:
     """Write ``baked`` to ``path``: ``.glb`` self-contained, ``.gltf`` with a ``.bin`` beside it.
 
-    ``path`` may be a temporary sibling from ``_atomic.atomic_outputs``; the ``.bin`` is then
-    written to the matching temporary name and referenced by its final name.
+    ``path`` may be a temporary path from ``_atomic.atomic_outputs``: it keeps the final name, so
+    the ``.bin`` beside it is referenced by its final name.
     """
     path = Path(path)
     builder = BufferBuilder()
@@ -228,8 +227,7 @@ def _save(doc: dict, blob: bytes, path: Path) -> None:
                   + struct.pack("<II", len(blob), 0x004E4942) + blob)
         path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks)
         return
-    final_stem = _TEMPORARY.sub("", path.stem)
-    buffer["uri"] = quote(f"{final_stem}.bin")
+    buffer["uri"] = quote(f"{path.stem}.bin")
     doc["buffers"] = [buffer]
     path.with_suffix(".bin").write_bytes(blob)
     path.write_text(json.dumps(doc, indent=1))

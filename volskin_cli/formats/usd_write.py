@@ -13,7 +13,7 @@ import re
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 
@@ -41,8 +41,18 @@ def write_usd(baked: BakedScene, path: Path) -> None:
         _retype_skel_root(prim, retyped)
     _update_extents_hints(stage, baked)
     args = {"format": "usdc"} if path.suffix == ".usd" else {}
-    if not stage.GetRootLayer().Export(str(path), args=args):
-        raise OSError(f"USD could not write {path}")
+    try:
+        written = stage.GetRootLayer().Export(str(path), args=args)
+    except Tf.ErrorException as error:  # disk full, I/O error: an OSError like any other write
+        raise OSError(_first_problem(error)) from None
+    if not written:
+        raise OSError("USD could not write the layer")
+
+
+def _first_problem(error: Exception) -> str:
+    """The first quoted message of a Tf error (the rest repeats it per buffer flush)."""
+    found = re.search(r" : '(.*?)'\s*(?:Error in |\Z)", str(error), re.S)
+    return found.group(1) if found else " ".join(str(error).split())[:200]
 
 
 def _output_stage(baked: BakedScene) -> Usd.Stage:
