@@ -5,10 +5,11 @@ Why a folder: USD's writers open their output by path, so a temporary *file* nam
 output, predictable or not, could be replaced by a symlink between our check and USD's open.
 ``mkdtemp`` makes a fresh folder (mode 0o700, unpredictable name, created by ``mkdir`` which never
 follows a link) that nobody else can write into. Every temporary file is created inside it with
-``O_CREAT | O_EXCL | O_NOFOLLOW`` (mode 0o666 & ~umask, like any new file) and keeps its final
-name: the real extension USD needs, and never longer than NAME_MAX because the final name is
-not. ``os.replace`` then moves it out; a symlink planted at the final path is replaced itself,
-its target is never written.
+``O_CREAT | O_EXCL | O_NOFOLLOW`` (mode 0o666 & ~umask, like any new file) under a short name
+that keeps the real extension (USD picks the format by it) and the stem shared by companions
+(``t0.gltf`` + ``t0.bin``): USD's own sibling temporaries then fit NAME_MAX whatever the output
+name (``final_path`` gives a writer the name a temporary stands for). ``os.replace`` then moves
+it out; a symlink planted at the final path is replaced itself, its target is never written.
 
 The folder is named ``.volskin.tmp-<host>-<pid>-<random>``: hidden and without an extension, so
 no ``*.glb``/``*.usdc``/``*.json`` glob ever matches a leftover. Leftovers (SIGKILL, power loss)
@@ -57,6 +58,7 @@ class _State:
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.folders: set[Path] = set()
+        self.finals: dict[Path, Path] = {}
         self.published: list[Path] = []
         self.renaming = False
         self.deferred: list[int] = []
@@ -69,6 +71,11 @@ _state = _State()
 def published_paths() -> list[Path]:
     """Every output this process has renamed into place, in order."""
     return list(_state.published)
+
+
+def final_path(temporary: Path) -> Path:
+    """The output a temporary path from ``atomic_outputs`` stands for (itself otherwise)."""
+    return _state.finals.get(Path(temporary), Path(temporary))
 
 
 def defer_signal(signum: int) -> bool:
@@ -130,10 +137,10 @@ def _running(pid: int) -> bool:
 def atomic_outputs(finals: list[Path]) -> Iterator[list[Path]]:
     """Yield temporary paths for ``finals``; rename all into place only if the block succeeds.
 
-    Each temporary path exists (an empty file made exclusively) and has its final's name, in a
-    private folder per target folder. On any exception every temporary file is removed and
-    previous outputs stay untouched. Files are renamed in the given order, so put an
-    anchor/manifest file last.
+    Each temporary path exists (an empty file made exclusively) in a private folder per target
+    folder, with a short name that keeps the final's extension (finals sharing a stem share
+    it). On any exception every temporary file is removed and previous outputs stay untouched.
+    Files are renamed in the given order, so put an anchor/manifest file last.
     """
     finals = [Path(final) for final in finals]
     for final in finals:
@@ -142,15 +149,18 @@ def atomic_outputs(finals: list[Path]) -> Iterator[list[Path]]:
         if not os.access(final.parent, os.W_OK):
             raise OutputError(final, "output folder is not writable")
     folders: dict[Path, Path] = {}
+    temps: list[Path] = []
     try:
-        temps = []
+        stems: dict[tuple[Path, str], str] = {}
         for final in finals:
             parent = final.parent
             if parent not in folders:
                 remove_stale(parent)
                 folders[parent] = _private_folder(parent)
-            temp = folders[parent] / final.name
+            stem = stems.setdefault((parent, final.stem), f"t{len(stems)}")
+            temp = folders[parent] / f"{stem}{final.suffix}"
             os.close(os.open(temp, _CREATE, 0o666))
+            _state.finals[temp] = final
             temps.append(temp)
         yield temps
         _publish(temps, finals)
@@ -158,6 +168,8 @@ def atomic_outputs(finals: list[Path]) -> Iterator[list[Path]]:
         for folder in folders.values():
             shutil.rmtree(folder, ignore_errors=True)
             _state.folders.discard(folder)
+        for temp in temps:
+            _state.finals.pop(temp, None)
 
 
 def _private_folder(parent: Path) -> Path:

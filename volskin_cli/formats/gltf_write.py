@@ -19,6 +19,7 @@ from urllib.parse import quote
 
 import numpy as np
 
+from .._atomic import final_path
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 from .gltf_builder import BufferBuilder, triangulate
 from .gltf_file import load_gltf, read_uri
@@ -38,8 +39,8 @@ def companion_files(target: Path) -> list[Path]:
 def write_gltf(baked: BakedScene, path: Path) -> None:
     """Write ``baked`` to ``path``: ``.glb`` self-contained, ``.gltf`` with a ``.bin`` beside it.
 
-    ``path`` may be a temporary path from ``_atomic.atomic_outputs``: it keeps the final name, so
-    the ``.bin`` beside it is referenced by its final name.
+    ``path`` may be a temporary path from ``_atomic.atomic_outputs``; the ``.bin`` is then
+    written beside it (same temporary stem) and referenced by its final name.
     """
     path = Path(path)
     builder = BufferBuilder()
@@ -227,7 +228,7 @@ def _save(doc: dict, blob: bytes, path: Path) -> None:
                   + struct.pack("<II", len(blob), 0x004E4942) + blob)
         path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks)
         return
-    buffer["uri"] = quote(f"{path.stem}.bin")
+    buffer["uri"] = quote(f"{final_path(path).stem}.bin")
     doc["buffers"] = [buffer]
     path.with_suffix(".bin").write_bytes(blob)
     path.write_text(json.dumps(doc, indent=1))
