@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 
+import pytest
 from conftest import OPENUSD, SAMPLES
 
 
@@ -51,3 +57,152 @@ def test_report_to_stdout_is_pure_json(tmp_path, cli):
     result = cli("bake", SAMPLES / "elbow.usda", tmp_path / "out.usda", "--report", "-")
     assert result.returncode == 0
     assert json.loads(result.stdout)["summary"]["frames"] == 24
+
+
+# -- one line per error, warnings routed, signals -------------------------------------------
+def wrapped_cli(prelude: str, *args, **kwargs) -> subprocess.CompletedProcess:
+    """The real ``volskin`` main after ``prelude`` (Python) patched the library in-process."""
+    script = f"import sys\n{prelude}\nsys.argv = ['volskin', *sys.argv[1:]]\n" \
+             "from volskin_cli.cli import main\nmain()\n"
+    return subprocess.run([sys.executable, "-c", script, *map(str, args)], capture_output=True,
+                          text=True, timeout=300, stdin=subprocess.DEVNULL, **kwargs)
+
+
+@pytest.mark.parametrize("args", [
+    ["bake"], ["bake", "in.usda"], ["bake", "--method", "fast", "a.usda", "b.usda"],
+    ["bake", "--no-such-flag"], ["nosuchcommand"], ["bake", "a.usda", "b.usda", "--frames", "x"],
+    ["preview", "a.usda", "--out", "p.png"],
+])
+def test_usage_errors_are_one_prefixed_line(args, cli):
+    result = cli(*args)
+    assert result.returncode == 2
+    assert result.stdout == ""
+    (line,) = result.stderr.splitlines()
+    assert line.startswith("volskin: error: ") and "--help" in line
+
+
+def test_help_and_version_stay_complete(cli):
+    assert cli("--version").stdout.startswith("volskin, version")
+    assert len(cli("bake", "-h").stdout.splitlines()) > 30
+
+
+def test_usd_warnings_become_deduplicated_volskin_warnings(tmp_path, cli):
+    source = tmp_path / "in.usda"
+    source.write_text((SAMPLES / "elbow.usda").read_text() + "".join(
+        f'\ndef "Missing{k}" (\n    references = @./nothere{k}.usda@\n)\n{{\n}}\n'
+        for k in range(3)))
+    result = cli("bake", source, tmp_path / "out.usdc", "--method", "none", "--progress", "none",
+                 "--report", tmp_path / "r.json")
+    assert result.returncode == 0, result.stderr
+    lines = result.stderr.splitlines()
+    assert all(line.startswith("volskin: ") for line in lines), result.stderr
+    missing = [line for line in lines if "Could not open asset" in line]
+    assert len(missing) == 3 and len(set(missing)) == 3
+    assert all(line.startswith("volskin: warning: USD: ") for line in missing)
+    assert "0x" not in result.stderr
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert sum("Could not open asset" in w for w in report["warnings"]) == 3
+    assert cli("bake", source, tmp_path / "out.usdc", "-q").stderr == ""
+
+
+def test_numpy_runtime_warnings_become_volskin_warnings(tmp_path):
+    prelude = ("import importlib\nimport numpy as np\n"
+               "b = importlib.import_module('volskin_cli.bake')\norig = b.bake_mesh\n"
+               "def noisy(*a, **k):\n    np.log(np.zeros(3))\n    np.float64(1) / 0\n"
+               "    return orig(*a, **k)\nb.bake_mesh = noisy\n")
+    result = wrapped_cli(prelude, "bake", SAMPLES / "elbow.usda", tmp_path / "o.usda",
+                         "--method", "none", "--progress", "none")
+    assert result.returncode == 0, result.stderr
+    lines = result.stderr.splitlines()
+    assert all(line.startswith("volskin: ") for line in lines), result.stderr
+    assert any(line.startswith("volskin: warning: RuntimeWarning: divide by zero")
+               for line in lines), result.stderr
+
+
+SIGNAL_AT = """
+import os, signal
+from volskin_cli import _atomic
+publish = _atomic._publish
+def publish_then_signal(temps, finals):
+    publish(temps, finals)
+    signal.raise_signal(signal.{name})
+_atomic._publish = publish_then_signal
+"""
+
+
+@pytest.mark.parametrize("name, code, what", [("SIGTERM", 143, "terminated (SIGTERM)"),
+                                               ("SIGINT", 130, "interrupted (SIGINT)")])
+def test_signal_just_after_the_rename_says_the_output_was_written(name, code, what, tmp_path):
+    out = tmp_path / "out.gltf"
+    result = wrapped_cli(SIGNAL_AT.format(name=name), "bake", SAMPLES / "elbow.usda", out,
+                         "--method", "none", "-q")
+    assert result.returncode == code, result.stderr
+    assert result.stderr == f"volskin: error: {what} after writing {out.with_suffix('.bin')}, " \
+                            f"{out}\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.bin", "out.gltf"]
+
+
+def test_signal_during_the_renames_is_deferred_until_all_are_done(tmp_path):
+    prelude = ("import os, signal\nfrom volskin_cli import _atomic\nreplace = os.replace\n"
+               "def replace_and_signal(a, b):\n    replace(a, b)\n"
+               "    signal.raise_signal(signal.SIGTERM)\n"
+               "_atomic.os.replace = replace_and_signal\n")
+    out = tmp_path / "out.gltf"
+    result = wrapped_cli(prelude, "bake", SAMPLES / "elbow.usda", out, "--method", "none", "-q")
+    assert result.returncode == 143, result.stderr
+    assert "after writing" in result.stderr and str(out) in result.stderr
+    assert json.loads(out.read_text())["buffers"][0]["uri"] == "out.bin"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.bin", "out.gltf"]
+
+
+@pytest.mark.parametrize("name, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_signal_outside_the_library_run_keeps_its_exit_code(name, code, tmp_path):
+    prelude = (f"import signal\nfrom volskin_cli import report\n"
+               f"report.BakeReport.summary_line = lambda self: "
+               f"signal.raise_signal(signal.{name})\n")
+    out = tmp_path / "o.usda"
+    result = wrapped_cli(prelude, "bake", SAMPLES / "elbow.usda", out, "--method", "none",
+                         "--progress", "none")
+    assert result.returncode == code, result.stderr
+    (line,) = result.stderr.splitlines()
+    assert line.startswith("volskin: error: ") and f"after writing {out}" in line
+    assert "Aborted" not in result.stderr
+
+
+NATIVE_STALL = """
+import importlib, sys, time
+from pxr import Sdf
+from volskin_cli import _atomic
+bake = importlib.import_module("volskin_cli.bake")
+def stall(path, options):
+    with _atomic.atomic_outputs([_atomic.Path(sys.argv[3])]) as (temp,):
+        temp.write_text("partial")
+        text = '#usda 1.0\\n\\ndef "A"\\n{\\n    custom float[] a = [' + '0.5, ' * 8_000_000 \\
+            + '0.5]\\n}\\n'
+        print("native", flush=True)
+        Sdf.Layer.CreateAnonymous("x.usda").ImportFromString(text)  # seconds in C++
+    print("native call returned", flush=True)
+bake.read_scene = stall
+"""
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_signal_during_a_long_native_call_exits_promptly_and_cleanly(signum, code, tmp_path):
+    out = tmp_path / "o.usdc"
+    script = f"import sys\n{NATIVE_STALL}\nsys.argv = ['volskin', *sys.argv[1:]]\n" \
+             "from volskin_cli.cli import main\nmain()\n"
+    process = subprocess.Popen([sys.executable, "-c", script, "bake", str(SAMPLES / "elbow.usda"),
+                                str(out), "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    assert process.stdout.readline() == "native\n"
+    time.sleep(0.2)
+    sent = time.monotonic()
+    process.send_signal(signum)
+    stdout, stderr = process.communicate(timeout=60)
+    elapsed = time.monotonic() - sent
+    assert process.returncode == code, stderr
+    assert "native call returned" not in stdout, "the signal waited for the native call"
+    assert elapsed < 3.0, elapsed
+    (line,) = stderr.splitlines()
+    assert line.startswith("volskin: error: ") and line.endswith("no output was written")
+    assert os.listdir(tmp_path) == []
