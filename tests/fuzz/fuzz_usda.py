@@ -1,0 +1,17 @@
+"""atheris harness for the USD reader and writer: raw bytes as a ``.usda`` layer.
+``python tests/fuzz/fuzz_usda.py CORPUS -max_total_time=900`` (README: Tests)."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from harness import main
+from make_samples import Character, write_character
+
+if __name__ == "__main__":
+    with tempfile.TemporaryDirectory() as folder:
+        path = write_character(Path(folder) / "seed.usda",
+                               Character(rings=4, sides=6, frames=3, bones=2))
+        seeds = {"small.usda": path.read_bytes()}
+    main(seeds, lambda data: ".usda")
