@@ -206,3 +206,14 @@ def test_signal_during_a_long_native_call_exits_promptly_and_cleanly(signum, cod
     (line,) = stderr.splitlines()
     assert line.startswith("volskin: error: ") and line.endswith("no output was written")
     assert os.listdir(tmp_path) == []
+
+
+def test_closed_standard_streams_do_not_break_the_run(tmp_path):
+    def close_all():
+        for fd in (0, 1, 2):
+            os.close(fd)
+
+    for source, code in ((SAMPLES / "elbow.usda", 0), (tmp_path / "missing.usda", 66)):
+        result = subprocess.run([sys.executable, "-m", "volskin_cli", "bake", str(source),
+                                 str(tmp_path / "o.usda")], preexec_fn=close_all, timeout=120)
+        assert result.returncode == code

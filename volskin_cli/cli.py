@@ -113,6 +113,13 @@ def _install_signal_handling() -> None:
     within UNWIND_GRACE after it did) it removes every temporary file (waiting for a publish
     under way, forbidding new ones), prints the one line and exits with the signal's code."""
     global _terminal_stderr
+    for fd in (0, 1, 2):  # a closed standard fd would be reused by our pipe or capture file
+        try:
+            os.fstat(fd)
+        except OSError:
+            os.open(os.devnull, os.O_RDWR)  # the lowest free number: this one
+    sys.stdout = sys.stdout or open(1, "w", closefd=False)  # noqa: SIM115 - for the process
+    sys.stderr = sys.stderr or open(2, "w", closefd=False)  # noqa: SIM115
     _terminal_stderr = os.dup(2)
     read_end, write_end = os.pipe()
     os.set_blocking(write_end, False)
