@@ -106,7 +106,7 @@ def test_usd_warnings_become_deduplicated_volskin_warnings(tmp_path, cli):
 
 
 def test_numpy_runtime_warnings_become_volskin_warnings(tmp_path):
-    prelude = ("import importlib\nimport numpy as np\n"
+    prelude = ("import importlib, warnings\nimport numpy as np\n"
                "b = importlib.import_module('volskin_cli.bake')\norig = b.bake_mesh\n"
                "def noisy(*a, **k):\n    np.log(np.zeros(3))\n    np.float64(1) / 0\n"
                "    return orig(*a, **k)\nb.bake_mesh = noisy\n")
@@ -117,6 +117,14 @@ def test_numpy_runtime_warnings_become_volskin_warnings(tmp_path):
     assert all(line.startswith("volskin: ") for line in lines), result.stderr
     assert any(line.startswith("volskin: warning: RuntimeWarning: divide by zero")
                for line in lines), result.stderr
+    flood = prelude.replace("    return orig", "    for i in range(40):\n"
+                                              "        warnings.warn(f'w{i}', RuntimeWarning)\n"
+                                              "    return orig")
+    result = wrapped_cli(flood, "bake", SAMPLES / "elbow.usda", tmp_path / "o.usda", "--method",
+                         "none", "--progress", "none")
+    assert result.returncode == 0, result.stderr
+    warned = [line for line in result.stderr.splitlines() if "warning:" in line]
+    assert len(warned) == 10 and "more distinct warnings not shown" in warned[-1], warned
 
 
 SIGNAL_AT = """

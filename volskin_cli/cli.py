@@ -31,6 +31,7 @@ EXIT_IOERR = 74
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
 NATIVE_GRACE = 1.0  # s: a signal not handled by then means native code holds the main thread
+MAX_WARNINGS = 10  # distinct captured warnings printed per command
 UNWIND_GRACE = 10.0  # s: cleanup after a handled signal may take this long, then we force
 
 EXIT_CODES_HELP = """\b
@@ -335,8 +336,8 @@ def _run(work, debug: bool):
 
 _POINTER = re.compile(r"\s*<0x[0-9a-fA-F]+>")
 _captured: dict[str, int] = {}  # warning text -> how often it came, in first-seen order
-_TF_DIAGNOSTIC = re.compile(r"^\s*(?:[\w ]*(?:Warning|Error|Status)): in .*? at line \d+ of "
-                            r".*? -- (?P<message>.*)$")
+_TF_DIAGNOSTIC = re.compile(r"^\s*[\w ]*(?:Warning|Error|Status)(?: \(secondary thread\))?: "
+                            r"in .*? at line \d+ of .*? -- (?P<message>.*)$")
 
 
 @contextlib.contextmanager
@@ -373,10 +374,15 @@ def _note(text: str) -> None:
 
 
 def _take_warnings() -> list[str]:
-    """The captured warnings so far, each once (with how often it repeated), and forget them."""
+    """The captured warnings so far, each once (with how often it repeated), at most
+    MAX_WARNINGS of them (a per-point diagnostic can come thousands of times), and forget."""
     taken = [text if count == 1 else f"{text} (repeated {count} times)"
              for text, count in _captured.items()]
     _captured.clear()
+    if len(taken) > MAX_WARNINGS:
+        more = len(taken) - MAX_WARNINGS + 1
+        taken[MAX_WARNINGS - 1:] = [f"{more} more distinct warnings not shown (--debug shows "
+                                    "them all)"]
     return taken
 
 

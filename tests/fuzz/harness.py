@@ -45,7 +45,32 @@ def one_input(suffix_of: Callable[[bytes], str]) -> Callable[[bytes], None]:
     return test_one_input
 
 
-def main(seeds: dict[str, bytes], suffix_of: Callable[[bytes], str]) -> None:
+def json_mutator(data: bytes, max_size: int, seed: int) -> bytes:
+    """Structure-aware: a glTF that parses gets one of the suite's JSON mutations (wrong types,
+    NaN, huge or negative numbers, deleted keys, nesting); anything else libFuzzer's bytes."""
+    import random
+
+    rng = random.Random(seed)
+    try:
+        doc = json.loads(data)
+    except (ValueError, RecursionError):
+        doc = None
+    if doc is None or data[:4] == b"glTF" or rng.random() < 0.2:
+        return atheris.Mutate(data, max_size)
+    paths = fuzzing.json_paths(doc)
+    kind = rng.choice(["replace", "replace", "replace", "delete", "deepen", "duplicate", "grow",
+                       "number"])
+    value = rng.choice([2, 64, 400, 5000]) if kind == "deepen" \
+        else rng.choice(fuzzing.WRONG_VALUES)
+    try:
+        doc = fuzzing.mutate_json(doc, rng.choice(paths), kind, value)
+    except (IndexError, KeyError, TypeError):
+        return atheris.Mutate(data, max_size)
+    return fuzzing.dump_json(doc).encode()[:max_size]
+
+
+def main(seeds: dict[str, bytes], suffix_of: Callable[[bytes], str],
+         mutator: Callable[[bytes, int, int], bytes] | None = None) -> None:
     """Write ``seeds`` into the corpus folders given on the command line when they are empty,
     then hand over to libFuzzer."""
     for arg in sys.argv[1:]:
@@ -54,5 +79,5 @@ def main(seeds: dict[str, bytes], suffix_of: Callable[[bytes], str]) -> None:
             folder.mkdir(parents=True, exist_ok=True)
             for name, data in seeds.items():
                 (folder / name).write_bytes(data)
-    atheris.Setup(sys.argv, one_input(suffix_of))
+    atheris.Setup(sys.argv, one_input(suffix_of), custom_mutator=mutator)
     atheris.Fuzz()
