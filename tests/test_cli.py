@@ -225,3 +225,13 @@ def test_closed_standard_streams_do_not_break_the_run(tmp_path):
         result = subprocess.run([sys.executable, "-m", "volskin_cli", "bake", str(source),
                                  str(tmp_path / "o.usda")], preexec_fn=close_all, timeout=120)
         assert result.returncode == code
+
+
+def test_a_native_crash_report_reaches_the_real_stderr(tmp_path):
+    prelude = ("import ctypes, faulthandler, importlib\nfaulthandler.enable()\n"
+               "b = importlib.import_module('volskin_cli.bake')\n"
+               "b.read_scene = lambda *a: ctypes.string_at(0)\n")
+    result = wrapped_cli(prelude, "bake", SAMPLES / "elbow.usda", tmp_path / "o.usda")
+    assert result.returncode == -signal.SIGSEGV
+    assert "Segmentation fault" in result.stderr
+    assert os.listdir(tmp_path) == []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import os
 import re
 import signal
@@ -344,19 +345,25 @@ _TF_DIAGNOSTIC = re.compile(r"^\s*[\w ]*(?:Warning|Error|Status)(?: \(secondary 
 def _captured_stderr(debug: bool) -> Iterator[None]:
     """Collect what native code (USD's Tf diagnostics) writes to fd 2 and Python warnings
     (numpy's RuntimeWarnings) during library work, to be printed as deduplicated one-line
-    ``volskin: warning:`` lines. With ``--debug`` they go straight to stderr."""
+    ``volskin: warning:`` lines. With ``--debug`` they go straight to stderr. A crash report
+    (``faulthandler``, when enabled) still goes to the real stderr."""
     if debug:
         yield
         return
     sys.stderr.flush()
     saved = os.dup(2)
+    crash_report = faulthandler.is_enabled()
     with tempfile.TemporaryFile() as capture, warnings.catch_warnings(record=True) as caught:
         os.dup2(capture.fileno(), 2)
+        if crash_report:
+            faulthandler.enable(file=saved, all_threads=True)
         try:
             yield
         finally:
             sys.stderr.flush()
             os.dup2(saved, 2)
+            if crash_report:
+                faulthandler.enable(file=sys.stderr, all_threads=True)
             os.close(saved)
             capture.seek(0)
             lines = capture.read().decode(errors="replace").splitlines()
