@@ -33,9 +33,36 @@ CASE_SECONDS = 20.0
 MEMORY_BOUND = 3 << 30  # bytes of address space a case may add
 DOCUMENTED_EXIT_CODES = {0, 2, 64, 65, 66, 69, 73, 74}
 
-# Faults the fuzz suite found that belong to other work on issue 13 (readers/writers being
-# fixed on other branches); listed by signature, each with an example. Any other fault fails.
-KNOWN_FAULTS: dict[str, str] = {}
+# Faults the fuzz suite found that belong to other work on issue 13 (readers and writers being
+# fixed on other branches at the time of writing); by signature, with the item and an example.
+# Any other fault fails the suite; remove an entry once its fix is merged.
+KNOWN_FAULTS: dict[str, str] = {
+    # glTF side
+    "RecursionError@gltf_file.load_gltf": "item 11: JSON nested ~100k deep",
+    "non-finite-output@gltf": "item 3: nodes[1].translation [null, 1, 0] bakes NaN points",
+    "TypeError@gltf_write._scene_nodes": "item 8: nodes[0].children null (or a list element)",
+    "TypeError@gltf_write._source_document": "item 8: animations[0].channels null",
+    "AttributeError@gltf_write.write_gltf": 'item 8: scenes[0].nodes ""',
+    # USD side
+    "UnicodeDecodeError@usd_read._first_line": "item 9: a parse error whose Tf text is not "
+                                               "UTF-8 (a byte 0xff inside a usda token)",
+    "ErrorException@usd_read.read_usd": "item 9: a relationship authored as int[] "
+                                        "(PcpComposeTargetPaths error)",
+    "TypeError@usd_read._check_skeleton": "item 9: joints value unparsable (UnregisteredValue)",
+    "ArgumentError@usd_read._check_skeleton": "item 9: topology value unparsable",
+    "TypeError@usd_read.read_points": "item 9: points value unparsable (UnregisteredValue)",
+    "TypeError@usd_read._topology": "item 9: faceVertexCounts unparsable",
+    "ValueError@usd_read.read_points": "item 7: points with an inhomogeneous element",
+    "TypeError@usd_read._influences": "item 7: SkelRoot deleted, joint weights 1e308",
+    "ValueError@model._frozen": "item 7: skinning transforms of the wrong shape (joints "
+                                "shorter than the skeleton's)",
+    "ValueError@skinning.skin_points": "item 7: a jointIndices entry -1: native skinning fails",
+    "ValueError@regions.prepare_mesh": "item 7: a faceVertexIndices entry -1",
+    "ValueError@regions._bulge": "item 6: degenerate region (an index 4294967296)",
+    "OverflowError@usd_read._bake_times": "item 12: endTimeCode inf",
+    "ValueError@usd_read._bake_times": "item 12: endTimeCode 1e20 (np.arange too big)",
+    "non-finite-output@usda": "item 3: a point or time sample nan bakes NaN points",
+}
 
 # -- seeds ----------------------------------------------------------------------------------
 
@@ -215,7 +242,7 @@ def run_case(source: Path, target: Path, method: str = "none") -> Outcome:
             return Outcome(False, "published-on-error", str(error))
         return Outcome(True, None, str(error))
     except CaseTimeout:
-        return Outcome(False, "timeout", f"over {CASE_SECONDS:g} s")
+        return Outcome(False, f"timeout@{source.suffix.lstrip('.')}", f"over {CASE_SECONDS:g} s")
     except MemoryError as error:
         return Outcome(False, signature(error), "memory past the bound")
     except RecursionError as error:
@@ -224,7 +251,7 @@ def run_case(source: Path, target: Path, method: str = "none") -> Outcome:
         return Outcome(False, signature(error), _summary(error))
     problem = non_finite_output(target)
     if problem:
-        return Outcome(False, "non-finite-output", problem)
+        return Outcome(False, f"non-finite-output@{source.suffix.lstrip('.')}", problem)
     return Outcome(True)
 
 

@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 from make_samples import Character, write_character
 
 LONG_RUN = int(os.environ.get("VOLSKIN_FUZZ_EXAMPLES", "0"))
-FUZZ = settings(max_examples=LONG_RUN or 25, deadline=None, derandomize=not LONG_RUN,
+FUZZ = settings(max_examples=LONG_RUN or 80, deadline=None, derandomize=not LONG_RUN,
                 database=None, suppress_health_check=list(HealthCheck))
 SEED_GLTF = fuzzing.gltf_seed(KHRONOS / "SimpleSkin.gltf")
 SEED_GLB = fuzzing.glb_from_gltf(fuzzing.gltf_seed(KHRONOS / "RiggedSimple.gltf"))
