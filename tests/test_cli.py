@@ -179,29 +179,40 @@ def test_signal_outside_the_library_run_keeps_its_exit_code(name, code, tmp_path
 
 NATIVE_STALL = """
 import importlib, sys, time
-from pxr import Sdf
+from pxr import Usd
 from volskin_cli import _atomic
 bake = importlib.import_module("volskin_cli.bake")
+HUGE = sys.argv[-1]
 def stall(path, options):
     with _atomic.atomic_outputs([_atomic.Path(sys.argv[3])]) as (temp,):
         temp.write_text("partial")
-        text = '#usda 1.0\\n\\ndef "A"\\n{\\n    custom float[] a = [' + '0.5, ' * 8_000_000 \\
-            + '0.5]\\n}\\n'
         print("native", flush=True)
-        Sdf.Layer.CreateAnonymous("x.usda").ImportFromString(text)  # seconds in C++
-    print("native call returned", flush=True)
+        started = time.monotonic()
+        Usd.Stage.Open(HUGE)  # seconds in C++ (it lets other threads run meanwhile)
+        print(f"native call returned after {time.monotonic() - started:.1f} s", flush=True)
 bake.read_scene = stall
 """
 
 
+@pytest.fixture(scope="module")
+def huge_layer(tmp_path_factory):
+    path = tmp_path_factory.mktemp("huge") / "huge.usda"
+    path.write_text('#usda 1.0\n\ndef "A"\n{\n    custom float[] a = ['
+                    + "0.5, " * 3_000_000 + "0.5]\n}\n")
+    return path
+
+
 @pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
-def test_signal_during_a_long_native_call_exits_promptly_and_cleanly(signum, code, tmp_path):
+def test_signal_during_a_long_native_call_exits_promptly_and_cleanly(signum, code, tmp_path,
+                                                                    huge_layer):
+    """Usd.Stage.Open of a huge layer runs for seconds in C++; the signal must not wait for it.
+    (Calls that hold the GIL, such as Sdf.Layer.Export, still delay it until they return.)"""
     out = tmp_path / "o.usdc"
-    script = f"import sys\n{NATIVE_STALL}\nsys.argv = ['volskin', *sys.argv[1:]]\n" \
+    script = f"import sys\n{NATIVE_STALL}\nsys.argv = ['volskin', *sys.argv[1:-1]]\n" \
              "from volskin_cli.cli import main\nmain()\n"
     process = subprocess.Popen([sys.executable, "-c", script, "bake", str(SAMPLES / "elbow.usda"),
-                                str(out), "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
+                                str(out), "-q", str(huge_layer)], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
     assert process.stdout.readline() == "native\n"
     time.sleep(0.2)
     sent = time.monotonic()
@@ -209,8 +220,8 @@ def test_signal_during_a_long_native_call_exits_promptly_and_cleanly(signum, cod
     stdout, stderr = process.communicate(timeout=60)
     elapsed = time.monotonic() - sent
     assert process.returncode == code, stderr
-    assert "native call returned" not in stdout, "the signal waited for the native call"
-    assert elapsed < 3.0, elapsed
+    assert "native call returned" not in stdout, f"the signal waited for the call: {stdout}"
+    assert elapsed < 2.5, elapsed
     (line,) = stderr.splitlines()
     assert line.startswith("volskin: error: ") and line.endswith("no output was written")
     assert os.listdir(tmp_path) == []
@@ -234,4 +245,27 @@ def test_a_native_crash_report_reaches_the_real_stderr(tmp_path):
     result = wrapped_cli(prelude, "bake", SAMPLES / "elbow.usda", tmp_path / "o.usda")
     assert result.returncode == -signal.SIGSEGV
     assert "Segmentation fault" in result.stderr
+    assert os.listdir(tmp_path) == []
+
+
+def test_repeated_signals_do_not_cut_the_cleanup_short(tmp_path):
+    prelude = ("import importlib, sys, time\nfrom volskin_cli import _atomic\n"
+               "b = importlib.import_module('volskin_cli.bake')\n"
+               "def stall(*a):\n"
+               "    outs = [_atomic.Path(sys.argv[3]).with_name(f'o{i}.usda') for i in range(50)]\n"
+               "    with _atomic.atomic_outputs(outs):\n"
+               "        print('stalling', flush=True)\n"
+               "        time.sleep(60)\n"
+               "b.read_scene = stall\n")
+    script = f"import sys\n{prelude}\nsys.argv = ['volskin', *sys.argv[1:]]\n" \
+             "from volskin_cli.cli import main\nmain()\n"
+    process = subprocess.Popen([sys.executable, "-c", script, "bake", str(SAMPLES / "elbow.usda"),
+                                str(tmp_path / "o.usda"), "-q"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    assert process.stdout.readline() == "stalling\n"
+    for _ in range(20):
+        process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 143, stderr
+    assert stderr == "volskin: error: terminated (SIGTERM); no output was written\n"
     assert os.listdir(tmp_path) == []

@@ -89,14 +89,17 @@ class Terminated(BaseException):
 _SIGNALS = {signal.SIGINT: (Interrupted, EXIT_SIGINT, "interrupted (SIGINT)"),
             signal.SIGTERM: (Terminated, EXIT_SIGTERM, "terminated (SIGTERM)")}
 _handled_signals = 0  # how many signals the Python-level handler has seen
+_raised = False  # one signal is unwinding the process: later ones must not cut its cleanup
 _terminal_stderr = 2  # the real stderr while library work writes fd 2 into a capture file
 
 
 def _on_signal(signum, frame):  # noqa: ARG001 - signal handler signature
-    global _handled_signals
+    global _handled_signals, _raised
     _handled_signals += 1
-    if not defer_signal(signum):  # a publish in progress re-raises it once complete
-        raise _SIGNALS[signum][0]
+    if _raised or defer_signal(signum):  # a publish under way re-raises it once complete
+        return
+    _raised = True
+    raise _SIGNALS[signum][0]
 
 
 def _signal_message(signum: int) -> str:
@@ -113,7 +116,9 @@ def _install_signal_handling() -> None:
     C-level handler also writes the signal number to a wakeup pipe: a watcher thread sees it,
     and if the Python handler has not run within NATIVE_GRACE (or the process has not ended
     within UNWIND_GRACE after it did) it removes every temporary file (waiting for a publish
-    under way, forbidding new ones), prints the one line and exits with the signal's code."""
+    under way, forbidding new ones), prints the one line and exits with the signal's code.
+    The watcher needs the GIL: native calls that release it (``Usd.Stage.Open``) are cut
+    short; those that hold it (``Sdf.Layer.Export``) delay the exit until they return."""
     global _terminal_stderr
     for fd in (0, 1, 2):  # a closed standard fd would be reused by our pipe or capture file
         try:
