@@ -30,7 +30,7 @@ from volskin_cli.config import load_settings
 from volskin_cli.errors import VolskinError
 
 CASE_SECONDS = 20.0
-MEMORY_BOUND = 3 << 30  # bytes of address space a case may add
+MEMORY_BOUND = 2 << 30  # bytes of address space a case may add
 DOCUMENTED_EXIT_CODES = {0, 2, 64, 65, 66, 69, 73, 74}
 
 # Faults the fuzz suite found that belong to other work on issue 13 (readers and writers being
@@ -62,6 +62,9 @@ KNOWN_FAULTS: dict[str, str] = {
     "OverflowError@usd_read._bake_times": "item 12: endTimeCode inf",
     "ValueError@usd_read._bake_times": "item 12: endTimeCode 1e20 (np.arange too big)",
     "non-finite-output@usda": "item 3: a point or time sample nan bakes NaN points",
+    "timeout@glb": "item 12: garbage animation key times (e.g. 1e20 s) request millions of "
+                   "frames: minutes and gigabytes (atheris, GLB BIN chunk crossed with text)",
+    "MemoryError@gltf_read.read_gltf": "item 12: the same frame bomb under the memory bound",
 }
 
 # -- seeds ----------------------------------------------------------------------------------
