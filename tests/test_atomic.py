@@ -149,13 +149,21 @@ def test_stale_leftovers_of_our_own_naming_are_removed_on_the_next_run(tmp_path,
     other_host = _leftover(tmp_path, "0badc0de", 1, age=600)     # pid means nothing here
     not_ours = tmp_path / f"{_atomic.PREFIX}{host}-1-file"
     not_ours.write_text("a file, not our folder")
-    kept = [fresh_dead, alive, other_host, not_ours]
+    legacy_old = tmp_path / "out.tmp-4242.glb"  # what earlier versions left: looks like output
+    legacy_fresh = tmp_path / "shot.tmp-4243.usdc"
+    for path, age in ((legacy_old, _atomic.STALE_SECONDS + 60), (legacy_fresh, 60)):
+        path.write_bytes(b"truncated")
+        os.utime(path, (time.time() - age,) * 2)
+    legacy_link = tmp_path / "link.tmp-4244.usda"
+    os.symlink(legacy_fresh, legacy_link)
+    os.utime(legacy_link, (time.time() - _atomic.STALE_SECONDS - 60,) * 2, follow_symlinks=False)
+    kept = [fresh_dead, alive, other_host, not_ours, legacy_fresh, legacy_link]
     if os.geteuid() == 0:
         kept.append(_leftover(tmp_path, host, _dead_pid(), age=60, owner=65534))
     result = cli("bake", SAMPLES / "elbow.usda", tmp_path / "out.usdc", "--method", "none",
                  "-q")
     assert result.returncode == 0, result.stderr
-    assert not dead.exists() and not ancient.exists()
+    assert not dead.exists() and not ancient.exists() and not legacy_old.exists()
     assert all(path.exists() for path in kept)
 
 

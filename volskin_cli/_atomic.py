@@ -17,7 +17,8 @@ are removed by the next publish into the same folder when they are ours by name,
 owned by this user, and either their process is gone (same host, pid not running, untouched
 for ``DEAD_OWNER_SECONDS``) or they are untouched for ``STALE_SECONDS`` (another host's leftover
 on shared storage). A live bake is never older than that while it writes: its folder exists
-only while the output is being written.
+only while the output is being written. Files ``OUT.tmp-<pid>.<ext>`` that earlier versions
+left beside the output (and that globs did mistake for output) go after ``STALE_SECONDS``.
 
 Signals: renaming the files of one output into place is one step. A signal arriving then is
 deferred (``defer_signal``) and re-raised once all renames are done; ``abort`` (the CLI's
@@ -49,6 +50,9 @@ DEAD_OWNER_SECONDS = 10
 PREFIX = ".volskin.tmp-"
 _HOST = hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
 _NAME = re.compile(re.escape(PREFIX) + r"(?P<host>[0-9a-f]{8})-(?P<pid>\d+)-[A-Za-z0-9_]+")
+# Files earlier versions of volskin left beside the output (``OUT.tmp-<pid>.<ext>``): no host in
+# the name, so they go only by age.
+_LEGACY = re.compile(r".+\.tmp-\d+\.(?:usda|usdc|usd|glb|gltf|bin|json|png|rig|zip)")
 _CREATE = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
 
 
@@ -105,20 +109,25 @@ def remove_stale(folder: Path) -> None:
         return
     for entry in entries:
         match = _NAME.fullmatch(entry.name)
+        legacy = match is None and _LEGACY.fullmatch(entry.name)
         path = Path(entry.path)
-        if match is None or path in _state.folders:
+        if not (match or legacy) or path in _state.folders:
             continue
         try:
             info = entry.stat(follow_symlinks=False)
         except OSError:
             continue
-        if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.geteuid():
+        kind = stat.S_ISREG if legacy else stat.S_ISDIR
+        if not kind(info.st_mode) or info.st_uid != os.geteuid():
             continue
         age = now - info.st_mtime
-        dead = (match["host"] == _HOST and age > DEAD_OWNER_SECONDS
+        dead = (match and match["host"] == _HOST and age > DEAD_OWNER_SECONDS
                 and not _running(int(match["pid"])))
         if dead or age > STALE_SECONDS:
-            shutil.rmtree(path, ignore_errors=True)
+            if legacy:
+                path.unlink(missing_ok=True)
+            else:
+                shutil.rmtree(path, ignore_errors=True)
 
 
 def _running(pid: int) -> bool:
