@@ -1,4 +1,4 @@
-"""atheris harness for the USD reader and writer: raw bytes as a ``.usda`` layer.
+"""atheris harness for the USD reader and writer: bytes as a ``.usda`` layer, mutated by tokens.
 ``python tests/fuzz/fuzz_usda.py CORPUS -max_total_time=900`` (README: Tests)."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from harness import main
+from harness import main, usda_mutator
 from make_samples import Character, write_character
 
 if __name__ == "__main__":
@@ -14,4 +14,4 @@ if __name__ == "__main__":
         path = write_character(Path(folder) / "seed.usda",
                                Character(rings=4, sides=6, frames=3, bones=2))
         seeds = {"small.usda": path.read_bytes()}
-    main(seeds, lambda data: ".usda")
+    main(seeds, lambda data: ".usda", usda_mutator)
