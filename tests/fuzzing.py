@@ -40,7 +40,7 @@ KNOWN_FAULTS: dict[str, str] = {
     # glTF side
     "RecursionError@gltf_file.load_gltf": "item 11: JSON nested ~100k deep",
     "non-finite-output@gltf": "item 3: nodes[1].translation [null, 1, 0] bakes NaN points",
-    "non-finite-output@glb": "item 3: the same from a GLB (atheris: a NaN node matrix entry)",
+    "non-finite-output@glb": "item 3: the same from a GLB (atheris: non-finite BIN chunk data)",
     "TypeError@gltf_write._scene_nodes": "item 8: nodes[0].children null (or a list element)",
     "TypeError@gltf_write._source_document": "item 8: animations[0].channels null",
     "AttributeError@gltf_write.write_gltf": 'item 8: scenes[0].nodes ""',

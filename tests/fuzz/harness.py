@@ -39,7 +39,7 @@ def one_input(suffix_of: Callable[[bytes], str]) -> Callable[[bytes], None]:
             with open(log, "a") as handle:
                 handle.write(json.dumps({"fault": outcome.fault, "detail": outcome.detail,
                                          "known": outcome.fault in fuzzing.KNOWN_FAULTS,
-                                         "suffix": suffix, "input": data[:2000].hex()}) + "\n")
+                                         "suffix": suffix, "input": data[:65536].hex()}) + "\n")
         elif outcome.fault not in fuzzing.KNOWN_FAULTS:
             raise UnacceptedOutcomeError(f"{outcome.fault}: {outcome.detail}")
 
