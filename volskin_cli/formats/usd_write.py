@@ -51,8 +51,12 @@ def write_usd(baked: BakedScene, path: Path) -> None:
 
 def _first_problem(error: Exception) -> str:
     """The first quoted message of a Tf error (the rest repeats it per buffer flush)."""
-    found = re.search(r" : '(.*?)'\s*(?:Error in |\Z)", str(error), re.S)
-    return found.group(1) if found else " ".join(str(error).split())[:200]
+    try:
+        text = str(error)
+    except UnicodeDecodeError:  # Tf's text can carry bytes of a non-UTF-8 path
+        return "USD could not write the layer"
+    found = re.search(r" : '(.*?)'\s*(?:Error in |\Z)", text, re.S)
+    return found.group(1) if found else " ".join(text.split())[:200]
 
 
 def _output_stage(baked: BakedScene) -> Usd.Stage:
