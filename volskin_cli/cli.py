@@ -404,25 +404,32 @@ def _print_warnings(texts: list[str]) -> None:
 
 
 def _fail(message: str, code: int):
+    global _raised
+    _raised = True  # the process is ending: a signal now must not cut this line short
     click.echo(f"volskin: error: {' '.join(message.split())}", err=True)
     sys.exit(code)
 
 
 def main() -> None:
     """The ``volskin`` entry point: every outcome is one stderr line and a documented code."""
-    _install_signal_handling()
+    try:
+        _install_signal_handling()
+        sys.exit(_main())
+    except (click.Abort, KeyboardInterrupt, Interrupted):
+        _fail(_signal_message(signal.SIGINT), EXIT_SIGINT)
+    except Terminated:
+        _fail(_signal_message(signal.SIGTERM), EXIT_SIGTERM)
+
+
+def _main() -> int:
     try:
         code = cli.main(standalone_mode=False, prog_name="volskin")
     except click.exceptions.NoArgsIsHelpError as error:
         error.show()
-        code = EXIT_USAGE
+        return EXIT_USAGE
     except click.UsageError as error:
         where = error.ctx.command_path if error.ctx is not None else "volskin"
         _fail(f"{error.format_message().rstrip('.')} (see '{where} --help')", EXIT_USAGE)
     except click.ClickException as error:
         _fail(error.format_message(), error.exit_code)
-    except (click.Abort, KeyboardInterrupt, Interrupted):
-        _fail(_signal_message(signal.SIGINT), EXIT_SIGINT)
-    except Terminated:
-        _fail(_signal_message(signal.SIGTERM), EXIT_SIGTERM)
-    sys.exit(code if isinstance(code, int) else 0)
+    return code if isinstance(code, int) else 0
