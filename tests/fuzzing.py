@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import faulthandler
 import json
 import math
 import re
@@ -215,7 +216,9 @@ def signature(error: BaseException) -> str:
 
 @contextlib.contextmanager
 def bounded(seconds: float = CASE_SECONDS, memory: int = MEMORY_BOUND):
-    """Raise CaseTimeout after ``seconds`` (wall clock) and cap the address space."""
+    """Raise CaseTimeout after ``seconds`` (wall clock) and cap the address space. A case stuck
+    in native code never sees the alarm: after three times ``seconds`` faulthandler prints
+    every thread's stack and ends the process, so a hang fails the run instead of stalling it."""
     def expire(signum, frame):  # noqa: ARG001
         raise CaseTimeout
 
@@ -227,9 +230,11 @@ def bounded(seconds: float = CASE_SECONDS, memory: int = MEMORY_BOUND):
     soft = in_use + memory if hard == resource.RLIM_INFINITY else min(in_use + memory, hard)
     resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
     signal.setitimer(signal.ITIMER_REAL, seconds)
+    faulthandler.dump_traceback_later(3 * seconds, exit=True)
     try:
         yield
     finally:
+        faulthandler.cancel_dump_traceback_later()
         signal.setitimer(signal.ITIMER_REAL, 0)
         resource.setrlimit(resource.RLIMIT_AS, previous_limit)
         signal.signal(signal.SIGALRM, previous_handler)
