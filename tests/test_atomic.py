@@ -223,6 +223,20 @@ def test_disk_full_is_an_io_error(suffix, tiny_disk, cli):
     assert_write_failed(result, tiny_disk, "No space left on device")
 
 
+def test_disk_full_for_the_report_rig_and_preview_names_the_output(tiny_disk, tmp_path, cli):
+    report, rig, png = tiny_disk / "r.json", tiny_disk / "x.rig", tiny_disk / "p.png"
+    filler = tiny_disk / "filler"
+    filler.write_bytes(b"x" * (60 * 1024))  # leave less room than a report needs
+    runs = [(cli("bake", SAMPLES / "elbow.usda", tmp_path / "o.usda", "-q", "--report", report),
+             report),
+            (cli("prepare", SAMPLES / "elbow.usda", rig, "-q"), rig),
+            (cli("preview", SAMPLES / "elbow.usda", "--frame", "3", "--out", png), png)]
+    filler.unlink()
+    for result, path in runs:
+        assert_write_failed(result, tiny_disk, f"{path}: ")
+        assert "No space left on device" in result.stderr
+
+
 def test_file_size_limit_is_an_io_error(tmp_path):
     def limit():
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)

@@ -43,7 +43,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from .errors import OutputError
+from .errors import OutputError, WriteError
 
 STALE_SECONDS = 6 * 3600
 DEAD_OWNER_SECONDS = 10
@@ -149,7 +149,8 @@ def atomic_outputs(finals: list[Path]) -> Iterator[list[Path]]:
     Each temporary path exists (an empty file made exclusively) in a private folder per target
     folder, with a short name that keeps the final's extension (finals sharing a stem share
     it). On any exception every temporary file is removed and previous outputs stay untouched.
-    Files are renamed in the given order, so put an anchor/manifest file last.
+    Files are renamed in the given order, so put an anchor/manifest file last. An OSError
+    while writing or publishing becomes a ``WriteError`` naming the last final (exit 74).
     """
     finals = [Path(final) for final in finals]
     for final in finals:
@@ -173,6 +174,8 @@ def atomic_outputs(finals: list[Path]) -> Iterator[list[Path]]:
             temps.append(temp)
         yield temps
         _publish(temps, finals)
+    except OSError as error:  # disk full, quota, I/O: named by the output, not its temporary
+        raise WriteError(finals[-1], f"cannot write ({error.strerror or error})") from None
     finally:
         for folder in folders.values():
             shutil.rmtree(folder, ignore_errors=True)

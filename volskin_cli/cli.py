@@ -19,7 +19,7 @@ from pathlib import Path
 import click
 
 from . import __version__
-from ._atomic import abort, defer_signal, published_paths
+from ._atomic import abort, defer_signal, final_path, published_paths
 from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, prepare
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
@@ -332,7 +332,8 @@ def _run(work, debug: bool):
     except OSError as error:
         if debug:
             raise
-        _fail(f"{error.filename or ''}: {error.strerror or error}".lstrip(": "), EXIT_IOERR)
+        where = final_path(error.filename) if error.filename else ""  # the output, not its temp
+        _fail(f"{where}: {error.strerror or error}".lstrip(": "), EXIT_IOERR)
     except Exception as error:  # noqa: BLE001 - the last line of defence for farm logs
         if debug:
             raise
