@@ -258,6 +258,8 @@ def run_case(source: Path, target: Path, method: str = "none") -> Outcome:
         return Outcome(False, signature(error), "recursion")
     except Exception as error:  # noqa: BLE001 - that is the point of the oracle
         return Outcome(False, signature(error), _summary(error))
+    if not target.is_file():
+        return Outcome(False, "success-without-output", str(target))
     problem = non_finite_output(target)
     if problem:
         return Outcome(False, f"non-finite-output@{source.suffix.lstrip('.')}", problem)
