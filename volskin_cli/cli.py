@@ -332,7 +332,9 @@ def _run(work, debug: bool):
     except OSError as error:
         if debug:
             raise
-        where = final_path(error.filename) if error.filename else ""  # the output, not its temp
+        where = error.filename or ""
+        if isinstance(where, (str, os.PathLike)):
+            where = final_path(where)  # name the output, not its temporary
         _fail(f"{where}: {error.strerror or error}".lstrip(": "), EXIT_IOERR)
     except Exception as error:  # noqa: BLE001 - the last line of defence for farm logs
         if debug:
