@@ -333,7 +333,7 @@ def _run(work, debug: bool):
         if debug:
             raise
         where = error.filename or ""
-        if isinstance(where, (str, os.PathLike)):
+        if where and isinstance(where, (str, os.PathLike)):
             where = final_path(where)  # name the output, not its temporary
         _fail(f"{where}: {error.strerror or error}".lstrip(": "), EXIT_IOERR)
     except Exception as error:  # noqa: BLE001 - the last line of defence for farm logs
