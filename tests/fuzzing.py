@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import copy
 import faulthandler
 import json
 import math
@@ -116,6 +117,7 @@ def _parent(doc, path):
 
 def mutate_json(doc, path: tuple, kind: str, value=None):
     """Apply one structural mutation at ``path`` in place; return ``doc`` (maybe replaced)."""
+    value = copy.deepcopy(value)  # WRONG_VALUES' lists and dicts must never be mutated later
     if not path:
         return value if kind == "replace" else doc
     parent, key = _parent(doc, path), path[-1]
