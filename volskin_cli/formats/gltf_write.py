@@ -45,17 +45,19 @@ IMAGE_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg",
                ".webp": "image/webp", ".ktx2": "image/ktx2"}
 DIGEST_CHARS = 16  # of the .bin's SHA-256 in its name: ``<stem>.<digest>.bin``
 MAX_PREVIOUS_JSON = 1 << 30  # a bigger file at the target is not a .gltf volskin wrote
+NAME_MAX = 255  # bytes in a file name (POSIX file systems)
 
 
 def publish_gltf(baked: BakedScene, target: Path) -> None:
     """Write ``baked`` to ``target`` and publish it: a ``.glb`` by one atomic rename; a
     ``.gltf`` with its buffer in a content-named ``<stem>.<sha256 prefix>.bin``.
 
-    The pair is always consistent, old or new, also under concurrent bakes: the new ``.bin``
-    is published first (a name no old ``.gltf`` uses, unless it holds the same bytes), the
-    ``.gltf`` last, then the ``.bin`` the replaced ``.gltf`` used is removed if it was ours.
-    A folder lock orders these steps between volskin processes; on failure the new ``.bin``
-    goes again and the old pair stays untouched.
+    The pair is always consistent, old or new, also under concurrent bakes: both files are
+    published by one ``atomic_outputs`` step (exclusive temporaries, signals deferred until
+    both renames are done), the new ``.bin`` first (a name no old ``.gltf`` uses, unless it
+    holds the same bytes), the ``.gltf`` last; then the ``.bin`` the replaced ``.gltf`` used is
+    removed if it was ours. A folder lock orders these steps between volskin processes; on
+    failure the new ``.bin`` goes again and the old pair stays untouched.
     """
     target = Path(target)
     doc, blob = _document(baked)
@@ -64,29 +66,43 @@ def publish_gltf(baked: BakedScene, target: Path) -> None:
             _save_glb(baked, doc, blob, temporary)
         return
     digest = hashlib.sha256(blob).hexdigest()[:DIGEST_CHARS]
-    buffer = target.with_name(f"{target.stem}.{digest}.bin")
+    buffer = target.with_name(f"{_buffer_stem(target)}.{digest}.bin")
     doc["buffers"] = [{"byteLength": len(blob), "uri": quote(buffer.name)}]
     text = _json(baked, doc, indent=1)
     inputs = {os.path.realpath(p) for p in baked.scene.files}
     with _folder_lock(target.parent):
         stale = _previous_buffer(target)
         created = not buffer.exists()
+        published = False
         try:
-            with atomic_outputs([buffer]) as (temporary,):
-                temporary.write_bytes(blob)
-            with atomic_outputs([target]) as (temporary,):
+            with atomic_outputs([buffer, target]) as (buffer_temporary, temporary):
+                buffer_temporary.write_bytes(blob)
                 temporary.write_text(text)
-        except BaseException:
-            if created:
+            published = True
+        finally:
+            # A signal deferred during the renames is raised right after them: the pair is
+            # then published, so it is the stale .bin that goes, never the new one.
+            if not published:
+                published = _previous_buffer(target) == buffer
+            if published:
+                if stale is not None and stale != buffer \
+                        and os.path.realpath(stale) not in inputs:
+                    stale.unlink(missing_ok=True)
+            elif created:
                 buffer.unlink(missing_ok=True)
-            raise
-        if stale is not None and stale != buffer and os.path.realpath(stale) not in inputs:
-            stale.unlink(missing_ok=True)
+
+
+def _buffer_stem(target: Path) -> str:
+    """``target``'s stem, shortened so that ``<stem>.<digest>.bin`` fits NAME_MAX bytes."""
+    stem = target.stem
+    while stem and len(os.fsencode(f"{stem}.{'0' * DIGEST_CHARS}.bin")) > NAME_MAX:
+        stem = stem[:-1]
+    return stem
 
 
 def _previous_buffer(target: Path) -> Path | None:
     """The content-named ``.bin`` the current ``target`` refers to, if it is one of ours."""
-    ours = re.compile(rf"{re.escape(target.stem)}\.[0-9a-f]{{{DIGEST_CHARS}}}\.bin")
+    ours = re.compile(rf"{re.escape(_buffer_stem(target))}\.[0-9a-f]{{{DIGEST_CHARS}}}\.bin")
     try:
         info = os.stat(target)
         if not stat.S_ISREG(info.st_mode) or info.st_size > MAX_PREVIOUS_JSON:
