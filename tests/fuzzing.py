@@ -24,6 +24,7 @@ import struct
 import traceback
 from dataclasses import dataclass, replace
 from pathlib import Path
+from urllib.parse import unquote
 
 import numpy as np
 
@@ -39,13 +40,12 @@ DOCUMENTED_EXIT_CODES = {0, 2, 64, 65, 66, 69, 73, 74}
 # fixed on other branches at the time of writing); by signature, with the item and an example.
 # Any other fault fails the suite; remove an entry once its fix is merged.
 KNOWN_FAULTS: dict[str, str] = {
-    # glTF side
-    "RecursionError@gltf_file.load_gltf": "item 11: JSON nested ~100k deep",
-    "non-finite-output@gltf": "item 3: nodes[1].translation [null, 1, 0] bakes NaN points",
-    "non-finite-output@glb": "item 3: the same from a GLB (atheris: non-finite BIN chunk data)",
-    "TypeError@gltf_write._scene_nodes": "item 8: nodes[0].children null (or a list element)",
-    "TypeError@gltf_write._source_document": "item 8: animations[0].channels null",
-    "AttributeError@gltf_write.write_gltf": 'item 8: scenes[0].nodes ""',
+    # glTF side: the reader caps the default range at frames.MAX_FRAMES (1,000,000), which
+    # refuses key times like 1e20 s; the lower global cap belongs to the USD-side work.
+    "timeout@glb": "item 12: garbage animation key times under the cap (e.g. 1e4 s: 240,000 "
+                   "frames) still run past the 20 s case bound (atheris, GLB BIN chunk)",
+    "MemoryError@bake.bake_mesh": "item 12: the same frame bomb (e.g. 4e4 s: 960,000 frames) "
+                                  "under the memory bound",
     # USD side
     "UnicodeDecodeError@usd_read._first_line": "item 9: a parse error whose Tf text is not "
                                                "UTF-8 (a byte 0xff inside a usda token)",
@@ -65,9 +65,6 @@ KNOWN_FAULTS: dict[str, str] = {
     "OverflowError@usd_read._bake_times": "item 12: endTimeCode inf",
     "ValueError@usd_read._bake_times": "item 12: endTimeCode 1e20 (np.arange too big)",
     "non-finite-output@usda": "item 3: a point or time sample nan bakes NaN points",
-    "timeout@glb": "item 12: garbage animation key times (e.g. 1e20 s) request millions of "
-                   "frames: minutes and gigabytes (atheris, GLB BIN chunk crossed with text)",
-    "MemoryError@gltf_read.read_gltf": "item 12: the same frame bomb under the memory bound",
 }
 
 # -- seeds ----------------------------------------------------------------------------------
@@ -325,5 +322,5 @@ def _gltf_parts(target: Path) -> tuple[dict, bytes]:
         rest = data[20 + json_length:]
         return doc, rest[8:] if len(rest) >= 8 else b""
     doc = json.loads(data)
-    uri = doc["buffers"][0]["uri"]
+    uri = unquote(doc["buffers"][0]["uri"])
     return doc, (target.parent / uri).read_bytes()

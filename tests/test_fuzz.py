@@ -156,13 +156,7 @@ CLI_CASES = {
 }
 
 
-KNOWN_CLI_FAULTS = {"deep.gltf": "issue 13 item 11: deeply nested JSON raises RecursionError "
-                                  "(fixed on the glTF branch)"}
-
-
-@pytest.mark.parametrize("name", [
-    pytest.param(name, marks=pytest.mark.xfail(reason=KNOWN_CLI_FAULTS[name]))
-    if name in KNOWN_CLI_FAULTS else name for name in sorted(CLI_CASES)])
+@pytest.mark.parametrize("name", sorted(CLI_CASES))
 def test_mutated_inputs_through_the_real_cli(name, tmp_path):
     source = tmp_path / name
     data = CLI_CASES[name]
