@@ -108,7 +108,7 @@ def test_temporary_files_live_in_a_private_folder_no_glob_matches(tmp_path):
         folder = temps[0].parent
         assert folder.parent == tmp_path and folder.name.startswith(".volskin.tmp-")
         assert stat.S_IMODE(folder.lstat().st_mode) == 0o700
-        assert [t.name for t in temps] == ["t0.bin", "t0.glb"]
+        assert [t.name for t in temps] == ["t0.bin", "t1.glb"]
         assert [_atomic.final_path(t) for t in temps] == [out.with_suffix(".bin"), out]
         assert all(t.exists() for t in temps)  # made exclusively, before any writer runs
         for pattern in ("*.glb", "*.bin", "*.usd*", "*.json", "*.gltf"):

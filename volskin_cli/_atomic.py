@@ -6,10 +6,11 @@ output, predictable or not, could be replaced by a symlink between our check and
 ``mkdtemp`` makes a fresh folder (mode 0o700, unpredictable name, created by ``mkdir`` which never
 follows a link) that nobody else can write into. Every temporary file is created inside it with
 ``O_CREAT | O_EXCL | O_NOFOLLOW`` (mode 0o666 & ~umask, like any new file) under a short name
-that keeps the real extension (USD picks the format by it) and the stem shared by companions
-(``t0.gltf`` + ``t0.bin``): USD's own sibling temporaries then fit NAME_MAX whatever the output
-name (``final_path`` gives a writer the name a temporary stands for). ``os.replace`` then moves
-it out; a symlink planted at the final path is replaced itself, its target is never written.
+that keeps the real extension (USD picks the format by it), ``t<index><suffix>``: USD's own
+sibling temporaries then fit NAME_MAX whatever the output name (``final_path`` gives the name a
+temporary stands for). ``os.replace`` then moves it out; a symlink planted at the final path is
+replaced itself, its target is never written. An output of several files (a ``.gltf`` and its
+``.bin``) is one ``atomic_outputs`` call, so its renames are one step.
 
 The folder is named ``.volskin.tmp-<host>-<pid>-<random>``: hidden and without an extension, so
 no ``*.glb``/``*.usdc``/``*.json`` glob ever matches a leftover. Leftovers (SIGKILL, power loss)
@@ -147,8 +148,8 @@ def atomic_outputs(finals: list[Path]) -> Iterator[list[Path]]:
     """Yield temporary paths for ``finals``; rename all into place only if the block succeeds.
 
     Each temporary path exists (an empty file made exclusively) in a private folder per target
-    folder, with a short name that keeps the final's extension (finals sharing a stem share
-    it). On any exception every temporary file is removed and previous outputs stay untouched.
+    folder, with a short name that keeps the final's extension. On any exception every
+    temporary file is removed and previous outputs stay untouched.
     Files are renamed in the given order, so put an anchor/manifest file last. An OSError
     while writing or publishing becomes a ``WriteError`` naming the last final (exit 74).
     """
@@ -161,14 +162,12 @@ def atomic_outputs(finals: list[Path]) -> Iterator[list[Path]]:
     folders: dict[Path, Path] = {}
     temps: list[Path] = []
     try:
-        stems: dict[tuple[Path, str], str] = {}
-        for final in finals:
+        for index, final in enumerate(finals):
             parent = final.parent
             if parent not in folders:
                 remove_stale(parent)
                 folders[parent] = _private_folder(parent)
-            stem = stems.setdefault((parent, final.stem), f"t{len(stems)}")
-            temp = folders[parent] / f"{stem}{final.suffix}"
+            temp = folders[parent] / f"t{index}{final.suffix}"
             os.close(os.open(temp, _CREATE, 0o666))
             _state.finals[temp] = final
             temps.append(temp)
