@@ -99,6 +99,9 @@ def test_longest_legal_output_name(suffix, tmp_path, cli):
                  "--report", report)
     assert result.returncode == 0, result.stderr
     assert out.stat().st_size > 0 and report.stat().st_size > 0
+    if suffix == ".gltf":  # its content-named .bin, stem shortened to fit, is the one it names
+        buffer = unquote(json.loads(out.read_text())["buffers"][0]["uri"])
+        assert len(buffer) == 255 and (tmp_path / buffer).stat().st_size > 0
     assert leftovers(tmp_path) == []
 
 
