@@ -3,7 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from urllib.parse import unquote
 
+import pytest
 from conftest import OPENUSD, SAMPLES
 
 
@@ -51,3 +58,219 @@ def test_report_to_stdout_is_pure_json(tmp_path, cli):
     result = cli("bake", SAMPLES / "elbow.usda", tmp_path / "out.usda", "--report", "-")
     assert result.returncode == 0
     assert json.loads(result.stdout)["summary"]["frames"] == 24
+
+
+# -- one line per error, warnings routed, signals -------------------------------------------
+def wrapped_cli(prelude: str, *args, **kwargs) -> subprocess.CompletedProcess:
+    """The real ``volskin`` main after ``prelude`` (Python) patched the library in-process."""
+    script = f"import sys\n{prelude}\nsys.argv = ['volskin', *sys.argv[1:]]\n" \
+             "from volskin_cli.cli import main\nmain()\n"
+    return subprocess.run([sys.executable, "-c", script, *map(str, args)], capture_output=True,
+                          text=True, timeout=300, stdin=subprocess.DEVNULL, **kwargs)
+
+
+@pytest.mark.parametrize("args", [
+    ["bake"], ["bake", "in.usda"], ["bake", "--method", "fast", "a.usda", "b.usda"],
+    ["bake", "--no-such-flag"], ["nosuchcommand"], ["bake", "a.usda", "b.usda", "--frames", "x"],
+    ["preview", "a.usda", "--out", "p.png"],
+])
+def test_usage_errors_are_one_prefixed_line(args, cli):
+    result = cli(*args)
+    assert result.returncode == 2
+    assert result.stdout == ""
+    (line,) = result.stderr.splitlines()
+    assert line.startswith("volskin: error: ") and "--help" in line
+
+
+def test_help_and_version_stay_complete(cli):
+    assert cli("--version").stdout.startswith("volskin, version")
+    assert len(cli("bake", "-h").stdout.splitlines()) > 30
+
+
+def test_usd_warnings_become_deduplicated_volskin_warnings(tmp_path, cli):
+    source = tmp_path / "in.usda"
+    source.write_text((SAMPLES / "elbow.usda").read_text() + "".join(
+        f'\ndef "Missing{k}" (\n    references = @./nothere{k}.usda@\n)\n{{\n}}\n'
+        for k in range(3)))
+    result = cli("bake", source, tmp_path / "out.usdc", "--method", "none", "--progress", "none",
+                 "--report", tmp_path / "r.json")
+    assert result.returncode == 0, result.stderr
+    lines = result.stderr.splitlines()
+    assert all(line.startswith("volskin: ") for line in lines), result.stderr
+    missing = [line for line in lines if "Could not open asset" in line]
+    assert len(missing) == 3 and len(set(missing)) == 3
+    assert all(line.startswith("volskin: warning: USD: ") for line in missing)
+    assert "0x" not in result.stderr
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert sum("Could not open asset" in w for w in report["warnings"]) == 3
+    assert cli("bake", source, tmp_path / "out.usdc", "-q").stderr == ""
+
+
+def test_numpy_runtime_warnings_become_volskin_warnings(tmp_path):
+    prelude = ("import importlib, warnings\nimport numpy as np\n"
+               "b = importlib.import_module('volskin_cli.bake')\norig = b.bake_mesh\n"
+               "def noisy(*a, **k):\n    np.log(np.zeros(3))\n    np.float64(1) / 0\n"
+               "    return orig(*a, **k)\nb.bake_mesh = noisy\n")
+    result = wrapped_cli(prelude, "bake", SAMPLES / "elbow.usda", tmp_path / "o.usda",
+                         "--method", "none", "--progress", "none")
+    assert result.returncode == 0, result.stderr
+    lines = result.stderr.splitlines()
+    assert all(line.startswith("volskin: ") for line in lines), result.stderr
+    assert any(line.startswith("volskin: warning: RuntimeWarning: divide by zero")
+               for line in lines), result.stderr
+    flood = prelude.replace("    return orig", "    for i in range(40):\n"
+                                              "        warnings.warn(f'w{i}', RuntimeWarning)\n"
+                                              "    return orig")
+    result = wrapped_cli(flood, "bake", SAMPLES / "elbow.usda", tmp_path / "o.usda", "--method",
+                         "none", "--progress", "none")
+    assert result.returncode == 0, result.stderr
+    warned = [line for line in result.stderr.splitlines() if "warning:" in line]
+    assert len(warned) == 10 and "more distinct warnings not shown" in warned[-1], warned
+
+
+SIGNAL_AT = """
+import os, signal
+from volskin_cli import _atomic
+publish = _atomic._publish
+def publish_then_signal(temps, finals):
+    publish(temps, finals)
+    signal.raise_signal(signal.{name})
+_atomic._publish = publish_then_signal
+"""
+
+
+@pytest.mark.parametrize("name, code, what", [("SIGTERM", 143, "terminated (SIGTERM)"),
+                                               ("SIGINT", 130, "interrupted (SIGINT)")])
+def test_signal_just_after_the_rename_says_the_output_was_written(name, code, what, tmp_path):
+    out = tmp_path / "out.gltf"
+    first = wrapped_cli("", "bake", SAMPLES / "elbow.usda", out, "--method", "none", "-q",
+                        "--frames", "1-3")  # a previous pair, whose .bin must go
+    assert first.returncode == 0, first.stderr
+    result = wrapped_cli(SIGNAL_AT.format(name=name), "bake", SAMPLES / "elbow.usda", out,
+                         "--method", "none", "-q")
+    assert result.returncode == code, result.stderr
+    buffer = tmp_path / unquote(json.loads(out.read_text())["buffers"][0]["uri"])
+    assert result.stderr == f"volskin: error: {what} after writing {buffer}, {out}\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([buffer.name, "out.gltf"])
+
+
+def test_signal_during_the_renames_is_deferred_until_all_are_done(tmp_path):
+    prelude = ("import os, signal\nfrom volskin_cli import _atomic\nreplace = os.replace\n"
+               "def replace_and_signal(a, b):\n    replace(a, b)\n"
+               "    signal.raise_signal(signal.SIGTERM)\n"
+               "_atomic.os.replace = replace_and_signal\n")
+    out = tmp_path / "out.gltf"
+    result = wrapped_cli(prelude, "bake", SAMPLES / "elbow.usda", out, "--method", "none", "-q")
+    assert result.returncode == 143, result.stderr
+    assert "after writing" in result.stderr and str(out) in result.stderr
+    buffer = unquote(json.loads(out.read_text())["buffers"][0]["uri"])
+    assert (tmp_path / buffer).is_file() and buffer.startswith("out.")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([buffer, "out.gltf"])
+
+
+@pytest.mark.parametrize("name, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_signal_outside_the_library_run_keeps_its_exit_code(name, code, tmp_path):
+    prelude = (f"import signal\nfrom volskin_cli import report\n"
+               f"report.BakeReport.summary_line = lambda self: "
+               f"signal.raise_signal(signal.{name})\n")
+    out = tmp_path / "o.usda"
+    result = wrapped_cli(prelude, "bake", SAMPLES / "elbow.usda", out, "--method", "none",
+                         "--progress", "none")
+    assert result.returncode == code, result.stderr
+    (line,) = result.stderr.splitlines()
+    assert line.startswith("volskin: error: ") and f"after writing {out}" in line
+    assert "Aborted" not in result.stderr
+
+
+NATIVE_STALL = """
+import importlib, sys, time
+from pxr import Usd
+from volskin_cli import _atomic
+bake = importlib.import_module("volskin_cli.bake")
+HUGE = sys.argv[-1]
+def stall(path, options):
+    with _atomic.atomic_outputs([_atomic.Path(sys.argv[3])]) as (temp,):
+        temp.write_text("partial")
+        print("native", flush=True)
+        started = time.monotonic()
+        Usd.Stage.Open(HUGE)  # seconds in C++ (it lets other threads run meanwhile)
+        print(f"native call returned after {time.monotonic() - started:.1f} s", flush=True)
+bake.read_scene = stall
+"""
+
+
+@pytest.fixture(scope="module")
+def huge_layer(tmp_path_factory):
+    path = tmp_path_factory.mktemp("huge") / "huge.usda"
+    path.write_text('#usda 1.0\n\ndef "A"\n{\n    custom float[] a = ['
+                    + "0.5, " * 3_000_000 + "0.5]\n}\n")
+    return path
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_signal_during_a_long_native_call_exits_promptly_and_cleanly(signum, code, tmp_path,
+                                                                    huge_layer):
+    """Usd.Stage.Open of a huge layer runs for seconds in C++; the signal must not wait for it.
+    (Calls that hold the GIL, such as Sdf.Layer.Export, still delay it until they return.)"""
+    out = tmp_path / "o.usdc"
+    script = f"import sys\n{NATIVE_STALL}\nsys.argv = ['volskin', *sys.argv[1:-1]]\n" \
+             "from volskin_cli.cli import main\nmain()\n"
+    process = subprocess.Popen([sys.executable, "-c", script, "bake", str(SAMPLES / "elbow.usda"),
+                                str(out), "-q", str(huge_layer)], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    assert process.stdout.readline() == "native\n"
+    time.sleep(0.2)
+    sent = time.monotonic()
+    process.send_signal(signum)
+    stdout, stderr = process.communicate(timeout=60)
+    elapsed = time.monotonic() - sent
+    assert process.returncode == code, stderr
+    assert "native call returned" not in stdout, f"the signal waited for the call: {stdout}"
+    assert elapsed < 2.5, elapsed
+    (line,) = stderr.splitlines()
+    assert line.startswith("volskin: error: ") and line.endswith("no output was written")
+    assert os.listdir(tmp_path) == []
+
+
+def test_closed_standard_streams_do_not_break_the_run(tmp_path):
+    def close_all():
+        for fd in (0, 1, 2):
+            os.close(fd)
+
+    for source, code in ((SAMPLES / "elbow.usda", 0), (tmp_path / "missing.usda", 66)):
+        result = subprocess.run([sys.executable, "-m", "volskin_cli", "bake", str(source),
+                                 str(tmp_path / "o.usda")], preexec_fn=close_all, timeout=120)
+        assert result.returncode == code
+
+
+def test_a_native_crash_report_reaches_the_real_stderr(tmp_path):
+    prelude = ("import ctypes, faulthandler, importlib\nfaulthandler.enable()\n"
+               "b = importlib.import_module('volskin_cli.bake')\n"
+               "b.read_scene = lambda *a: ctypes.string_at(0)\n")
+    result = wrapped_cli(prelude, "bake", SAMPLES / "elbow.usda", tmp_path / "o.usda")
+    assert result.returncode == -signal.SIGSEGV
+    assert "Segmentation fault" in result.stderr
+    assert os.listdir(tmp_path) == []
+
+
+def test_repeated_signals_do_not_cut_the_cleanup_short(tmp_path):
+    prelude = ("import importlib, sys, time\nfrom volskin_cli import _atomic\n"
+               "b = importlib.import_module('volskin_cli.bake')\n"
+               "def stall(*a):\n"
+               "    outs = [_atomic.Path(sys.argv[3]).with_name(f'o{i}.usda') for i in range(50)]\n"
+               "    with _atomic.atomic_outputs(outs):\n"
+               "        print('stalling', flush=True)\n"
+               "        time.sleep(60)\n"
+               "b.read_scene = stall\n")
+    script = f"import sys\n{prelude}\nsys.argv = ['volskin', *sys.argv[1:]]\n" \
+             "from volskin_cli.cli import main\nmain()\n"
+    process = subprocess.Popen([sys.executable, "-c", script, "bake", str(SAMPLES / "elbow.usda"),
+                                str(tmp_path / "o.usda"), "-q"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    assert process.stdout.readline() == "stalling\n"
+    for _ in range(20):
+        process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 143, stderr
+    assert stderr == "volskin: error: terminated (SIGTERM); no output was written\n"
+    assert os.listdir(tmp_path) == []

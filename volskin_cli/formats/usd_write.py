@@ -43,8 +43,22 @@ def write_usd(baked: BakedScene, path: Path) -> None:
         _retype_skel_root(prim, retyped)
     _update_extents_hints(stage, baked)
     args = {"format": "usdc"} if path.suffix == ".usd" else {}
-    if not stage.GetRootLayer().Export(str(path), args=args):
-        raise OSError(f"USD could not write {path}")
+    try:
+        written = stage.GetRootLayer().Export(str(path), args=args)
+    except Tf.ErrorException as error:  # disk full, I/O error: an OSError like any other write
+        raise OSError(_first_problem(error)) from None
+    if not written:
+        raise OSError("USD could not write the layer")
+
+
+def _first_problem(error: Exception) -> str:
+    """The first quoted message of a Tf error (the rest repeats it per buffer flush)."""
+    try:
+        text = str(error)
+    except UnicodeDecodeError:  # Tf's text can carry bytes of a non-UTF-8 path
+        return "USD could not write the layer"
+    found = re.search(r" : '(.*?)'\s*(?:Error in |\Z)", text, re.S)
+    return found.group(1) if found else " ".join(text.split())[:200]
 
 
 def _output_stage(baked: BakedScene) -> Usd.Stage:
