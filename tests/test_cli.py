@@ -93,17 +93,20 @@ def test_usd_warnings_become_deduplicated_volskin_warnings(tmp_path, cli):
         f'\ndef "Missing{k}" (\n    references = @./nothere{k}.usda@\n)\n{{\n}}\n'
         for k in range(3)))
     result = cli("bake", source, tmp_path / "out.usdc", "--method", "none", "--progress", "none",
-                 "--report", tmp_path / "r.json")
+                 "--report", tmp_path / "r.json", "--allow-missing-layers")
     assert result.returncode == 0, result.stderr
     lines = result.stderr.splitlines()
     assert all(line.startswith("volskin: ") for line in lines), result.stderr
-    missing = [line for line in lines if "Could not open asset" in line]
+    missing = [line for line in lines if "Could not open asset" in line and "USD: " in line]
     assert len(missing) == 3 and len(set(missing)) == 3
     assert all(line.startswith("volskin: warning: USD: ") for line in missing)
+    ignored = [line for line in lines if line.startswith("volskin: warning: missing layer")]
+    assert len(ignored) == 3  # volskin's own word for --allow-missing-layers, one per arc
     assert "0x" not in result.stderr
     report = json.loads((tmp_path / "r.json").read_text())
-    assert sum("Could not open asset" in w for w in report["warnings"]) == 3
-    assert cli("bake", source, tmp_path / "out.usdc", "-q").stderr == ""
+    assert sum("Could not open asset" in w for w in report["warnings"]) == 6
+    assert cli("bake", source, tmp_path / "out.usdc", "-q",
+               "--allow-missing-layers").stderr == ""
 
 
 def test_numpy_runtime_warnings_become_volskin_warnings(tmp_path):

@@ -15,6 +15,11 @@ import signal
 _pipe = None  # the write end, kept open for faulthandler for the whole run
 
 
+def watching() -> bool:
+    """Whether the watcher owns faulthandler's output (then nobody should redirect it)."""
+    return _pipe is not None
+
+
 def report_native_crashes() -> None:
     """Install the watcher; call once, early, before any thread starts."""
     global _pipe

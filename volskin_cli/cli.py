@@ -22,6 +22,7 @@ import click
 from . import __version__
 from ._atomic import abort, defer_signal, final_path, published_paths
 from ._crash import report_native_crashes
+from ._crash import watching as crash_watcher_installed
 from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, prepare
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
@@ -416,7 +417,7 @@ def _captured_stderr(debug: bool) -> Iterator[None]:
         return
     sys.stderr.flush()
     saved = os.dup(2)
-    crash_report = faulthandler.is_enabled()
+    crash_report = faulthandler.is_enabled() and not crash_watcher_installed()
     with tempfile.TemporaryFile() as capture, warnings.catch_warnings(record=True) as caught:
         os.dup2(capture.fileno(), 2)
         if crash_report:
