@@ -36,36 +36,9 @@ CASE_SECONDS = 20.0
 MEMORY_BOUND = 2 << 30  # bytes of address space a case may add
 DOCUMENTED_EXIT_CODES = {0, 2, 64, 65, 66, 69, 73, 74}
 
-# Faults the fuzz suite found that belong to other work on issue 13 (readers and writers being
-# fixed on other branches at the time of writing); by signature, with the item and an example.
-# Any other fault fails the suite; remove an entry once its fix is merged.
-KNOWN_FAULTS: dict[str, str] = {
-    # glTF side: the reader caps the default range at frames.MAX_FRAMES (1,000,000), which
-    # refuses key times like 1e20 s; the lower global cap belongs to the USD-side work.
-    "timeout@glb": "item 12: garbage animation key times under the cap (e.g. 1e4 s: 240,000 "
-                   "frames) still run past the 20 s case bound (atheris, GLB BIN chunk)",
-    "MemoryError@bake.bake_mesh": "item 12: the same frame bomb (e.g. 4e4 s: 960,000 frames) "
-                                  "under the memory bound",
-    # USD side
-    "UnicodeDecodeError@usd_read._first_line": "item 9: a parse error whose Tf text is not "
-                                               "UTF-8 (a byte 0xff inside a usda token)",
-    "ErrorException@usd_read.read_usd": "item 9: a relationship authored as int[] "
-                                        "(PcpComposeTargetPaths error)",
-    "TypeError@usd_read._check_skeleton": "item 9: joints value unparsable (UnregisteredValue)",
-    "ArgumentError@usd_read._check_skeleton": "item 9: topology value unparsable",
-    "TypeError@usd_read.read_points": "item 9: points value unparsable (UnregisteredValue)",
-    "TypeError@usd_read._topology": "item 9: faceVertexCounts unparsable",
-    "ValueError@usd_read.read_points": "item 7: points with an inhomogeneous element",
-    "TypeError@usd_read._influences": "item 7: SkelRoot deleted, joint weights 1e308",
-    "ValueError@model._frozen": "item 7: skinning transforms of the wrong shape (joints "
-                                "shorter than the skeleton's)",
-    "ValueError@skinning.skin_points": "item 7: a jointIndices entry -1: native skinning fails",
-    "ValueError@regions.prepare_mesh": "item 7: a faceVertexIndices entry -1",
-    "ValueError@regions._bulge": "item 6: degenerate region (an index 4294967296)",
-    "OverflowError@usd_read._bake_times": "item 12: endTimeCode inf",
-    "ValueError@usd_read._bake_times": "item 12: endTimeCode 1e20 (np.arange too big)",
-    "non-finite-output@usda": "item 3: a point or time sample nan bakes NaN points",
-}
+# Faults the fuzz suite found and that are not fixed yet, by signature, with an example; any
+# other fault fails the suite. Every fault found while issue 13 was built is fixed.
+KNOWN_FAULTS: dict[str, str] = {}
 
 # -- seeds ----------------------------------------------------------------------------------
 
