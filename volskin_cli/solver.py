@@ -481,9 +481,11 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
             for _ in range(FIELD_PASSES):
                 field = 0.5 * field + 0.5 * (average @ field)
             field = np.ascontiguousarray(field.T * ((weight > 0) * squeeze))  # γ = 0 stays still
+            # Closed shells: the first Jacobian comes from the normal sums already taken.
+            first = view.jacobian(normals_before, field, sums) if shells.closed else None
             move, vols_after, normals_after, zone_after, iterations = _solve_scales(
                 view, shell_target, active, vols_before, normals_before, zone_before, field,
-                options)
+                options, first)
     out, ratio = _moved_points(pre, skinned, points, move)
     flipped = view.caps.flipped_triangles(normals_before, normals_after)
     zone_reasons = ["pinned" if pinned else None for pinned in pre.constraint_pinned]
@@ -533,11 +535,15 @@ class _ShellView:
         held, normals = frame.evaluate(frame.base, field, beta, keep=keep)
         return held, normals, None
 
-    def jacobian(self, normals: np.ndarray, field: np.ndarray) -> np.ndarray:
-        """(shells,) ``∂V_c/∂λ_c`` along ``field`` at the points ``normals`` came from."""
+    def jacobian(self, normals: np.ndarray, field: np.ndarray,
+                 sums: np.ndarray | None = None) -> np.ndarray:
+        """(shells,) ``∂V_c/∂λ_c`` along ``field`` at the points ``normals`` came from
+        (``sums``: their vertex normal sums, when already taken)."""
         n = self.shells.count
         if self.shells.closed:
-            interior = np.einsum("ij,ij->j", field, self.caps.normal_sums(normals)) / 6.0
+            if sums is None:
+                sums = self.caps.normal_sums(normals)
+            interior = np.einsum("ij,ij->j", field, sums) / 6.0
             return np.bincount(self.vertex_shell, weights=interior, minlength=n + 1)[:n]
         interior, border = self.frame.along(normals, field)
         caps = self.caps
@@ -565,7 +571,7 @@ def _bend_squeeze(pre: Precomputed, joint_bends: np.ndarray | None) -> np.ndarra
     return squeeze
 
 
-def _solve_scales(view, target, active, vols, normals, zones, field, options):
+def _solve_scales(view, target, active, vols, normals, zones, field, options, jacobian=None):
     """Newton on one scale per shell along the fixed (3, V) ``field``; see
     :func:`_correct_shells`.
 
@@ -576,7 +582,8 @@ def _solve_scales(view, target, active, vols, normals, zones, field, options):
     error = _worst(vols, target, active)
     iterations = 0
     while error > options.tolerance and iterations < options.max_iterations:
-        jacobian = view.jacobian(normals, field)
+        if jacobian is None:
+            jacobian = view.jacobian(normals, field)
         solvable = active & (jacobian != 0)
         if not solvable.any():
             break
@@ -592,6 +599,7 @@ def _solve_scales(view, target, active, vols, normals, zones, field, options):
         scale, error = trial, error_trial
         vols, normals, zones = vols_trial, normals_trial, zones_trial
         iterations += 1
+        jacobian = None
     if iterations == 0:
         return None, vols, normals, zones, 0
     move = np.r_[scale, 0.0][view.vertex_shell][None, :] * field
