@@ -27,6 +27,20 @@ def _triangles(counts, indices):
             yield face, (polygon[0], polygon[k], polygon[k + 1])
 
 
+def _union_find():
+    """``find(v)``, a root for ``v``; join two sets with ``find.parent[find(a)] = find(b)``."""
+    parent: dict[int, int] = {}
+
+    def find(v):
+        while parent.setdefault(v, v) != v:
+            parent[v] = parent[parent[v]]
+            v = parent[v]
+        return v
+
+    find.parent = parent
+    return find
+
+
 def region_volumes(points: np.ndarray, counts, indices, face_regions, welded) -> dict[int, float]:
     """Capped volume of every region: its open patch closed by fanning each boundary edge to the
     mean of its connected component in the interface network (method.md §4)."""
@@ -49,13 +63,8 @@ def region_volumes(points: np.ndarray, counts, indices, face_regions, welded) ->
                               if directed.get((e[1], e[0]), 0) == 0]
     # The interface network: every region's boundary edges together; both regions beside an
     # edge fan it to the mean of the same connected component.
-    parent: dict[int, int] = {}
-
-    def find(v):
-        while parent.setdefault(v, v) != v:
-            parent[v] = parent[parent[v]]
-            v = parent[v]
-        return v
+    find = _union_find()
+    parent = find.parent
 
     for edges in boundaries.values():
         for a, b in edges:
@@ -79,13 +88,8 @@ def region_volumes(points: np.ndarray, counts, indices, face_regions, welded) ->
 
 def shell_labels(counts, indices, welded) -> np.ndarray:
     """(F,) label of every polygon's connected piece (polygons sharing a welded vertex)."""
-    parent: dict[int, int] = {}
-
-    def find(v):
-        while parent.setdefault(v, v) != v:
-            parent[v] = parent[parent[v]]
-            v = parent[v]
-        return v
+    find = _union_find()
+    parent = find.parent
 
     faces = []
     offset = 0

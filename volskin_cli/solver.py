@@ -385,14 +385,20 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
                 reasons[r] = "singular system (the regions' direction fields are dependent)"
 
     out, ratio = _moved_points(pre, skinned, points, move)
-    flipped = caps.flipped_triangles(normals_before, normals_after)
-    return out, FrameDiagnostics(
-        direction=options.direction, scope=options.scope,
-        constraints=_diagnostics(names, target, vols_before, vols_after, reasons),
-        iterations=iterations,
-        converged=_worst(vols_after, target, active) <= options.tolerance,
+    return out, _frame_diagnostics(
+        pre, options, caps, (normals_before, normals_after), ratio, iterations,
+        _diagnostics(names, target, vols_before, vols_after, reasons),
+        _worst(vols_after, target, active))
+
+
+def _frame_diagnostics(pre, options, caps, normals, ratio, iterations, constraints, worst,
+                       zones=()) -> FrameDiagnostics:
+    flipped = caps.flipped_triangles(*normals)
+    return FrameDiagnostics(
+        direction=options.direction, scope=options.scope, constraints=constraints,
+        iterations=iterations, converged=worst <= options.tolerance,
         max_displacement_ratio=float(ratio.max()) if len(ratio) else 0.0,
-        flipped_faces=len(np.unique(pre.triangle_face[flipped[flipped >= 0]])))
+        flipped_faces=len(np.unique(pre.triangle_face[flipped[flipped >= 0]])), zones=zones)
 
 
 def _moved_points(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
@@ -487,17 +493,12 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
                 view, shell_target, active, vols_before, normals_before, zone_before, field,
                 options, first)
     out, ratio = _moved_points(pre, skinned, points, move)
-    flipped = view.caps.flipped_triangles(normals_before, normals_after)
     zone_reasons = ["pinned" if pinned else None for pinned in pre.constraint_pinned]
-    return out, FrameDiagnostics(
-        direction=options.direction, scope=options.scope,
-        constraints=_diagnostics(names, shell_target, vols_before, vols_after, reasons),
-        iterations=iterations,
-        converged=_worst(vols_after, shell_target, active) <= options.tolerance,
-        max_displacement_ratio=float(ratio.max()) if len(ratio) else 0.0,
-        flipped_faces=len(np.unique(pre.triangle_face[flipped[flipped >= 0]])),
-        zones=_diagnostics(pre.constraint_joints, zone_target, zone_before, zone_after,
-                           zone_reasons))
+    return out, _frame_diagnostics(
+        pre, options, view.caps, (normals_before, normals_after), ratio, iterations,
+        _diagnostics(names, shell_target, vols_before, vols_after, reasons),
+        _worst(vols_after, shell_target, active),
+        _diagnostics(pre.constraint_joints, zone_target, zone_before, zone_after, zone_reasons))
 
 
 class _ShellView:
