@@ -11,7 +11,7 @@ import time
 from urllib.parse import unquote
 
 import pytest
-from conftest import OPENUSD, SAMPLES
+from conftest import OPENUSD, SAMPLES, run_cli
 
 
 def test_help_explains_exit_codes(cli):
@@ -277,3 +277,33 @@ def test_repeated_signals_do_not_cut_the_cleanup_short(tmp_path):
     assert process.returncode == 143, stderr
     assert stderr == "volskin: error: terminated (SIGTERM); no output was written\n"
     assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("value", ["", "abc", "0", "-2", "1.5"])
+def test_a_malformed_thread_count_is_a_usage_error_not_a_crash(value, tmp_path):
+    env = {**os.environ, "VOLSKIN_FRAME_WORKERS": value}
+    assert run_cli("--help", env=env).returncode == 0
+    out = tmp_path / "out.usdc"
+    result = run_cli("bake", SAMPLES / "elbow.usda", out, "-q", env=env)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.splitlines() == [
+        f"volskin: error: VOLSKIN_FRAME_WORKERS={value!r}: expected a whole number >= 1 "
+        "(or unset it)"]
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_thread_counts_never_change_the_bytes(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "VOLSKIN_FRAME_WORKERS"}
+    baked = []
+    for threads in ("1", "3"):
+        out = tmp_path / f"t{threads}.usdc"
+        assert run_cli("bake", SAMPLES / "elbow.usda", out, "-q", "--threads", threads,
+                       env=env).returncode == 0
+        baked.append(out.read_bytes())
+    assert baked[0] == baked[1]
+    env["VOLSKIN_FRAME_WORKERS"] = "2"
+    assert run_cli("bake", SAMPLES / "elbow.usda", tmp_path / "e.usdc", "-q",
+                   env=env).returncode == 0
+    assert (tmp_path / "e.usdc").read_bytes() == baked[0]
+    result = run_cli("bake", SAMPLES / "elbow.usda", tmp_path / "z.usdc", "--threads", "0")
+    assert result.returncode == 2 and len(result.stderr.splitlines()) == 1

@@ -19,7 +19,14 @@ import numpy as np
 
 from ._atomic import atomic_outputs
 from .config import Settings
-from .errors import InputError, InputMissingError, OutputError, RigError, WriteError
+from .errors import (
+    InputError,
+    InputMissingError,
+    OutputError,
+    RigError,
+    UsageError,
+    WriteError,
+)
 from .formats import (
     ReadOptions,
     format_of,
@@ -37,7 +44,23 @@ if TYPE_CHECKING:
     from .regions import Precomputed
 
 Progress = Callable[[int, int], None]
-FRAME_WORKERS = int(os.environ.get("VOLSKIN_FRAME_WORKERS", min(4, os.cpu_count() or 1)))
+THREADS_VARIABLE = "VOLSKIN_FRAME_WORKERS"
+
+
+def frame_workers(requested: int | None = None) -> int:
+    """Threads for corrected frames: ``requested`` (``--threads``), else the environment's
+    ``VOLSKIN_FRAME_WORKERS``, else up to four; the result never depends on it."""
+    if requested is not None:
+        if isinstance(requested, bool) or not isinstance(requested, int) or requested < 1:
+            raise UsageError(None, f"threads = {requested!r}: expected a whole number >= 1")
+        return requested
+    text = os.environ.get(THREADS_VARIABLE)
+    if text is None:
+        return min(4, os.cpu_count() or 1)
+    if not text.strip().isdigit() or int(text) < 1:
+        raise UsageError(None, f"{THREADS_VARIABLE}={text!r}: expected a whole number >= 1 "
+                               "(or unset it)")
+    return int(text)
 DEBUG_COLORS = ("regions", "gamma")
 
 
@@ -53,6 +76,7 @@ class BakeOptions:
     max_frames: int = MAX_FRAMES
     allow_missing_layers: bool = False
     allow_outside_assets: bool = False
+    threads: int | None = None  # corrected frames in parallel (None: frame_workers())
 
     @property
     def corrects(self) -> bool:
@@ -215,6 +239,7 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
     The output appears only when everything succeeded (temporary file + rename).
     """
     started = time.perf_counter()
+    frame_workers(options.threads)  # a malformed thread count fails before any work
     source, target = Path(source), Path(target)
     check_source(source)
     format_of(target, for_writing=True)
@@ -363,7 +388,7 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
 
     # Frames are independent (farm.md §2), so corrected ones share the cores; numpy releases
     # the GIL in its array passes. Results land by frame index: order never matters.
-    workers = FRAME_WORKERS if pre is not None and frames > 1 else 1
+    workers = frame_workers(options.threads) if pre is not None and frames > 1 else 1
     with ThreadPoolExecutor(max_workers=workers) as pool:
         for diagnostics in pool.map(bake_frame, range(frames)):
             if diagnostics is not None:

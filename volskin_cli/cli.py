@@ -255,6 +255,10 @@ def settings_options(command):
         click.option("--allow-outside-assets", is_flag=True,
                      help="glTF: let buffer and image URIs name files outside the asset's "
                           "folder (absolute paths, '..', symlinks); refused by default."),
+        click.option("--threads", type=click.IntRange(min=1), metavar="N",
+                     help="Corrected frames solved in parallel (default: "
+                          "$VOLSKIN_FRAME_WORKERS, else up to 4); the result never depends on "
+                          "it."),
         click.option("--debug", is_flag=True, help="Show tracebacks for internal errors."),
     ]
     for option in reversed(options):

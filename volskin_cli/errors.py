@@ -62,6 +62,12 @@ class RigError(VolskinError):
     exit_code = 65
 
 
+class UsageError(VolskinError):
+    """A setting given outside the command line (an environment variable) is malformed."""
+
+    exit_code = 2
+
+
 class ConfigError(VolskinError):
     """A TOML config or preset has an unknown key or a bad value."""
 
