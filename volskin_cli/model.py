@@ -26,6 +26,20 @@ DUAL_QUATERNION = "dualQuaternion"
 SKINNING_METHODS = (LINEAR, DUAL_QUATERNION)
 HYBRID = "hybrid"  # volskin's twist-aware blend of the two (skinning.JointPairs)
 
+def bone_axes(positions: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """(J, 3) unit direction of each joint's bone: to its children's mean, or for a leaf on
+    from its parent (zero where neither exists)."""
+    axes = np.zeros_like(positions)
+    for j in range(len(parents)):
+        kids = np.flatnonzero(parents == j)
+        if len(kids):
+            axes[j] = positions[kids].mean(axis=0) - positions[j]
+        elif parents[j] >= 0:
+            axes[j] = positions[j] - positions[parents[j]]
+    length = np.linalg.norm(axes, axis=1, keepdims=True)
+    return np.divide(axes, length, out=np.zeros_like(axes), where=length > 0)
+
+
 MESH = "mesh"
 CURVES = "curves"
 POINTS = "points"

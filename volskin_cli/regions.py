@@ -60,6 +60,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from volskin_cli.model import bone_axes
+from volskin_cli.normals import fan_triangles
 from volskin_cli.options import RegionOptions
 from volskin_cli.volume import CappedVolumes, cross_rows
 
@@ -449,13 +451,8 @@ def _weld(points: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]
 
 def _triangulate(counts: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Fan triangles ``(first, i, i + 1)`` of every polygon, and each triangle's polygon."""
-    offsets = np.cumsum(counts) - counts
-    per_face = np.maximum(counts - 2, 0)
-    face = np.repeat(np.arange(len(counts)), per_face)
-    local = np.arange(per_face.sum()) - np.repeat(np.cumsum(per_face) - per_face, per_face)
-    base = offsets[face]
-    tris = np.stack([indices[base], indices[base + local + 1], indices[base + local + 2]], 1)
-    return tris.reshape(-1, 3), face
+    face = np.repeat(np.arange(len(counts)), np.maximum(counts - 2, 0))
+    return fan_triangles(counts, indices), face
 
 
 def _majority(group: np.ndarray, label: np.ndarray, num_groups: int,
@@ -692,20 +689,6 @@ def _joint_zones(points, dominant, parents, positions) -> tuple[np.ndarray, np.n
     return np.where(dominant >= 0, zone, -1), np.clip(s, 0.0, 1.0)
 
 
-def _bone_axes(positions: np.ndarray, parents: np.ndarray) -> np.ndarray:
-    """(J, 3) unit direction of each joint's bone: to its children's mean, or for a leaf on
-    from its parent (zero where neither exists)."""
-    axes = np.zeros_like(positions)
-    for j in range(len(parents)):
-        kids = np.flatnonzero(parents == j)
-        if len(kids):
-            axes[j] = positions[kids].mean(axis=0) - positions[j]
-        elif parents[j] >= 0:
-            axes[j] = positions[j] - positions[parents[j]]
-    length = np.linalg.norm(axes, axis=1, keepdims=True)
-    return np.divide(axes, length, out=np.zeros_like(axes), where=length > 0)
-
-
 def _region_bulges(points, group, n_groups, closure_group, closure_vertex, group_joint,
                    positions, parents, scale) -> np.ndarray:
     """The ``bulge`` field of every dominant-bone region along its bone (``_bulge``)."""
@@ -882,7 +865,7 @@ def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
         constraint_joints=tuple(names[j] for j in constraints.joints),
         constraint_pinned=pin[constraints.joints], constraint_fallback=fallback,
         constraint_joint_index=constraints.joints, constraint_centres=positions[constraints.joints],
-        constraint_axes=_bone_axes(positions, parents)[constraints.joints],
+        constraint_axes=bone_axes(positions, parents)[constraints.joints],
         welded_constraint=group,
         scale=scale, welded_gamma=gamma, vertex_area=area,
         edge_length=edge_length,

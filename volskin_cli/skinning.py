@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from pxr import Gf, UsdGeom, UsdSkel, Vt
 
-from .model import DUAL_QUATERNION, HYBRID, LINEAR, SkinnedMesh
+from .model import DUAL_QUATERNION, HYBRID, LINEAR, SkinnedMesh, bone_axes
 
 _METHOD_TOKENS = {
     LINEAR: UsdSkel.Tokens.classicLinear,
@@ -222,13 +222,7 @@ class JointPairs:
         positions = mesh.joint_bind_xforms[:, 3, :3]
         parents = mesh.joint_parents
         self._joint_back = _unit(positions[np.maximum(parents, 0)] - positions)
-        on = np.zeros_like(positions)
-        for j in range(len(parents)):
-            kids = np.flatnonzero(parents == j)
-            if len(kids):
-                on[j] = (positions[kids] - positions[j]).mean(axis=0)
-        leaf = np.linalg.norm(on, axis=1) == 0
-        self._joint_on = np.where(leaf[:, None], -self._joint_back, _unit(on))
+        self._joint_on = bone_axes(positions, parents)
         idx = mesh.joint_indices.astype(np.int64)
         w = mesh.joint_weights.astype(np.float64)
         total = w.sum(axis=1, keepdims=True)
