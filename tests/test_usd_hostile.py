@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import re
+import struct
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -320,6 +321,67 @@ def test_bit_flipped_crate_files_are_baked_or_refused(tmp_path):
             assert not out.exists()
     codes = {result.returncode for *_, result in outcomes}
     assert codes == {0, 65}
+
+
+def _decoding_bomb(tmp_path, elements: int):
+    """A real usdc whose faceVertexIndices declare ``elements`` values: the crate stores an
+    array's length before its compressed bytes, so this small file decodes to gigabytes."""
+    good = tmp_path / "good.usdc"
+    stage = Usd.Stage.Open(str(SAMPLES / "elbow.usda"))
+    stage.Export(str(good))
+    count = len(_mesh(stage).GetFaceVertexIndicesAttr().Get())
+    data = bytearray(good.read_bytes())
+    declared = struct.pack("<Q", count)
+    assert data.count(declared) == 1  # the length field, and nothing else, holds this value
+    at = data.index(declared)
+    data[at:at + 8] = struct.pack("<Q", elements)
+    bomb = tmp_path / "bomb.usdc"
+    bomb.write_bytes(bytes(data))
+    return bomb
+
+
+_PEAK_RSS = """import resource, subprocess, sys
+result = subprocess.run(sys.argv[1:], capture_output=True, text=True)
+sys.stderr.write(result.stderr)
+print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss // 1024)
+sys.exit(result.returncode)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux enforces RLIMIT_DATA")
+def test_decoding_bomb_is_refused_within_the_memory_cap(tmp_path):
+    """12 GB declared in a 7 KB file: refused as bad input, and the process never holds more
+    than the cap (its peak resident memory, measured by the parent)."""
+    bomb = _decoding_bomb(tmp_path, 3 * 10**9)
+    assert bomb.stat().st_size < 20_000
+    out = tmp_path / "out.usdc"
+    result = subprocess.run(
+        [sys.executable, "-c", _PEAK_RSS, sys.executable, "-m", "volskin_cli", "bake", bomb,
+         out, "--max-memory", "1G"], capture_output=True, text=True, timeout=120)
+    assert_clean_failure(result, out, 65, f"{bomb}:", "USD error while reading")
+    peak_mib = int(result.stdout.split()[-1])
+    assert peak_mib < 1024, peak_mib
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux enforces RLIMIT_DATA")
+def test_input_over_the_memory_cap_names_the_file_and_the_cap(tmp_path, cli):
+    """A valid input under a cap too small to decode it: one line naming the file and how to
+    raise the cap, never a traceback; the numerical phase is not capped (OpenBLAS would spin
+    on a failed allocation), so the same bake under a sane cap succeeds."""
+    source = write_character(tmp_path / "arm.usda")
+    out = tmp_path / "out.usdc"
+    result = cli("bake", source, out, "--max-memory", "1M")
+    assert_clean_failure(result, out, 65, f"{source}:", "more memory than the cap (1 MiB",
+                         "--max-memory")
+    cli("bake", source, out, "--max-memory", "2G", "--quiet", check=True)
+    assert out.exists()
+
+
+@pytest.mark.parametrize("size", ["1X", "-5G", "0", "G"])
+def test_malformed_memory_cap_is_a_usage_error(size, tmp_path, cli):
+    out = tmp_path / "out.usdc"
+    result = cli("bake", SAMPLES / "elbow.usda", out, "--max-memory", size)
+    assert_clean_failure(result, out, 2, "--max-memory", "not a size")
 
 
 def test_usd_default_frame_range_is_capped_without_building_it(tmp_path, cli):

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ._atomic import atomic_outputs
+from ._memory import capped, describe
 from .config import Settings
 from .errors import (
     InputError,
@@ -77,6 +78,7 @@ class BakeOptions:
     allow_missing_layers: bool = False
     allow_outside_assets: bool = False
     threads: int | None = None  # corrected frames in parallel (None: frame_workers())
+    max_memory: int | None = None  # bytes the process may hold while decoding or writing files
 
     @property
     def corrects(self) -> bool:
@@ -115,7 +117,13 @@ def read_input(source: Path, options: BakeOptions) -> Scene:
         problem = "some are not finite"
     if problem:
         raise InputError(source, f"requested frames: {problem}")
-    scene = read_scene(source, options.read_options())
+    try:
+        with capped(options.max_memory):
+            scene = read_scene(source, options.read_options())
+    except MemoryError:
+        raise InputError(source, "decoding it takes more memory than the cap "
+                                 f"({describe(options.max_memory)}; --max-memory raises it)"
+                         ) from None
     for prim in (*scene.meshes, *scene.rigid_prims):
         problem = frame_cap_problem(len(prim.times), options.max_frames)
         if problem is None and isinstance(prim, SkinnedMesh):
@@ -268,7 +276,8 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
         mesh_report.uncorrected_reason = degenerate.get(mesh.prim_path)
         report.meshes.append(mesh_report)
     baked = BakedScene(scene=scene, meshes=tuple(caches), settings=options.describe())
-    write_baked(baked, target)
+    with capped(options.max_memory):
+        write_baked(baked, target)
     report.seconds = time.perf_counter() - started
     return report
 

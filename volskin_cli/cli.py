@@ -23,6 +23,7 @@ from . import __version__
 from ._atomic import abort, defer_signal, final_path, published_paths
 from ._crash import report_native_crashes
 from ._crash import watching as crash_watcher_installed
+from ._memory import default_cap, describe, parse_size
 from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, prepare
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
@@ -31,6 +32,7 @@ from .options import DIRECTIONS, HOLDS, METRICS, NORMALS, SKINNING
 
 EXIT_USAGE = 2
 EXIT_SOFTWARE = 70
+EXIT_OSERR = 71
 EXIT_IOERR = 74
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
@@ -48,6 +50,7 @@ Exit codes:
   66   input file missing or unreadable, or a USD layer it needs is missing
   69   input needs an unsupported feature (e.g. a required glTF extension)
   70   internal error (a bug: please report it)
+  71   out of memory under the --max-memory cap
   73   cannot create the output (missing folder, permission, OUT equals IN)
   74   I/O error while writing
   130  interrupted (SIGINT); 143 terminated (SIGTERM)
@@ -190,6 +193,23 @@ class _FiniteFps(click.ParamType):
 FPS = _FiniteFps()
 
 
+class _Size(click.ParamType):
+    """A memory size like 512M or 16G, or ``none``."""
+
+    name = "SIZE"
+
+    def convert(self, value, param, ctx):
+        if not isinstance(value, str):
+            return value
+        try:
+            return parse_size(value)
+        except ValueError as error:
+            self.fail(str(error), param, ctx)
+
+
+_memory_cap = default_cap()  # what the command runs under, named in the out-of-memory line
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="volskin")
 def cli() -> None:
@@ -249,6 +269,11 @@ def settings_options(command):
         click.option("--max-frames", type=click.IntRange(min=1), default=MAX_FRAMES,
                      show_default=True, is_eager=True, metavar="N",
                      help="Refuse to bake more frames than this (requested or default)."),
+        click.option("--max-memory", type=_Size(), default=_memory_cap, metavar="SIZE",
+                     help="Refuse an input that takes more memory than this to decode (or an "
+                          "output to write), e.g. 16G, or none (default: 80% of physical "
+                          "memory): a corrupt or hostile file fails cleanly instead of the "
+                          "machine."),
         click.option("--allow-missing-layers", is_flag=True,
                      help="USD: bake even when a sublayer, reference or payload is missing "
                           "(with a warning) instead of refusing the input."),
@@ -268,7 +293,9 @@ def settings_options(command):
 
 def _options(preset, config_path, method, skinning, normals, hold, direction, metric,
              smoothing, animation, fps, weights, frames, max_frames, allow_missing_layers,
-             allow_outside_assets, **extra) -> BakeOptions:
+             allow_outside_assets, max_memory, **extra) -> BakeOptions:
+    global _memory_cap
+    _memory_cap = max_memory
     settings = load_settings(preset=preset, config=config_path)
     flags = {"method": method, "skinning": skinning, "normals": normals, "hold": hold,
              "direction": direction, "metric": metric,
@@ -278,7 +305,8 @@ def _options(preset, config_path, method, skinning, normals, hold, direction, me
         animation = int(animation)
     return BakeOptions(settings=settings, frames=frames, animation=animation,
                        max_frames=max_frames, allow_missing_layers=allow_missing_layers,
-                       allow_outside_assets=allow_outside_assets, **extra)
+                       allow_outside_assets=allow_outside_assets, max_memory=max_memory,
+                       **extra)
 
 
 @cli.command(epilog=EXIT_CODES_HELP)
@@ -390,6 +418,12 @@ def _run(work, debug: bool):
         _fail(_signal_message(signal.SIGINT), EXIT_SIGINT)
     except Terminated:
         _fail(_signal_message(signal.SIGTERM), EXIT_SIGTERM)
+    except MemoryError as error:
+        if debug:
+            raise
+        detail = f" ({error})" if str(error) else ""
+        _fail(f"out of memory{detail}: more than the memory cap ({describe(_memory_cap)}; "
+              "--max-memory raises it)", EXIT_OSERR)
     except OSError as error:
         if debug:
             raise

@@ -1,0 +1,78 @@
+"""A cap on the memory taken while a file is decoded or written, so a decoding bomb fails
+instead of the machine.
+
+A 700-byte usdc can declare a compressed array of billions of elements; usd-core decodes it
+when the value is read, and no API tells its size first. Under a data-segment limit
+(``RLIMIT_DATA``: heap and private writable mappings, not address space reserved but unused)
+the allocation fails instead: usd-core turns it into an error on the file, numpy and pygltflib
+into a ``MemoryError``. The limit is held only while files are decoded or written: OpenBLAS,
+loaded with scipy for the solve, retries a failed allocation forever, so the numerical phase
+must never run under it (its arrays are bounded by the frame cap instead). Linux enforces the
+limit; elsewhere it is advisory.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+from collections.abc import Iterator
+
+DEFAULT_SHARE = 0.8  # of physical memory: the default cap leaves room for the rest of the node
+_UNITS = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}
+
+
+def parse_size(text: str) -> int | None:
+    """Bytes from ``512M``, ``16G``, ``2.5G`` or a plain byte count; ``none`` means no cap."""
+    if text.strip().lower() in ("none", "unlimited"):
+        return None
+    match = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([KMGT]?)(?:i?B)?\s*", text, re.I)
+    if match is None or float(match[1]) <= 0:
+        raise ValueError(f"{text!r} is not a size (e.g. 512M, 16G, or none)")
+    return int(float(match[1]) * _UNITS[match[2].upper()])
+
+
+def physical_memory() -> int | None:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def default_cap() -> int | None:
+    total = physical_memory()
+    return None if total is None else int(total * DEFAULT_SHARE)
+
+
+@contextlib.contextmanager
+def capped(limit: int | None) -> Iterator[None]:
+    """Hold this process's data limit at ``limit`` bytes (never above a limit already set)
+    for the block, then give the previous limit back."""
+    try:
+        import resource
+    except ImportError:  # not POSIX: no cap to set
+        resource = None
+    if limit is None or resource is None:
+        yield
+        return
+    previous = resource.getrlimit(resource.RLIMIT_DATA)
+    soft, hard = previous
+    if hard != resource.RLIM_INFINITY:
+        limit = min(limit, hard)
+    lowered = soft == resource.RLIM_INFINITY or limit < soft
+    if lowered:
+        resource.setrlimit(resource.RLIMIT_DATA, (limit, hard))
+    try:
+        yield
+    finally:
+        if lowered:
+            resource.setrlimit(resource.RLIMIT_DATA, previous)
+
+
+def describe(limit: int | None) -> str:
+    if limit is None:
+        return "no cap"
+    for unit in ("T", "G", "M", "K"):
+        if limit >= _UNITS[unit]:
+            return f"{limit / _UNITS[unit]:.3g} {unit}iB"
+    return f"{limit} bytes"
