@@ -55,3 +55,18 @@ def test_ruff_clean():
     result = subprocess.run([sys.executable, "-m", "ruff", "check", str(PACKAGE),
                              str(PACKAGE.parent / "tests")], capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_the_package_loads_its_api_on_first_use():
+    """``import volskin_cli`` is free (the command line handles signals from its first
+    moment), and every public name still resolves."""
+    probe = ("import sys, volskin_cli as v\n"
+             "heavy = sorted({'numpy', 'pxr', 'click', 'pygltflib'} & set(sys.modules))\n"
+             "names = [getattr(v, n).__name__ for n in v.__all__]\n"
+             "print(heavy, len(names))")
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                            check=True)
+    import volskin_cli
+
+    assert result.stdout.split("]")[0] == "[", result.stdout
+    assert result.stdout.split()[-1] == str(len(volskin_cli.__all__))

@@ -235,6 +235,41 @@ def test_signal_during_a_long_native_call_exits_promptly_and_cleanly(signum, cod
     assert os.listdir(tmp_path) == []
 
 
+def _catches(pid: int, signum: int) -> bool:
+    with open(f"/proc/{pid}/status") as status:
+        caught = next(line for line in status if line.startswith("SigCgt:"))
+    return bool(int(caught.split()[1], 16) >> (signum - 1) & 1)
+
+
+def _has_loaded(pid: int, library: str) -> bool:
+    with open(f"/proc/{pid}/maps") as maps:
+        return library in maps.read()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("signum, code, what", [
+    (signal.SIGTERM, 143, "terminated (SIGTERM)"), (signal.SIGINT, 130, "interrupted (SIGINT)")])
+def test_signal_during_start_up_keeps_its_exit_code_and_line(signum, code, what, tmp_path):
+    """A signal while the command line is still importing (before usd-core is loaded) gets
+    the documented code and one line, not a KeyboardInterrupt traceback or a silent death."""
+    out = tmp_path / "o.usdc"
+    for _attempt in range(5):
+        process = subprocess.Popen([sys.executable, "-m", "volskin_cli", "bake",
+                                    str(SAMPLES / "elbow.usda"), str(out)],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        while process.poll() is None and not _catches(process.pid, signal.SIGTERM):
+            time.sleep(0.001)
+        early = process.poll() is None and not _has_loaded(process.pid, "libusd")
+        process.send_signal(signum)
+        _, stderr = process.communicate(timeout=60)
+        assert process.returncode == code, stderr
+        assert stderr == f"volskin: error: {what}; no output was written\n"
+        assert not out.exists()
+        if early:
+            return
+    pytest.fail("the process never handled SIGTERM before loading usd-core")
+
+
 def test_closed_standard_streams_do_not_break_the_run(tmp_path):
     def close_all():
         for fd in (0, 1, 2):

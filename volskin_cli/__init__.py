@@ -1,26 +1,56 @@
 """volskin: constant-volume skinning for USD and glTF point caches.
 
-The command line (``volskin``) is a thin layer over these functions.
+The command line (``volskin``) is a thin layer over these functions. They load on first use,
+so that ``import volskin_cli`` (and the command line's start-up, before it can handle a
+signal) costs nothing.
 """
 
-from .bake import BakeOptions, bake, prepare
-from .config import Settings, load_settings
-from .errors import (
-    ConfigError,
-    InputError,
-    InputMissingError,
-    OutputError,
-    RigError,
-    UnsupportedError,
-    VolskinError,
-    WriteError,
-)
-from .formats import ReadOptions, read_scene
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
+
+_HOMES = {
+    "BakeOptions": "bake", "bake": "bake", "prepare": "bake",
+    "Settings": "config", "load_settings": "config",
+    "ReadOptions": "formats", "read_scene": "formats",
+    **{name: "errors" for name in (
+        "ConfigError", "InputError", "InputMissingError", "OutputError", "RigError",
+        "UnsupportedError", "VolskinError", "WriteError")},
+}
 
 __all__ = [
     "BakeOptions", "ConfigError", "InputError", "InputMissingError", "OutputError",
     "ReadOptions", "RigError", "Settings", "UnsupportedError", "VolskinError", "WriteError",
     "bake", "load_settings", "prepare", "read_scene",
 ]
+
+if TYPE_CHECKING:
+    from .bake import BakeOptions, bake, prepare
+    from .config import Settings, load_settings
+    from .errors import (
+        ConfigError,
+        InputError,
+        InputMissingError,
+        OutputError,
+        RigError,
+        UnsupportedError,
+        VolskinError,
+        WriteError,
+    )
+    from .formats import ReadOptions, read_scene
+
+
+def __getattr__(name: str):
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module 'volskin_cli' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{home}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *__all__])

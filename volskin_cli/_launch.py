@@ -1,0 +1,29 @@
+"""The ``volskin`` entry point: signal handling first, everything else after.
+
+Importing the command line (click, numpy, usd-core) takes about half a second; a SIGINT in
+that time would print a KeyboardInterrupt traceback and exit 1, a SIGTERM would kill the
+process without a word. Nothing can have been written yet, so until ``cli`` installs its own
+handling a signal ends the process at once with its documented code and line.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+
+_EARLY = {signal.SIGINT: (130, "interrupted (SIGINT)"),
+          signal.SIGTERM: (143, "terminated (SIGTERM)")}
+
+
+def _on_early_signal(signum, frame):  # noqa: ARG001 - signal handler signature
+    code, what = _EARLY[signum]
+    os.write(2, f"volskin: error: {what}; no output was written\n".encode())
+    os._exit(code)
+
+
+def main() -> None:
+    for signum in _EARLY:
+        signal.signal(signum, _on_early_signal)
+    from .cli import main as run
+
+    run()
