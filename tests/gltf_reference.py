@@ -124,13 +124,49 @@ class Reference:
         return [i for i, n in enumerate(self.gltf.nodes) if n.mesh is not None
                 and n.skin is not None]
 
+    def morph_weights(self, node_index: int, animation: int, t: float) -> np.ndarray:
+        """The node's morph weights at ``t``: animated, else node.weights, else mesh.weights."""
+        node = self.gltf.nodes[node_index]
+        mesh = self.gltf.meshes[node.mesh]
+        count = len(mesh.primitives[0].targets or [])
+        animated = self.channel(animation, node_index, "weights", t)
+        if animated is not None:
+            return np.asarray(animated, np.float64)
+        return np.asarray(node.weights or mesh.weights or [0.0] * count, np.float64)
+
+    def morphed_positions(self, node_index: int, primitive: int, t: float, *,
+                          animation: int = 0) -> np.ndarray:
+        """(V, 3) SPEC morphing at ``t``: POSITION + Σ_i w_i · target_i."""
+        node = self.gltf.nodes[node_index]
+        prim = self.gltf.meshes[node.mesh].primitives[primitive]
+        points = self.accessor(prim.attributes.POSITION)
+        weights = self.morph_weights(node_index, animation, t)
+        for weight, target in zip(weights, prim.targets or [], strict=True):
+            if weight and "POSITION" in target:
+                points = points + weight * self.accessor(target["POSITION"])
+        return points
+
+    def world_positions(self, node_index: int, primitive: int, t: float, *,
+                        animation: int = 0) -> np.ndarray:
+        """(V, 3) what a viewer shows at ``t``: morphed, then skinned (the node's transform
+        ignored) or, without a skin, placed by the node's global transform."""
+        points = self.morphed_positions(node_index, primitive, t, animation=animation)
+        if self.gltf.nodes[node_index].skin is not None:
+            return self.skin_positions(node_index, primitive, t, animation=animation,
+                                       points=points)
+        matrix = self.global_(node_index, animation, t)
+        return points @ matrix[:3, :3].T + matrix[:3, 3]
+
     def skin_positions(self, node_index: int, primitive: int, t: float, *,
-                       animation: int = 0, normalize: bool = False) -> np.ndarray:
-        """(V, 3) SPEC skinning at ``t`` seconds: Σ_i w_i · (global_j · IBM_j) · p."""
+                       animation: int = 0, normalize: bool = False,
+                       points: np.ndarray | None = None) -> np.ndarray:
+        """(V, 3) SPEC skinning at ``t`` seconds: Σ_i w_i · (global_j · IBM_j) · p, of
+        POSITION or of ``points`` (morphed)."""
         node = self.gltf.nodes[node_index]
         skin = self.gltf.skins[node.skin]
         prim = self.gltf.meshes[node.mesh].primitives[primitive]
-        points = self.accessor(prim.attributes.POSITION)
+        if points is None:
+            points = self.accessor(prim.attributes.POSITION)
         if skin.inverseBindMatrices is None:
             ibms = np.broadcast_to(np.eye(4), (len(skin.joints), 4, 4))
         else:

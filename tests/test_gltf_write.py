@@ -12,7 +12,7 @@ from urllib.parse import quote, unquote
 import numpy as np
 import pytest
 from conftest import KHRONOS, OPENUSD, run_cli
-from gltf_reference import Reference, glb_chunks, validator_errors
+from gltf_reference import Reference, glb_chunks, validator_errors, validator_report
 from pxr import Usd, UsdGeom
 from test_gltf_read import FPS, SAMPLES, expected_prim_path
 
@@ -24,65 +24,131 @@ def bake(source, target, *args):
 
 
 def cache_meshes(out: Reference) -> dict[str, tuple[int, object]]:
-    """{sanitised source prim path: (mesh index, mesh)} for every volskin cache mesh."""
-    return {re.sub(r"[^\w/]", "_", m.extras["volskin"]["source"]): (i, m)
+    """{sanitised source prim path: (mesh index, mesh)} for every single-primitive cache."""
+    return {re.sub(r"[^\w/]", "_", m.extras["volskin"]["sources"][0]): (i, m)
             for i, m in enumerate(out.gltf.meshes) if "volskin" in (m.extras or {})}
 
 
-def cache_positions(out: Reference, mesh) -> np.ndarray:
-    """(T, V, 3): POSITION plus each frame's morph target."""
-    prim = mesh.primitives[0]
+def cache_nodes(out: Reference) -> dict[str, tuple[int, int]]:
+    """{sanitised source prim path: (node index, primitive index)} of every cache primitive."""
+    result = {}
+    for index, node in enumerate(out.gltf.nodes):
+        if node.mesh is None:
+            continue
+        for k, primitive in enumerate(out.gltf.meshes[node.mesh].primitives):
+            record = (primitive.extras or {}).get("volskin")
+            if record is not None:
+                result[re.sub(r"[^\w/]", "_", record["source"])] = (index, k)
+    return result
+
+
+def cache_positions(out: Reference, mesh, k: int = 0) -> np.ndarray:
+    """(T, V, 3): POSITION plus each frame's morph target (in the cache node's space)."""
+    prim = mesh.primitives[k]
     base = out.accessor(prim.attributes.POSITION)
     return np.array([base + out.accessor(target["POSITION"]) for target in prim.targets])
 
 
-def check_animation(out: Reference, frames: list[float], fps: float) -> None:
-    """The ``volskin`` animation: STEP keys at the frame times, one-hot sparse weights."""
-    (animation,) = [a for a in out.gltf.animations if a.name == "volskin"]
+def ancestors(ref: Reference, node_index: int) -> list[int]:
+    chain = []
+    while (node_index := next((i for i, n in enumerate(ref.gltf.nodes)
+                               if node_index in (n.children or [])), None)) is not None:
+        chain.append(node_index)
+    return chain
+
+
+def check_animation(out: Reference, frames: list[float], fps: float, nodes: list[int]) -> None:
+    """Animation 0 (what viewers play) is ``volskin``: LINEAR weights of every cache node keyed
+    at the frames' own times, one-hot sparse; its other channels move only cache ancestors."""
+    animation = out.gltf.animations[0]
+    assert animation.name == "volskin"
     count = len(frames)
+    weighted = set()
     for channel in animation.channels:
         sampler = animation.samplers[channel.sampler]
-        assert sampler.interpolation == "STEP" and channel.target.path == "weights"
-        np.testing.assert_allclose(out.accessor(sampler.input)[:, 0],
-                                   (np.array(frames) - frames[0]) / fps, atol=1e-6)
+        if channel.target.path != "weights":
+            assert any(channel.target.node in ancestors(out, n) for n in nodes)
+            continue
+        weighted.add(channel.target.node)
+        assert sampler.interpolation == "LINEAR"
+        np.testing.assert_allclose(out.accessor(sampler.input)[:, 0], np.array(frames) / fps,
+                                   atol=1e-6)
         output = out.gltf.accessors[sampler.output]
         assert output.bufferView is None and output.sparse.count == count
         np.testing.assert_array_equal(out.accessor(sampler.output).reshape(count, count),
                                       np.eye(count))
-        node = out.gltf.nodes[channel.target.node]
-        assert node.skin is None and node.matrix in (None, [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0,
-                                                            0, 0, 0, 1])
-        assert not (node.translation or node.rotation or node.scale)
-        assert channel.target.node in out.gltf.scenes[out.gltf.scene or 0].nodes
+        assert out.gltf.nodes[channel.target.node].skin is None
+    assert weighted == set(nodes)
+
+
+def unused_or_errors(target) -> list[str]:
+    """The validator's errors and its unused-object reports (none when it is missing)."""
+    report = validator_report(target)
+    if report is None:
+        return []
+    return [f"{m['code']} {m.get('pointer', '')}" for m in report["issues"]["messages"]
+            if m["severity"] == 0 or m["code"] == "UNUSED_OBJECT"]
 
 
 @pytest.mark.parametrize("sample", SAMPLES, ids=lambda p: p.stem)
-def test_glb_cache_matches_spec_formula_and_validates(sample, tmp_path):
+def test_glb_cache_plays_the_spec_formula_on_the_source_nodes_and_validates(sample, tmp_path):
+    """A viewer playing animation 0 of the output (morph, then the node's own global transform:
+    tests/gltf_reference.py) sees the source's skinning at every baked frame, on the source's
+    node, under the source's ancestors."""
     target = tmp_path / "out.glb"
     out = bake(sample, target, "--weights", "keep")
-    assert validator_errors(target) == []
+    assert unused_or_errors(target) == []
     ref = Reference(sample)
-    caches = cache_meshes(out)
+    caches = cache_nodes(out)
     worst = 0.0
     for node_index in ref.skinned_nodes():
         for k in range(len(ref.gltf.meshes[ref.gltf.nodes[node_index].mesh].primitives)):
-            _, mesh = caches[expected_prim_path(ref, node_index, k)]
+            out_node, out_k = caches[expected_prim_path(ref, node_index, k)]
+            assert out.gltf.nodes[out_node].name == ref.gltf.nodes[node_index].name
+            chain = [ref.gltf.nodes[i] for i in ancestors(ref, node_index)]
+            assert [(n.name, n.matrix, n.translation, n.rotation, n.scale)
+                    for n in (out.gltf.nodes[i] for i in ancestors(out, out_node))] == \
+                [(n.name, n.matrix, n.translation, n.rotation, n.scale) for n in chain]
+            mesh = out.gltf.meshes[out.gltf.nodes[out_node].mesh]
             record = mesh.extras["volskin"]
             assert mesh.extras["targetNames"] == [f"frame {f:g}" for f in record["frames"]]
             assert record["settings"] and record["fps"] == FPS
-            for frame, points in zip(record["frames"], cache_positions(out, mesh), strict=True):
+            for frame in record["frames"]:
                 expected = ref.skin_positions(node_index, k, frame / FPS)
+                shown = out.world_positions(out_node, out_k, frame / FPS)
                 diagonal = np.linalg.norm(expected.max(axis=0) - expected.min(axis=0))
-                worst = max(worst, np.abs(points - expected).max() / diagonal)
-            check_animation(out, record["frames"], FPS)
+                worst = max(worst, np.abs(shown - expected).max() / diagonal)
+            check_animation(out, record["frames"], FPS, [n for n, _ in caches.values()])
     assert worst < 1e-5
-    # The input's content survives; its skinned nodes no longer carry a mesh or a skin.
-    for key in ("materials", "textures", "images", "skins", "scenes"):
+    # The input's looks survive; nothing skinned, no skin, no joint and no clip is left.
+    for key in ("materials", "textures", "images", "scenes"):
         assert len(getattr(out.gltf, key)) == len(getattr(ref.gltf, key)), key
-    assert len(out.gltf.nodes) == len(ref.gltf.nodes) + len(caches)
-    assert len(out.gltf.meshes) == len(ref.gltf.meshes) + len(caches)
-    for node_index in ref.skinned_nodes():
-        assert out.gltf.nodes[node_index].mesh is None and out.gltf.nodes[node_index].skin is None
+    assert out.gltf.skins == [] and not any(n.skin is not None for n in out.gltf.nodes)
+    joints = {j for skin in ref.gltf.skins for j in skin.joints}
+    assert len(out.gltf.nodes) <= len(ref.gltf.nodes) - len(joints)
+    assert len(out.gltf.animations) == 1
+
+
+def test_keep_source_animation_keeps_the_clips_without_moving_the_cache(tmp_path):
+    """CesiumMan's walk stays as animation 1 with its joints; animation 0 still plays the
+    cache, and playing animation 1 leaves the cache node where it is."""
+    sample = KHRONOS / "CesiumMan.gltf"
+    target = tmp_path / "out.glb"
+    out = bake(sample, target, "--keep-source-animation", "--frames", "0-48x8")
+    assert unused_or_errors(target) == []
+    ref = Reference(sample)
+    assert len(out.gltf.nodes) == len(ref.gltf.nodes) and out.gltf.skins == []
+    assert len(out.gltf.animations) == 2
+    walk = out.gltf.animations[1]
+    assert {c.target.node for c in walk.channels} == set(ref.gltf.skins[0].joints)
+    ((node, k),) = cache_nodes(out).values()
+    for frame in (0, 8, 40):
+        expected = ref.skin_positions(1, 0, frame / FPS, normalize=True)
+        np.testing.assert_allclose(out.world_positions(node, k, frame / FPS), expected,
+                                   atol=1e-5)
+        np.testing.assert_allclose(out.global_(node, 1, frame / FPS), out.global_(node, 0, 0))
+    for joint in ref.gltf.skins[0].joints:
+        np.testing.assert_allclose(out.global_(joint, 1, 0.5), ref.global_(joint, 0, 0.5))
 
 
 def published_pair(target) -> tuple[str, bytes]:
@@ -127,17 +193,25 @@ def test_usd_to_glb_keeps_counts_topology_and_positions(name, tmp_path):
     source = OPENUSD / name
     target = tmp_path / "out.glb"
     out = bake(source, target)
-    assert validator_errors(target) == []
+    assert unused_or_errors(target) == []
     usd_target = tmp_path / "out.usda"
     run_cli("bake", source, usd_target, "--method", "none", "--progress", "none", check=True)
     stage = Usd.Stage.Open(str(usd_target))
     caches = cache_meshes(out)
     assert caches
-    for prim_path, (_, mesh) in caches.items():
+    for prim_path, (index, mesh) in caches.items():
         prim = stage.GetPrimAtPath(prim_path)
         points_attr = UsdGeom.PointBased(prim).GetPointsAttr()
         times = points_attr.GetTimeSamples()
         assert mesh.extras["volskin"]["frames"] == times
+        (node,) = [n for n in out.gltf.nodes if n.mesh == index]
+        assert node.name == mesh.name == prim.GetName()
+        start = stage.GetStartTimeCode()
+        (channel,) = [c for c in out.gltf.animations[0].channels
+                      if out.gltf.nodes[c.target.node] is node]
+        keys = out.accessor(out.gltf.animations[0].samplers[channel.sampler].input)[:, 0]
+        np.testing.assert_allclose(keys, (np.array(times) - start) / stage.GetTimeCodesPerSecond(),
+                                   atol=1e-6)
         baked = cache_positions(out, mesh)
         expected = np.array([points_attr.Get(t) for t in times], np.float64)
         assert baked.shape == expected.shape

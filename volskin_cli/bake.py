@@ -7,6 +7,7 @@ which frames are baked together (farm chunks give identical frames).
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 from collections.abc import Callable, Iterable
@@ -62,6 +63,8 @@ def frame_workers(requested: int | None = None) -> int:
                                "(or unset it)")
     return int(text)
 DEBUG_COLORS = ("regions", "gamma")
+GLTF_LAYOUTS = ("cache", "correctives")
+DEFAULT_CORRECTIVE_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,11 @@ class BakeOptions:
     allow_missing_layers: bool = False
     allow_outside_assets: bool = False
     threads: int | None = None  # corrected frames in parallel (None: frame_workers())
+    # glTF output: "cache" (a morph target per frame) or "correctives" (still skinned, plus
+    # compressed corrective targets within ``corrective_tolerance`` of the bbox diagonal)
+    gltf_layout: str = "cache"
+    corrective_tolerance: float = DEFAULT_CORRECTIVE_TOLERANCE
+    keep_source_animation: bool = False  # glTF cache: keep the source's joints and clips
 
     @property
     def corrects(self) -> bool:
@@ -91,7 +99,9 @@ class BakeOptions:
     def describe(self) -> dict:
         return {**self.settings.describe(), "frames": self.frames, "animation": self.animation,
                 "rig": None if self.rig is None else str(self.rig),
-                "debug_colors": self.debug_colors}
+                "debug_colors": self.debug_colors, "gltf_layout": self.gltf_layout,
+                "corrective_tolerance": self.corrective_tolerance,
+                "keep_source_animation": self.keep_source_animation}
 
 
 def check_source(source: Path) -> None:
@@ -244,6 +254,10 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
     check_source(source)
     format_of(target, for_writing=True)
     check_outputs(output_paths(target), [source])
+    if options.gltf_layout != "cache" and not (
+            format_of(source).name == format_of(target, for_writing=True).name == "gltf"):
+        raise UsageError(None, f"--gltf-layout {options.gltf_layout} needs a glTF input and a "
+                               "glTF output (USD skeletons are not written to glTF)")
     scene = read_input(source, options)
     check_outputs(output_paths(target), scene.files)
     report = BakeReport(source=str(source), target=str(target), method=options.settings.method,
@@ -267,10 +281,25 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
         caches.append(cache)
         mesh_report.uncorrected_reason = degenerate.get(mesh.prim_path)
         report.meshes.append(mesh_report)
-    baked = BakedScene(scene=scene, meshes=tuple(caches), settings=options.describe())
-    write_baked(baked, target)
+    baked = BakedScene(scene=scene, meshes=tuple(caches), settings=options.describe(),
+                       provenance=provenance(source, scene, options))
+    written = write_baked(baked, target)
+    for mesh_report in report.meshes:
+        mesh_report.output = written.get(mesh_report.prim_path, {})
     report.seconds = time.perf_counter() - started
     return report
+
+
+def provenance(source: Path, scene: Scene, options: BakeOptions) -> dict:
+    """What made an output, recorded in it: deterministic (no clock, no host), so identical
+    inputs give identical bytes."""
+    from . import __version__
+
+    with open(source, "rb") as stream:
+        digest = hashlib.file_digest(stream, "sha256").hexdigest()
+    frames = sorted({float(t) for mesh in scene.meshes for t in mesh.times if np.isfinite(t)})
+    return {"version": __version__, "settings": options.describe(),
+            "input": {"path": str(source), "sha256": digest}, "frames": frames}
 
 
 def _flat_regions(precomputes: dict[str, Precomputed]) -> list[str]:
@@ -300,8 +329,9 @@ def _ignored_options(scene: Scene, options: BakeOptions) -> list[str]:
     return warnings
 
 
-def write_baked(baked: BakedScene, target: Path) -> None:
-    """Publish ``baked`` at ``target`` atomically (the writer sees a temporary path).
+def write_baked(baked: BakedScene, target: Path) -> dict[str, dict]:
+    """Publish ``baked`` at ``target`` atomically (the writer sees a temporary path); return
+    per prim what the writer chose (``--gltf-layout correctives``: targets and error).
 
     A format of several files (a ``.gltf`` and its ``.bin``) publishes them itself, in an
     order that keeps them consistent.
@@ -309,10 +339,10 @@ def write_baked(baked: BakedScene, target: Path) -> None:
     fmt = format_of(target, for_writing=True)
     try:
         if fmt.publish is not None:
-            fmt.publish(baked, target)
-            return
+            return fmt.publish(baked, target)
         with atomic_outputs(output_paths(target)) as temporaries:
             write_scene(baked, temporaries[-1], suffix_of=target)
+        return {}
     except OSError as error:
         raise WriteError(target, f"cannot write ({error.strerror or error})") from None
 

@@ -23,7 +23,16 @@ from . import __version__
 from ._atomic import abort, defer_signal, final_path, published_paths
 from ._crash import report_native_crashes
 from ._crash import watching as crash_watcher_installed
-from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, prepare
+from .bake import (
+    DEBUG_COLORS,
+    DEFAULT_CORRECTIVE_TOLERANCE,
+    GLTF_LAYOUTS,
+    BakeOptions,
+    bake,
+    check_outputs,
+    output_paths,
+    prepare,
+)
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
 from .frames import MAX_FRAMES, FrameSpecError, parse_frames
@@ -297,8 +306,22 @@ def _options(preset, config_path, method, skinning, normals, hold, direction, me
 @click.option("--report", "report_path", type=click.Path(path_type=Path, dir_okay=False),
               metavar="FILE.json", help="Write a machine-readable JSON report ('-' for stdout).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress and no summary; errors only.")
+@click.option("--gltf-layout", type=click.Choice(GLTF_LAYOUTS), default="cache",
+              show_default=True,
+              help="glTF output: cache (unskinned, a morph target per frame, exact) or "
+                   "correctives (glTF input only: still skinned with its clips, plus a few "
+                   "corrective morph targets for game engines).")
+@click.option("--corrective-tolerance", type=click.FloatRange(min=0, max=1),
+              default=DEFAULT_CORRECTIVE_TOLERANCE, show_default=True, metavar="TOL",
+              help="correctives: largest error allowed per point, relative to the bounding-box "
+                   "diagonal; it chooses how many targets are written.")
+@click.option("--keep-source-animation", is_flag=True,
+              help="glTF cache from glTF: keep the source's joints and clips (after the cache's "
+                   "animation 0, without channels that would move the cache).")
 def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mode: str,
-                 report_path: Path | None, quiet: bool, debug: bool, **settings) -> None:
+                 report_path: Path | None, quiet: bool, debug: bool, gltf_layout: str,
+                 corrective_tolerance: float, keep_source_animation: bool,
+                 **settings) -> None:
     """Bake SOURCE (USD or glTF) into a point cache TARGET (.usda, .usdc, .usd, .glb, .gltf).
 
     Every frame is skinned with the native UsdSkel kernel, then corrected so that the body
@@ -306,7 +329,10 @@ def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mo
     a temporary file beside TARGET and
     renamed into place only when the whole bake succeeded; SOURCE is never modified.
     """
-    options = _run(lambda: _options(**settings, rig=rig_path, debug_colors=debug_colors), debug)
+    options = _run(lambda: _options(**settings, rig=rig_path, debug_colors=debug_colors,
+                                    gltf_layout=gltf_layout,
+                                    corrective_tolerance=corrective_tolerance,
+                                    keep_source_animation=keep_source_animation), debug)
     to_stdout = report_path == Path("-")
     if report_path is not None and not to_stdout:
         _run(lambda: check_outputs([report_path], [source, *output_paths(target)]), debug)

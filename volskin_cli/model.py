@@ -82,8 +82,9 @@ class SkinnedMesh:
       faceVarying); skinned by the inverse transpose of each transform's rotation part.
     - ``posed_rest_normals`` (T, N, 3) float32 or None: pre-skinning normals per frame when
       blend-shape normal offsets change them.
-    - ``source_ref``: a format-specific locator in the source file (e.g. glTF node and
-      primitive indices), for a writer that rewrites its own format's input.
+    - ``source_ref``: a format-specific locator in the source file (glTF: node, mesh and
+      primitive indices and the baked animation's, or None), for a writer that rewrites its
+      own format's input.
     - ``bind_shape`` (V, 3) float64 or None: the bind-pose shape in skeleton space when it is not
       ``rest_points · geom_bind`` (glTF with dequantization or scale folded into the IBMs).
     """
@@ -287,3 +288,4 @@ class BakedScene:
     scene: Scene
     meshes: tuple[MeshCache, ...]
     settings: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)

@@ -19,6 +19,7 @@ class MeshReport:
     regions: list[dict] = field(default_factory=list)
     constraints: list[dict] = field(default_factory=list)
     per_frame: list[dict] = field(default_factory=list)
+    output: dict = field(default_factory=dict)  # what the writer chose (glTF correctives)
 
 
 @dataclass

@@ -48,7 +48,7 @@ class Format:
     write_suffixes: tuple[str, ...]
     read: Callable[[Path, ReadOptions], Scene]
     write: Callable[[BakedScene, Path], None] | None = None
-    publish: Callable[[BakedScene, Path], None] | None = None
+    publish: Callable[[BakedScene, Path], dict[str, dict]] | None = None
 
 
 _FORMATS: list[Format] = []
@@ -124,10 +124,10 @@ def _read_gltf(path: Path, options: ReadOptions) -> Scene:
     return read_gltf(path, options)
 
 
-def _publish_gltf(baked: BakedScene, target: Path) -> None:
+def _publish_gltf(baked: BakedScene, target: Path) -> dict[str, dict]:
     from .gltf_write import publish_gltf
 
-    publish_gltf(baked, target)
+    return publish_gltf(baked, target)
 
 
 register(Format("gltf", (".gltf", ".glb"), (".gltf", ".glb"), _read_gltf,

@@ -30,10 +30,12 @@ class BufferBuilder:
     def data(self) -> bytes:
         return b"".join(self._chunks)
 
-    def append_raw(self, data: bytes) -> int:
-        """Append ``data`` at the next 8-byte boundary; return its offset."""
-        self._chunks.append(b"\0" * (-self._size % 8))
-        self._size += -self._size % 8
+    def append_raw(self, data: bytes, phase: int = 0) -> int:
+        """Append ``data`` at the next offset that is ``phase`` past an 8-byte boundary (data
+        copied from another buffer keeps its alignment); return its offset."""
+        padding = (phase - self._size) % 8
+        self._chunks.append(b"\0" * padding)
+        self._size += padding
         offset = self._size
         self._chunks.append(bytes(data))
         self._size += len(data)

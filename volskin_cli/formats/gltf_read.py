@@ -53,9 +53,10 @@ def _read_gltf(path: Path, options: ReadOptions) -> Scene:
     if not skinned:
         raise gltf.error("nothing to bake: no skinned mesh (no node has both a mesh and a skin)")
     accessors = AccessorReader(gltf)
-    sampler = AnimationSampler(gltf, accessors, _animation_index(gltf, options.animation))
+    clip = _animation_index(gltf, options.animation)
+    sampler = AnimationSampler(gltf, accessors, clip)
     frames = _frames(gltf, sampler, options)
-    reader = _SceneReader(gltf, accessors, sampler, frames, options)
+    reader = _SceneReader(gltf, accessors, sampler, clip, frames, options)
     meshes = [mesh for node in skinned for mesh in reader.read_node(node)]
     if not meshes:
         raise gltf.error("nothing to bake: skinned meshes have no triangle primitives")
@@ -137,8 +138,9 @@ class _SceneReader:
     """Builds the model's meshes node by node; skins and globals are computed once."""
 
     def __init__(self, gltf: GltfFile, accessors: AccessorReader, sampler: AnimationSampler,
-                 frames: np.ndarray, options: ReadOptions):
+                 clip: int | None, frames: np.ndarray, options: ReadOptions):
         self.gltf, self.accessors, self.sampler = gltf, accessors, sampler
+        self.clip = clip
         self.rest_sampler = AnimationSampler(gltf, accessors, None)  # node TRS as authored
         self.frames, self.options = frames, options
         self.seconds = frames / options.fps
@@ -286,7 +288,7 @@ class _SceneReader:
             geom_bind=identity, skel_to_mesh=identity,
             root_motion=skin.skinning[:, skin.root], posed_rest_points=posed,
             normals=normals, normals_interpolation=None if normals is None else "vertex",
-            posed_rest_normals=posed_normals, source_ref=(node_index, mesh_index, k),
+            posed_rest_normals=posed_normals, source_ref=(node_index, mesh_index, k, self.clip),
             bind_shape=bind_shape)
 
     def _faces(self, primitive: dict, count: int, what: str) -> np.ndarray:

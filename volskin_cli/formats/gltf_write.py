@@ -1,14 +1,18 @@
 """Write a baked scene as a glTF 2.0 point cache: one morph target per frame (gltf.md §6).
 
-Each baked mesh becomes an unskinned mesh on a node with identity transform at the scene root:
-POSITION is the mesh's rest shape, target ``k`` holds frame ``k`` minus POSITION (NORMAL too
-when the mesh has vertex normals; the base never depends on which frames are baked, so farm
-chunks decode to the same bytes as one whole bake), and the animation ``volskin`` drives the
-weights with STEP, one-hot per key, its output stored sparse so the file grows linearly with
-frames. A glTF input keeps
-its scene, nodes, materials, textures and other meshes; its skinned nodes lose their mesh and
-skin (the cache replaces them). A USD input gets a fresh asset, triangulated, under a root node
-that converts the stage's units and up axis to glTF's metres and +Y.
+Each baked mesh becomes an unskinned mesh whose POSITION is the rest shape and whose target
+``k`` holds frame ``k`` minus POSITION (NORMAL too when the mesh has vertex normals; the base
+never depends on which frames are baked, so farm chunks decode to the same bytes as one whole
+bake). Animation 0, ``volskin``, plays the cache: LINEAR weights, one-hot per key, stored
+sparse so the file grows linearly with frames.
+
+A glTF input keeps its scene, node hierarchy, names, materials, textures and other meshes: each
+baked node carries its cache in its own space (its transform now applies), and the skins,
+joints, meshes and clips that drive nothing any more are removed (``gltf_compact``), unless
+``keep_source_animation`` keeps the joints and clips (never fighting the cache). With the
+``correctives`` layout the mesh stays skinned instead (``gltf_correctives``). A USD input gets a
+fresh asset, triangulated, under a root node that converts the stage's units and up axis to
+glTF's metres and +Y. ``asset.extras.volskin`` records the bake's provenance.
 """
 
 from __future__ import annotations
@@ -34,9 +38,12 @@ except ImportError:  # not POSIX: no folder lock (see _folder_lock)
 
 from .._atomic import atomic_outputs
 from ..errors import InputError
-from ..model import MESH, BakedScene, MeshCache, StageInfo
+from ..model import MESH, BakedScene, MeshCache
 from .gltf_builder import BufferBuilder, triangulate
+from .gltf_compact import compact
+from .gltf_correctives import write_correctives
 from .gltf_file import GltfFile
+from .gltf_placement import NodePlacement
 
 ANIMATION_NAME = "volskin"
 GAMMA_ATTRIBUTE = "_VOLSKIN_GAMMA"
@@ -48,9 +55,10 @@ MAX_PREVIOUS_JSON = 1 << 30  # a bigger file at the target is not a .gltf volski
 NAME_MAX = 255  # bytes in a file name (POSIX file systems)
 
 
-def publish_gltf(baked: BakedScene, target: Path) -> None:
+def publish_gltf(baked: BakedScene, target: Path) -> dict[str, dict]:
     """Write ``baked`` to ``target`` and publish it: a ``.glb`` by one atomic rename; a
-    ``.gltf`` with its buffer in a content-named ``<stem>.<sha256 prefix>.bin``.
+    ``.gltf`` with its buffer in a content-named ``<stem>.<sha256 prefix>.bin``. Returns per
+    prim what the layout chose (correctives: how many targets, the error), for the report.
 
     The pair is always consistent, old or new, also under concurrent bakes: both files are
     published by one ``atomic_outputs`` step (exclusive temporaries, signals deferred until
@@ -60,11 +68,11 @@ def publish_gltf(baked: BakedScene, target: Path) -> None:
     failure the new ``.bin`` goes again and the old pair stays untouched.
     """
     target = Path(target)
-    doc, blob = _document(baked)
+    doc, blob, notes = _document(baked)
     if target.suffix.lower() == ".glb":
         with atomic_outputs([target]) as (temporary,):
             _save_glb(baked, doc, blob, temporary)
-        return
+        return notes
     digest = hashlib.sha256(blob).hexdigest()[:DIGEST_CHARS]
     buffer = target.with_name(f"{_buffer_stem(target)}.{digest}.bin")
     doc["buffers"] = [{"byteLength": len(blob), "uri": quote(buffer.name)}]
@@ -90,6 +98,7 @@ def publish_gltf(baked: BakedScene, target: Path) -> None:
                     stale.unlink(missing_ok=True)
             elif created:
                 buffer.unlink(missing_ok=True)
+    return notes
 
 
 def _buffer_stem(target: Path) -> str:
@@ -133,29 +142,31 @@ def _folder_lock(folder: Path) -> Iterator[None]:
         os.close(fd)  # releases the lock
 
 
-def _document(baked: BakedScene) -> tuple[dict, bytes]:
-    """The output JSON (without ``buffers``) and the bytes of its one buffer."""
+def _document(baked: BakedScene) -> tuple[dict, bytes, dict[str, dict]]:
+    """The output JSON (without ``buffers``), the bytes of its one buffer, and per prim what
+    the layout chose (for the report)."""
     builder = BufferBuilder()
-    if baked.scene.format == "gltf":
-        doc, roots = _source_document(baked, builder)
-    else:
-        doc, roots = _fresh_document(baked.scene.stage)
-        builder.bind(doc)
     fps = baked.scene.stage.time_codes_per_second or 24.0
     if not (math.isfinite(fps) and fps > 0):
         raise InputError(baked.scene.source, f"frame rate {fps!r} is not positive and finite")
-    nodes = [_add_cache(doc, builder, cache, baked.settings, fps, baked.scene.source)
-             for cache in baked.meshes]
-    for scene_nodes in roots:
-        scene_nodes.extend(nodes)
-    if baked.meshes:
-        _add_animation(doc, builder, baked.meshes[0].times, fps, nodes)
-    return doc, builder.data()
+    notes: dict[str, dict] = {}
+    if baked.scene.format == "gltf":
+        doc, removed = _source_document(baked, builder, fps, notes)
+    else:
+        doc, removed = _fresh_document(baked, builder, fps), set()
+    if baked.provenance:
+        extras = doc["asset"].get("extras")
+        doc["asset"]["extras"] = {**(extras if isinstance(extras, dict) else {}),
+                                  "volskin": _jsonable(baked.provenance)}
+    return doc, compact(doc, builder.data(), removed), notes
 
 
 # -- documents ------------------------------------------------------------------------------
-def _source_document(baked: BakedScene, builder: BufferBuilder) -> tuple[dict, list[list]]:
-    """The input's JSON with its buffers merged into ours and its skinned nodes detached.
+def _source_document(baked: BakedScene, builder: BufferBuilder, fps: float,
+                     notes: dict[str, dict]) -> tuple[dict, set[int]]:
+    """The input's JSON with its buffers merged into ours, each baked node carrying its cache
+    (or, for ``correctives``, its corrective targets), and the nodes that drive nothing any
+    more (returned, to be removed).
 
     The JSON is the reader's own, already checked by ``gltf_schema`` (never the file read
     again), so every index used here is in range.
@@ -175,27 +186,40 @@ def _source_document(baked: BakedScene, builder: BufferBuilder) -> tuple[dict, l
             image["bufferView"] = builder.add_view(source.image(index))
             image["mimeType"] = image.get("mimeType") or _image_type(uri)
             del image["uri"]
-    detached = {cache.mesh.source_ref[0] for cache in baked.meshes}
-    for index in detached:
-        for key in ("mesh", "skin", "weights"):
-            doc["nodes"][index].pop(key, None)
-    animations = []
-    for animation in doc.get("animations", []):
-        animation["channels"] = [
-            c for c in animation.get("channels", [])
-            if not (c.get("target", {}).get("path") == "weights"
-                    and c.get("target", {}).get("node") in detached)]
-        if animation["channels"]:
-            animations.append(animation)
-    doc["animations"] = animations
     doc.setdefault("asset", {})["generator"] = "volskin"
-    scenes = doc.setdefault("scenes", [])
-    if not scenes:
-        scenes.append({"nodes": []})
-    containing = [s.setdefault("nodes", []) for s in scenes
-                  if detached & _scene_nodes(doc, s.get("nodes", []))]
-    default = doc.get("scene", 0)
-    return doc, containing or [scenes[default].setdefault("nodes", [])]
+    by_node: dict[int, list[MeshCache]] = {}
+    for cache in baked.meshes:
+        by_node.setdefault(cache.mesh.source_ref[0], []).append(cache)
+    clip = baked.meshes[0].mesh.source_ref[3] if baked.meshes else None
+    times = baked.meshes[0].times if baked.meshes else np.zeros(0)
+    if baked.settings.get("gltf_layout") == "correctives":
+        notes.update(write_correctives(
+            doc, builder, source, by_node, clip, times, fps,
+            float(baked.settings.get("corrective_tolerance", 0.0)), _jsonable(baked.settings)))
+        return doc, set()
+    baked_skins = {doc["nodes"][node]["skin"] for node in by_node}
+    placement = NodePlacement(source, clip, times / fps)
+    for node, caches in by_node.items():
+        source_mesh = doc["meshes"][caches[0].mesh.source_ref[1]]
+        mesh = {"primitives": []}
+        if "name" in source_mesh:
+            mesh["name"] = source_mesh["name"]
+        to_local = placement.to_local(node)
+        for cache in caches:
+            _add_cache_primitive(doc, builder, cache, mesh, to_local, baked.scene.source)
+        _finish_cache_mesh(mesh, times, baked.settings, fps, 0.0)
+        doc.setdefault("meshes", []).append(mesh)
+        target = doc["nodes"][node]
+        for key in ("skin", "weights"):
+            target.pop(key, None)
+        target["mesh"] = len(doc["meshes"]) - 1
+    keep = bool(baked.settings.get("keep_source_animation"))
+    removed = set() if keep else _idle_nodes(doc, baked_skins)
+    cache_animation = _cache_animation(builder, times, fps, 0.0, list(by_node))
+    animations = _animations(doc, cache_animation, clip, placement.moving(list(by_node)),
+                             set(by_node), keep)
+    doc["animations"] = animations
+    return doc, removed
 
 
 def _image_type(uri: str) -> str:
@@ -204,20 +228,89 @@ def _image_type(uri: str) -> str:
     return IMAGE_TYPES.get(Path(uri).suffix.lower(), "image/png")
 
 
-def _scene_nodes(doc: dict, roots: list[int]) -> set[int]:
-    """Every node reachable from ``roots``."""
-    seen: set[int] = set()
-    stack = list(roots)
-    while stack:
-        node = stack.pop()
-        if node not in seen:
-            seen.add(node)
-            stack.extend(doc["nodes"][node].get("children", []))
-    return seen
+def _idle_nodes(doc: dict, baked_skins: set[int]) -> set[int]:
+    """Joints of the baked skins that drive nothing now, and the nodes left holding only them.
+
+    A node stays when it or anything below it has a mesh, a camera or an extension, or is a
+    joint of a skin still in use; nodes that were empty in the input stay empty.
+    """
+    nodes = doc["nodes"]
+    skins = doc.get("skins", [])
+    used_joints = {j for node in nodes if "skin" in node for j in skins[node["skin"]]["joints"]}
+    candidates = {j for s in baked_skins for j in skins[s]["joints"]} - used_joints
+    removed: set[int] = set()
+
+    def visit(index: int) -> None:  # children before their parent, iteratively
+        stack, order = [index], []
+        while stack:
+            current = stack.pop()
+            order.append(current)
+            stack.extend(nodes[current].get("children", []))
+        for current in reversed(order):
+            node = nodes[current]
+            children = node.get("children", [])
+            content = any(key in node for key in ("mesh", "camera", "extensions")) \
+                or current in used_joints
+            if not content and (current in candidates or children) \
+                    and all(c in removed for c in children):
+                removed.add(current)
+
+    children = {c for node in nodes for c in node.get("children", [])}
+    for root in sorted(set(range(len(nodes))) - children):
+        visit(root)
+    return removed
 
 
-def _fresh_document(stage: StageInfo) -> tuple[dict, list[list]]:
-    """A new asset whose root node maps the stage's units and up axis to metres, +Y up."""
+def _animations(doc: dict, cache: dict, clip: int | None, moving: set[int],
+                baked: set[int], keep: bool) -> list[dict]:
+    """Animation 0 plays the cache, with the baked clip's channels that must move with it; the
+    source's other clips follow without anything that would fight it.
+
+    ``moving``: the baked nodes and their ancestors, whose motion the cache was placed against.
+    By default the baked clip's other channels (props, joints that carry something) join
+    animation 0 and its channels on removed joints go with them; with
+    ``--keep-source-animation`` every clip stays as it was, minus the channels on ``moving``
+    nodes, which only animation 0 drives.
+    """
+    sources = doc.get("animations", [])
+
+    def channels(animation: dict, wanted) -> list[tuple[dict, dict]]:
+        result = []
+        for channel in animation.get("channels", []):
+            node = channel.get("target", {}).get("node")
+            path = channel.get("target", {}).get("path")
+            if node in baked and path == "weights":
+                continue  # baked into the cache
+            if wanted(node):
+                result.append((channel, animation["samplers"][channel["sampler"]]))
+        return result
+
+    def add(animation: dict, pairs: list[tuple[dict, dict]]) -> None:
+        for channel, sampler in pairs:
+            animation["samplers"].append(sampler)
+            animation["channels"].append({**channel, "sampler": len(animation["samplers"]) - 1})
+
+    if clip is not None:
+        add(cache, channels(sources[clip], (lambda n: n in moving) if keep else
+                            (lambda n: True)))
+    result = [cache]
+    for index, animation in enumerate(sources):
+        if index == clip and not keep:
+            continue
+        pairs = channels(animation, lambda n: n not in moving)
+        if pairs:
+            kept = {key: value for key, value in animation.items()
+                    if key not in ("channels", "samplers")}
+            kept.update(channels=[], samplers=[])
+            add(kept, pairs)
+            result.append(kept)
+    return result
+
+
+def _fresh_document(baked: BakedScene, builder: BufferBuilder, fps: float) -> dict:
+    """A new asset whose root node maps the stage's units and up axis to metres, +Y up, with
+    a node per cache mesh named after its prim."""
+    stage = baked.scene.stage
     matrix = np.eye(4) * stage.meters_per_unit
     matrix[3, 3] = 1.0
     if stage.up_axis == "Z":  # (x, y, z) -> (x, z, -y), row-vector form
@@ -227,26 +320,50 @@ def _fresh_document(stage: StageInfo) -> tuple[dict, list[list]]:
         root["matrix"] = [float(v) for v in matrix.ravel()]
     doc = {"asset": {"version": "2.0", "generator": "volskin"}, "scene": 0,
            "scenes": [{"nodes": [0]}], "nodes": [root]}
-    return doc, [root["children"]]
+    builder.bind(doc)
+    if not baked.meshes:
+        return doc
+    times = baked.meshes[0].times
+    start = stage.start_time_code
+    offset = start if start is not None and math.isfinite(start) else \
+        _finite_times(times)[0]
+    for cache in baked.meshes:
+        name = cache.mesh.prim_path.rsplit("/", 1)[-1]
+        mesh = {"name": name, "primitives": []}
+        _add_cache_primitive(doc, builder, cache, mesh, None, baked.scene.source)
+        _finish_cache_mesh(mesh, times, baked.settings, fps, offset)
+        doc.setdefault("meshes", []).append(mesh)
+        doc["nodes"].append({"name": name, "mesh": len(doc["meshes"]) - 1})
+        root["children"].append(len(doc["nodes"]) - 1)
+    doc["animations"] = [_cache_animation(builder, times, fps, offset, root["children"])]
+    return doc
 
 
 # -- caches ---------------------------------------------------------------------------------
-def _add_cache(doc: dict, builder: BufferBuilder, cache: MeshCache, settings: dict,
-               fps: float, baked_source: Path) -> int:
-    """Add one cache mesh and its node; return the node index."""
-    mesh = cache.mesh
-    points = np.asarray(cache.points, np.float32)
+def _finite_times(times: np.ndarray) -> np.ndarray:
+    """Frame numbers as written (USD's default time, NaN, becomes 0)."""
+    return np.where(np.isfinite(times), times, 0.0)
+
+
+def _add_cache_primitive(doc: dict, builder: BufferBuilder, cache: MeshCache, mesh: dict,
+                         to_local, baked_source: Path) -> None:
+    """Append one cache primitive to ``mesh``: the base shape and a morph target per frame,
+    in the node's own space (``to_local(points, normals, frame)``; None: as baked)."""
+    source_mesh = cache.mesh
     primitive = _primitive(doc, builder, cache)
     attributes = primitive["attributes"]
     with np.errstate(over="ignore", invalid="ignore"):
-        base = np.asarray(mesh.rest_points if mesh.bind_shape is None else mesh.bind_shape,
-                          np.float32)
+        base = np.asarray(source_mesh.rest_points if source_mesh.bind_shape is None
+                          else source_mesh.bind_shape, np.float64)
+    normals = _vertex_normals(cache)
+    base_normals = None if normals is None else np.asarray(source_mesh.normals, np.float64)
+    if to_local is not None:
+        base, base_normals = to_local(base, base_normals, None)
+    base = base.astype(np.float32)
     _check_finite(baked_source, cache, None, base)
     attributes["POSITION"] = builder.add_accessor(base, target="vertex", bounds=True)
-    normals = _vertex_normals(cache)
-    base_normals = None
-    if normals is not None:
-        base_normals = _unit(np.asarray(mesh.normals, np.float64))
+    if base_normals is not None:
+        base_normals = _unit(base_normals)
         attributes["NORMAL"] = builder.add_accessor(base_normals, target="vertex")
     if cache.point_gamma is not None:
         attributes[GAMMA_ATTRIBUTE] = builder.add_accessor(
@@ -255,33 +372,47 @@ def _add_cache(doc: dict, builder: BufferBuilder, cache: MeshCache, settings: di
         attributes["COLOR_0"] = builder.add_accessor(
             np.clip(np.asarray(cache.point_colors, np.float32), 0, 1), target="vertex")
     targets = []
-    for frame in range(len(points)):
+    for frame in range(len(cache.points)):
+        points = cache.points[frame]
+        frame_normals = None if normals is None else normals[frame]
+        if to_local is not None:
+            with np.errstate(over="ignore", invalid="ignore"):
+                points, frame_normals = to_local(points.astype(np.float64), frame_normals,
+                                                 frame)
+            frame_normals = None if frame_normals is None else _unit(frame_normals)
+        points = np.asarray(points, np.float32)
         with np.errstate(over="ignore", invalid="ignore"):
-            delta = points[frame] - base
-            normal_delta = None if normals is None else normals[frame] - base_normals
-        _check_finite(baked_source, cache, frame, points[frame], delta, normal_delta)
+            delta = points - base
+            normal_delta = None if frame_normals is None else frame_normals - base_normals
+        _check_finite(baked_source, cache, frame, points, delta, normal_delta)
         target = {"POSITION": builder.add_accessor(delta, target="vertex", bounds=True)}
         if normal_delta is not None:
             target["NORMAL"] = builder.add_accessor(normal_delta, target="vertex")
         targets.append(target)
     primitive["targets"] = targets
-    frames = [float(t) if np.isfinite(t) else 0.0 for t in cache.times]
-    record = {"frames": frames, "seconds": [(f - frames[0]) / fps for f in frames],
-              "fps": fps, "source": mesh.prim_path, "settings": _jsonable(settings)}
-    if cache.face_regions is not None and mesh.kind == MESH:
+    record = {"source": source_mesh.prim_path}
+    if cache.face_regions is not None and source_mesh.kind == MESH:
         regions = np.repeat(np.asarray(cache.face_regions, np.uint32),
-                            np.maximum(mesh.face_vertex_counts - 2, 0))
+                            np.maximum(source_mesh.face_vertex_counts - 2, 0))
         record["faceRegionsAccessor"] = builder.add_accessor(regions)
-    if cache.face_zones is not None and mesh.kind == MESH:
+    if cache.face_zones is not None and source_mesh.kind == MESH:
         zones = np.repeat(np.asarray(cache.face_zones, np.uint32),
-                          np.maximum(mesh.face_vertex_counts - 2, 0))
+                          np.maximum(source_mesh.face_vertex_counts - 2, 0))
         record["faceZonesAccessor"] = builder.add_accessor(zones)
-    name = mesh.prim_path.strip("/").replace("/", "_") + "_volskin"
-    doc.setdefault("meshes", []).append({
-        "name": name, "primitives": [primitive],
-        "extras": {"targetNames": [f"frame {f:g}" for f in frames], "volskin": record}})
-    doc.setdefault("nodes", []).append({"name": name, "mesh": len(doc["meshes"]) - 1})
-    return len(doc["nodes"]) - 1
+    primitive["extras"] = {"volskin": record}
+    mesh["primitives"].append(primitive)
+
+
+def _finish_cache_mesh(mesh: dict, times: np.ndarray, settings: dict, fps: float,
+                       offset: float) -> None:
+    """The mesh's record: the frames, their key times and the settings that baked them."""
+    frames = [float(f) for f in _finite_times(times)]
+    mesh["extras"] = {
+        "targetNames": [f"frame {f:g}" for f in frames],
+        "volskin": {"layout": "cache", "frames": frames,
+                    "seconds": [(f - offset) / fps for f in frames], "fps": fps,
+                    "sources": [p["extras"]["volskin"]["source"] for p in mesh["primitives"]],
+                    "settings": _jsonable(settings)}}
 
 
 def _check_finite(source: Path, cache: MeshCache, frame: int | None,
@@ -298,7 +429,7 @@ def _primitive(doc: dict, builder: BufferBuilder, cache: MeshCache) -> dict:
     """The output primitive: the source's (minus skinning and morphs) or built from topology."""
     mesh = cache.mesh
     if mesh.source_ref and doc.get("meshes") and mesh.source_ref[1] < len(doc["meshes"]):
-        _, mesh_index, k = mesh.source_ref
+        _, mesh_index, k, _ = mesh.source_ref
         source = doc["meshes"][mesh_index]["primitives"][k]
         kept = {name: accessor for name, accessor in source["attributes"].items()
                 if not DROPPED_ATTRIBUTES.match(name)}
@@ -326,19 +457,19 @@ def _unit(normals: np.ndarray) -> np.ndarray:
     return (normals / np.where(lengths > 0, lengths, 1.0)).astype(np.float32)
 
 
-def _add_animation(doc: dict, builder: BufferBuilder, times: np.ndarray, fps: float,
-                   nodes: list[int]) -> None:
-    """STEP weights, one-hot per key; the (T·T) output is sparse: T ones at k·(T + 1)."""
-    frames = np.where(np.isfinite(times), times, 0.0)
-    seconds = ((frames - frames[0]) / fps).astype(np.float32)
+def _cache_animation(builder: BufferBuilder, times: np.ndarray, fps: float, offset: float,
+                     nodes: list[int]) -> dict:
+    """The ``volskin`` animation: LINEAR weights, one-hot at each frame's key (so a viewer
+    blends neighbouring frames between keys); the (T·T) output is sparse: T ones at k·(T + 1).
+    """
+    seconds = ((_finite_times(times) - offset) / fps).astype(np.float32)
     count = len(seconds)
     keys = builder.add_accessor(seconds, bounds=True)
     weights = builder.add_sparse_ones(count * count, np.arange(count) * (count + 1))
-    samplers = [{"input": keys, "output": weights, "interpolation": "STEP"} for _ in nodes]
+    samplers = [{"input": keys, "output": weights, "interpolation": "LINEAR"} for _ in nodes]
     channels = [{"sampler": i, "target": {"node": node, "path": "weights"}}
                 for i, node in enumerate(nodes)]
-    doc.setdefault("animations", []).append(
-        {"name": ANIMATION_NAME, "samplers": samplers, "channels": channels})
+    return {"name": ANIMATION_NAME, "samplers": samplers, "channels": channels}
 
 
 def _jsonable(value):

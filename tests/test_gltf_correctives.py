@@ -1,0 +1,110 @@
+"""``--gltf-layout correctives``: the input still skinned, plus a few corrective morph targets.
+
+The output is evaluated by the glTF specification's formula (morph, then skin) in
+tests/gltf_reference.py, independently of the writer, against the same bake written as USD
+(read by usd-core) and against volumes computed by tests/independent.py.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import KHRONOS, OPENUSD, run_cli
+from gltf_reference import Reference
+from independent import region_volumes, shell_labels, weld
+from pxr import Usd, UsdGeom
+from test_gltf_write import unused_or_errors
+
+FPS = 24.0
+
+
+def corrected_frames(sample, tmp_path) -> dict[float, np.ndarray]:
+    """{frame: points} of the default bake of ``sample``, written as USD and read by usd-core."""
+    target = tmp_path / "cache.usda"
+    run_cli("bake", sample, target, "-q", "--progress", "none", check=True)
+    stage = Usd.Stage.Open(str(target))
+    (prim,) = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+    points = UsdGeom.Mesh(prim).GetPointsAttr()
+    return {t: np.array(points.Get(t), np.float64) for t in points.GetTimeSamples()}
+
+
+def bake_correctives(sample, tmp_path, *args) -> tuple[Reference, dict]:
+    target = tmp_path / "correctives.glb"
+    run_cli("bake", sample, target, "--gltf-layout", "correctives", "--report",
+            tmp_path / "report.json", "-q", "--progress", "none", *args, check=True)
+    assert unused_or_errors(target) == []
+    return Reference(target), json.loads((tmp_path / "report.json").read_text())
+
+
+@pytest.mark.parametrize("name", ["CesiumMan", "RiggedFigure"])
+def test_correctives_replay_the_bake_within_tolerance_and_keep_every_volume(name, tmp_path):
+    sample = KHRONOS / f"{name}.gltf"
+    expected = corrected_frames(sample, tmp_path)
+    out, report = bake_correctives(sample, tmp_path)
+    source = Reference(sample)
+    # Still skinned: the same skin, joints and clip, plus one weights channel in that clip.
+    (node,) = source.skinned_nodes()
+    assert out.gltf.nodes[node].skin == source.gltf.nodes[node].skin
+    assert len(out.gltf.skins) == len(source.gltf.skins)
+    (clip,) = out.gltf.animations
+    assert len(clip.channels) == len(source.gltf.animations[0].channels) + 1
+    (channel,) = [c for c in clip.channels if c.target.path == "weights"]
+    assert channel.target.node == node
+    sampler = clip.samplers[channel.sampler]
+    assert sampler.interpolation == "LINEAR"
+    np.testing.assert_allclose(out.accessor(sampler.input)[:, 0],
+                               np.array(sorted(expected)) / FPS, atol=1e-6)
+    mesh = out.gltf.meshes[out.gltf.nodes[node].mesh]
+    record = mesh.extras["volskin"]
+    count = record["targets"]
+    assert 0 < count < len(expected) and len(mesh.primitives[0].targets) == count
+    assert report["meshes"][0]["output"] == {"gltf_layout": "correctives",
+                                             "corrective_targets": count,
+                                             "corrective_error": record["error"]}
+    # The spec formula at every baked frame: the corrected points within the tolerance.
+    primitive = source.gltf.meshes[source.gltf.nodes[node].mesh].primitives[0]
+    rest = source.accessor(primitive.attributes.POSITION)
+    triangles = source.accessor(primitive.indices).astype(np.int64).ravel()
+    counts = np.full(len(triangles) // 3, 3)
+    welded = weld(rest, 1e-6 * np.linalg.norm(np.ptp(rest, axis=0)))
+    shells = shell_labels(counts, triangles, welded)
+    rest_volumes = region_volumes(rest, counts, triangles, shells, welded)
+    worst = worst_volume = 0.0
+    for frame, points in expected.items():
+        shown = out.world_positions(node, 0, frame / FPS)
+        diagonal = np.linalg.norm(np.ptp(points, axis=0))
+        worst = max(worst, np.linalg.norm(shown - points, axis=1).max() / diagonal)
+        volumes = region_volumes(shown, counts, triangles, shells, welded)
+        worst_volume = max(worst_volume, max(abs(volumes[s] / rest_volumes[s] - 1)
+                                             for s in rest_volumes))
+    assert worst <= 1e-3 and worst == pytest.approx(record["error"], abs=1e-6)
+    assert worst_volume < 1e-4
+    if name == "CesiumMan":  # 49 frames in less than twice the input's bytes
+        assert len(expected) == 49
+        assert (tmp_path / "correctives.glb").stat().st_size < 2 * sample.stat().st_size
+
+
+def test_all_targets_reproduce_the_bake_exactly(tmp_path):
+    """With a zero tolerance every frame's correction is kept: the file is the bake."""
+    sample = KHRONOS / "RiggedSimple.gltf"
+    expected = corrected_frames(sample, tmp_path)
+    out, _ = bake_correctives(sample, tmp_path, "--corrective-tolerance", "0")
+    (node,) = out.skinned_nodes()
+    record = out.gltf.meshes[out.gltf.nodes[node].mesh].extras["volskin"]
+    assert record["targets"] == len(expected) and record["error"] < 1e-6
+    for frame, points in expected.items():
+        diagonal = np.linalg.norm(np.ptp(points, axis=0))
+        shown = out.world_positions(node, 0, frame / FPS)
+        assert np.linalg.norm(shown - points, axis=1).max() < 1e-6 * diagonal
+
+
+def test_correctives_need_a_gltf_input(tmp_path):
+    result = run_cli("bake", OPENUSD / "skinnedArm.usda", tmp_path / "o.glb", "--gltf-layout",
+                     "correctives", "--progress", "none")
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        "volskin: error: --gltf-layout correctives needs a glTF input and a glTF output (USD "
+        "skeletons are not written to glTF)"]
+    assert list(tmp_path.iterdir()) == []

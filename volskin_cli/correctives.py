@@ -1,0 +1,205 @@
+"""Compact corrective morph targets for engines that play the skin themselves (method.md §9).
+
+An engine skins ``POSITION + Σ c_i · T_i`` with linear blend skinning, so a correction must be
+expressed before skinning. Per point ``v`` and frame ``t`` the skin is the affine map
+``x ↦ x · A_v + b_v`` with ``[A_v; b_v] = Σ_k w_k · M_{j_k}(t)`` (Gf row-vector form); the
+pre-skinning position that lands on the corrected point ``X`` is ``q = (X − b_v) · A_v⁻¹``, and
+the frame's correction is ``D_t = q − pre_t`` (``pre_t``: the pre-skinning points the engine
+has without the correctives). This holds whatever skinned the bake (hybrid, dual quaternions):
+the corrective carries the corrected points minus the engine's linear skin.
+
+The frames' corrections ``D`` (T × 3V) are compressed by a truncated SVD: K targets (scaled so
+that their weights stay within [−1, 1]) and a (T, K) weight track. A truncation error that is
+small per point still adds up over a surface, so each frame's K weights are then refitted
+(minimum-norm Gauss–Newton) so that every shell (welded connected piece) of the shown surface
+has the corrected surface's volume again. K is the smallest count whose error as the engine
+shows it (float32 targets and weights, then skinned) stays within ``tolerance`` of each frame's
+bounding-box diagonal. Pure numpy/scipy, no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+VOLUME_STEPS = 4  # Gauss–Newton steps of the per-frame volume refit
+
+
+@dataclass(frozen=True)
+class Part:
+    """One mesh part sharing the weight track (a glTF primitive of one node).
+
+    ``corrected`` (T, V, 3): the baked points; ``pre_skin`` (T, V, 3) or (V, 3): what the engine
+    skins without correctives; ``skinning_xforms`` (T, J, 4, 4) Gf form; ``joint_indices`` and
+    ``joint_weights`` (V, K): the influences the engine uses; ``triangles`` (F, 3): the
+    surface whose shells keep their volume (empty: none).
+    """
+
+    corrected: np.ndarray
+    pre_skin: np.ndarray
+    skinning_xforms: np.ndarray
+    joint_indices: np.ndarray
+    joint_weights: np.ndarray
+    triangles: np.ndarray
+
+    def shells(self) -> list[np.ndarray]:
+        """The triangles of each connected piece, points welded where they coincide at rest."""
+        triangles = np.asarray(self.triangles, np.int64).reshape(-1, 3)
+        if not len(triangles):
+            return []
+        _, welded = np.unique(np.asarray(self.pre(0)), axis=0, return_inverse=True)
+        corners = welded.ravel()[triangles]
+        count = int(welded.max()) + 1
+        edges = coo_matrix((np.ones(2 * len(corners)),
+                            (np.r_[corners[:, 0], corners[:, 1]],
+                             np.r_[corners[:, 1], corners[:, 2]])), shape=(count, count))
+        _, labels = connected_components(edges, directed=False)
+        face_labels = labels[corners[:, 0]]
+        return [triangles[face_labels == label] for label in np.unique(face_labels)]
+
+    def skin(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """(V, 3, 3) linear parts and (V, 3) offsets of each point's blended transform."""
+        blended = np.einsum("vk,vkij->vij", np.asarray(self.joint_weights, np.float64),
+                            self.skinning_xforms[frame][self.joint_indices])
+        return blended[:, :3, :3], blended[:, 3, :3]
+
+    def pre(self, frame: int) -> np.ndarray:
+        pre = np.asarray(self.pre_skin, np.float64)
+        return pre if pre.ndim == 2 else pre[frame]
+
+
+@dataclass(frozen=True)
+class Correctives:
+    """K targets per part, the (T, K) weights, and the error the engine will show."""
+
+    targets: tuple[np.ndarray, ...]  # per part (K, V, 3) float32
+    weights: np.ndarray  # (T, K) float32
+    error: float  # worst |shown − corrected| / the frame's bbox diagonal
+    tolerance: float
+
+    @property
+    def count(self) -> int:
+        return self.weights.shape[1]
+
+
+def bind_space_corrections(part: Part) -> np.ndarray:
+    """(T, V, 3) ``D_t``: per point, the baked point mapped back through the inverse of its
+    linear-blend transform, minus the engine's pre-skinning point (least squares where the
+    transform is singular, e.g. a point without weights)."""
+    frames, count = part.corrected.shape[:2]
+    result = np.empty((frames, count, 3))
+    for t in range(frames):
+        linear, offset = part.skin(t)
+        residual = np.asarray(part.corrected[t], np.float64) - offset
+        scale = np.abs(linear).max(axis=(1, 2))
+        regular = np.abs(np.linalg.det(linear)) > 1e-9 * np.maximum(scale, 1e-300) ** 3
+        solved = np.empty((count, 3))
+        # x · A = r  <=>  Aᵀ · xᵀ = rᵀ
+        solved[regular] = np.linalg.solve(np.swapaxes(linear[regular], 1, 2),
+                                          residual[regular][..., None])[..., 0]
+        if not regular.all():
+            solved[~regular] = np.einsum("vi,vij->vj", residual[~regular],
+                                         np.linalg.pinv(linear[~regular]))
+        result[t] = solved - part.pre(t)
+    return result
+
+
+def compress(parts: list[Part], tolerance: float) -> Correctives:
+    """The fewest SVD targets of the parts' stacked corrections within ``tolerance``, their
+    weights refitted per frame to the corrected shells' volumes."""
+    corrections = [bind_space_corrections(part) for part in parts]
+    frames = len(corrections[0])
+    matrix = np.concatenate([c.reshape(frames, -1) for c in corrections], axis=1)
+    u, s, vt = np.linalg.svd(matrix, full_matrices=False)
+    peak = np.abs(u).max(axis=0)
+    peak = np.where(peak > 0, peak, 1.0)
+    weights = u / peak
+    targets = ((s * peak)[:, None] * vt).astype(np.float32)
+    splits = np.cumsum([c[0].size for c in corrections])[:-1]
+    diagonals = _diagonals(np.concatenate([part.corrected for part in parts], axis=1))
+    shells = [part.shells() for part in parts]
+
+    def shown(k: int, t: int, frame_weights: np.ndarray) -> list[tuple[np.ndarray, list]]:
+        """Per part: the engine's points at frame ``t`` and their derivatives by weight."""
+        result = []
+        for part, block in zip(parts, np.split(np.asarray(targets[:k], np.float64), splits,
+                                               axis=1), strict=True):
+            linear, offset = part.skin(t)
+            base = part.pre(t).astype(np.float32).astype(np.float64)
+            moved = [np.einsum("vi,vij->vj", b.reshape(-1, 3), linear) for b in block]
+            points = np.einsum("vi,vij->vj", base, linear) + offset
+            for weight, direction in zip(frame_weights, moved, strict=True):
+                points = points + weight * direction
+            result.append((points, moved))
+        return result
+
+    def refit(k: int, t: int) -> np.ndarray:
+        """Frame ``t``'s weights, moved as little as possible to give every shell the
+        corrected points' volume (float32, as stored)."""
+        frame_weights = np.array(weights[t, :k], np.float64)
+        wanted = [_volume(np.asarray(part.corrected[t], np.float64), shell)
+                  for part, part_shells in zip(parts, shells, strict=True)
+                  for shell in part_shells]
+        for _ in range(VOLUME_STEPS if k and wanted else 0):
+            rows, misses = [], []
+            for (points, moved), part_shells in zip(shown(k, t, frame_weights), shells,
+                                                    strict=True):
+                for shell in part_shells:
+                    gradient = _volume_gradient(points, shell)
+                    rows.append([float(np.sum(gradient * m)) for m in moved])
+                    misses.append(_volume(points, shell))
+            residual = np.array(wanted) - np.array(misses)
+            if np.all(np.abs(residual) <= 1e-12 * np.maximum(np.abs(wanted), 1e-300)):
+                break
+            step, *_ = np.linalg.lstsq(np.array(rows), residual, rcond=None)
+            frame_weights += step
+        return frame_weights.astype(np.float32)
+
+    def error(k: int) -> tuple[float, np.ndarray]:
+        fitted = np.array([refit(k, t) for t in range(frames)], np.float32).reshape(frames, k)
+        worst = 0.0
+        for t in range(frames):
+            for (points, _), part in zip(shown(k, t, fitted[t].astype(np.float64)), parts,
+                                         strict=True):
+                miss = np.linalg.norm(points - part.corrected[t], axis=1).max(initial=0.0)
+                worst = max(worst, float(miss) / diagonals[t])
+        return worst, fitted
+
+    low, high = 0, len(s)
+    best, best_weights = error(high)
+    if best <= tolerance:
+        while low < high:  # the smallest k within tolerance (the error falls with k)
+            middle = (low + high) // 2
+            found, found_weights = error(middle)
+            if found <= tolerance:
+                high, best, best_weights = middle, found, found_weights
+            else:
+                low = middle + 1
+    per_part = np.split(targets[:high], splits, axis=1)
+    return Correctives(targets=tuple(t.reshape(high, -1, 3) for t in per_part),
+                       weights=best_weights, error=best, tolerance=tolerance)
+
+
+def _volume(points: np.ndarray, triangles: np.ndarray) -> float:
+    """Signed volume enclosed by ``triangles`` (method.md §3, uncapped: a closed shell)."""
+    a, b, c = (points[triangles[:, i]] for i in range(3))
+    return float(np.einsum("ij,ij->", a, np.cross(b, c))) / 6.0
+
+
+def _volume_gradient(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(V, 3) derivative of ``_volume`` by each point."""
+    gradient = np.zeros_like(points)
+    a, b, c = (points[triangles[:, i]] for i in range(3))
+    for corner, (p, q) in enumerate(((b, c), (c, a), (a, b))):
+        np.add.at(gradient, triangles[:, corner], np.cross(p, q) / 6.0)
+    return gradient
+
+
+def _diagonals(points: np.ndarray) -> np.ndarray:
+    """(T,) bounding-box diagonal per frame (1 where the points coincide)."""
+    points = np.asarray(points, np.float64)
+    diagonal = np.linalg.norm(points.max(axis=1) - points.min(axis=1), axis=1)
+    return np.where(diagonal > 0, diagonal, 1.0)
