@@ -353,3 +353,26 @@ def test_the_writer_never_publishes_a_non_finite_point(bad, tmp_path):
         with pytest.raises(InputError, match="not finite at frame 2"):
             write_baked(BakedScene(scene=scene, meshes=(cache,)), out / name)
     assert list(out.iterdir()) == []
+
+
+def test_provenance_is_recorded_and_deterministic(tmp_path):
+    """asset.extras.volskin names the version, the effective settings, the input by path and
+    SHA-256 and the frames; two bakes of the same input give the same bytes."""
+    import volskin_cli
+
+    source = KHRONOS / "RiggedSimple.gltf"
+    first, second = tmp_path / "a.glb", tmp_path / "b.glb"
+    for target in (first, second):
+        run_cli("bake", source, target, "--frames", "1-4", "--preset", "organic",
+                "--progress", "none", "-q", check=True)
+    assert first.read_bytes() == second.read_bytes()
+    doc, _ = glb_chunks(first)
+    provenance = doc["asset"]["extras"]["volskin"]
+    assert provenance["version"] == volskin_cli.__version__
+    assert provenance["input"] == {"path": str(source),
+                                   "sha256": hashlib.sha256(source.read_bytes()).hexdigest()}
+    assert provenance["frames"] == [1.0, 2.0, 3.0, 4.0]
+    assert provenance["settings"]["frames"] == [1.0, 2.0, 3.0, 4.0]
+    assert provenance["settings"]["gltf_layout"] == "cache"
+    organic = json.loads(json.dumps(volskin_cli.load_settings(preset="organic").describe()))
+    assert {k: provenance["settings"][k] for k in organic} == organic

@@ -179,7 +179,8 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
             else:
                 low = middle + 1
     per_part = np.split(targets[:high], splits, axis=1)
-    return Correctives(targets=tuple(t.reshape(high, -1, 3) for t in per_part),
+    return Correctives(targets=tuple(t.reshape(high, len(part.corrected[0]), 3)
+                                     for t, part in zip(per_part, parts, strict=True)),
                        weights=best_weights, error=best, tolerance=tolerance)
 
 
