@@ -320,6 +320,10 @@ def _ignored_options(scene: Scene, options: BakeOptions) -> list[str]:
     warnings = []
     if scene.format == "usd" and options.animation is not None:
         warnings.append("--animation applies to glTF input only; ignored for USD")
+    if options.keep_source_animation and (scene.format != "gltf"
+                                          or options.gltf_layout != "cache"):
+        warnings.append("--keep-source-animation applies to glTF caches from glTF input "
+                        "only; ignored")
     start, end = scene.stage.start_time_code, scene.stage.end_time_code
     if options.frames and start is not None and end is not None:
         outside = [f for f in options.frames if not start <= f <= end]

@@ -1,4 +1,4 @@
-"""Compact corrective morph targets for engines that play the skin themselves (method.md §9).
+"""Compact corrective morph targets for engines that play the skin themselves (method.md §10).
 
 An engine skins ``POSITION + Σ c_i · T_i`` with linear blend skinning, so a correction must be
 expressed before skinning. Per point ``v`` and frame ``t`` the skin is the affine map
