@@ -376,3 +376,57 @@ def test_provenance_is_recorded_and_deterministic(tmp_path):
     assert provenance["settings"]["gltf_layout"] == "cache"
     organic = json.loads(json.dumps(volskin_cli.load_settings(preset="organic").describe()))
     assert {k: provenance["settings"][k] for k in organic} == organic
+
+
+def test_usd_placement_becomes_the_gltf_node_hierarchy(tmp_path):
+    """A character placed at (5, 0, 0) under an animated /World/chars (translate and rotate)
+    under a rotated, scaled /World, on a Z-up centimetre stage: per frame, the world-space
+    points of the input (usd-core's ComputeLocalToWorldTransform × the baked points) are the
+    output's (the spec evaluator, node transforms included) after glTF's metres and +Y."""
+    from pxr import Gf
+
+    shot = tmp_path / "shot.usda"
+    stage = Usd.Stage.CreateNew(str(shot))
+    UsdGeom.SetStageUpAxis(stage, "Z")
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(10)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    world.AddRotateZOp().Set(180.0)
+    world.AddScaleOp().Set(Gf.Vec3f(2, 2, 2))
+    chars = UsdGeom.Xform.Define(stage, "/World/chars")
+    translate, rotate = chars.AddTranslateOp(), chars.AddRotateXOp()
+    for time, offset, angle in ((1, (0, 0, 0), 0.0), (10, (0, 30, 10), 90.0)):
+        translate.Set(Gf.Vec3d(*offset), time)
+        rotate.Set(angle, time)
+    arm = stage.DefinePrim("/World/chars/arm")
+    arm.GetReferences().AddReference(str(OPENUSD / "skinnedArm.usda"))
+    UsdGeom.Xformable(arm).AddTranslateOp().Set(Gf.Vec3d(5, 0, 0))
+    stage.Save()
+    out = bake(shot, tmp_path / "out.glb")
+    assert unused_or_errors(tmp_path / "out.glb") == []
+    run_cli("bake", shot, tmp_path / "out.usda", "--method", "none", "--progress", "none",
+            check=True)
+    baked = Usd.Stage.Open(str(tmp_path / "out.usda"))
+    points = UsdGeom.Mesh(baked.GetPrimAtPath("/World/chars/arm/Arm")).GetPointsAttr()
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/chars/arm/Arm"))
+    (node, k), = cache_nodes(out).values()
+    chain = [out.gltf.nodes[i].name for i in reversed(ancestors(out, node))]
+    assert chain + [out.gltf.nodes[node].name] == ["volskin_stage", "World", "chars", "arm",
+                                                   "Arm"]
+    z_up_cm = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]]) * 0.01  # row form, to +Y metres
+    times = points.GetTimeSamples()
+    assert len(times) == 10
+    for time in times:
+        to_world = np.array(mesh.ComputeLocalToWorldTransform(time))
+        local = np.array(points.Get(time), np.float64)
+        expected = (local @ to_world[:3, :3] + to_world[3, :3]) @ z_up_cm
+        shown = out.world_positions(node, k, (time - 1) / 24)
+        np.testing.assert_allclose(shown, expected, atol=1e-6 * np.abs(expected).max())
+
+
+def test_keep_source_animation_warns_where_it_does_not_apply(tmp_path):
+    result = run_cli("bake", OPENUSD / "skinnedArm.usda", tmp_path / "o.glb", "--method",
+                     "none", "--progress", "none", "--keep-source-animation", check=True)
+    assert "volskin: warning: --keep-source-animation applies to glTF caches from glTF input " \
+           "only; ignored" in result.stderr

@@ -57,6 +57,24 @@ def _frozen(array: np.ndarray | None, dtype, shape: tuple, name: str) -> np.ndar
 
 
 @dataclass(frozen=True, eq=False)
+class Placement:
+    """Where a prim sits in its scene, for writers that rebuild the hierarchy.
+
+    ``paths``: the prim's outermost placed ancestor down to the prim itself (the chain starts
+    below any prim that resets the transform stack); ``local_xforms`` (N, T, 4, 4): each one's
+    transform relative to the one before it at the prim's times, so that their product, innermost
+    first, is the prim's local-to-world transform.
+    """
+
+    paths: tuple[str, ...]
+    local_xforms: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "local_xforms", _frozen(
+            self.local_xforms, np.float64, (len(self.paths), -1, 4, 4), "local_xforms"))
+
+
+@dataclass(frozen=True, eq=False)
 class SkinnedMesh:
     """One skinned point-based prim (mesh, curves or points) and its animation over ``times``.
 
@@ -87,6 +105,7 @@ class SkinnedMesh:
       own format's input.
     - ``bind_shape`` (V, 3) float64 or None: the bind-pose shape in skeleton space when it is not
       ``rest_points · geom_bind`` (glTF with dequantization or scale folded into the IBMs).
+    - ``placement``: the prim's ancestors and transforms (USD), or None.
     """
 
     prim_path: str
@@ -111,6 +130,7 @@ class SkinnedMesh:
     posed_rest_normals: np.ndarray | None = None
     source_ref: tuple = ()
     bind_shape: np.ndarray | None = None
+    placement: Placement | None = None
 
     def __post_init__(self) -> None:
         v = len(self.rest_points)

@@ -11,8 +11,9 @@ baked node carries its cache in its own space (its transform now applies), and t
 joints, meshes and clips that drive nothing any more are removed (``gltf_compact``), unless
 ``keep_source_animation`` keeps the joints and clips (never fighting the cache). With the
 ``correctives`` layout the mesh stays skinned instead (``gltf_correctives``). A USD input gets a
-fresh asset, triangulated, under a root node that converts the stage's units and up axis to
-glTF's metres and +Y. ``asset.extras.volskin`` records the bake's provenance.
+fresh asset, triangulated: the baked prims and their ancestors as nodes (``model.Placement``),
+under a root node that converts the stage's units and up axis to glTF's metres and +Y.
+``asset.extras.volskin`` records the bake's provenance.
 """
 
 from __future__ import annotations
@@ -308,14 +309,15 @@ def _animations(doc: dict, cache: dict, clip: int | None, moving: set[int],
 
 
 def _fresh_document(baked: BakedScene, builder: BufferBuilder, fps: float) -> dict:
-    """A new asset whose root node maps the stage's units and up axis to metres, +Y up, with
-    a node per cache mesh named after its prim."""
+    """A new asset whose root node maps the stage's units and up axis to metres, +Y up, under
+    which each baked prim and its ancestors become nodes named after the prims, with their
+    transforms (a matrix when static, animated TRS in animation 0 otherwise)."""
     stage = baked.scene.stage
     matrix = np.eye(4) * stage.meters_per_unit
     matrix[3, 3] = 1.0
     if stage.up_axis == "Z":  # (x, y, z) -> (x, z, -y), row-vector form
         matrix[:3, :3] = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]]) * stage.meters_per_unit
-    root = {"name": "volskin_stage", "children": []}
+    root = {"name": "volskin_stage"}
     if not np.allclose(matrix, np.eye(4)):
         root["matrix"] = [float(v) for v in matrix.ravel()]
     doc = {"asset": {"version": "2.0", "generator": "volskin"}, "scene": 0,
@@ -327,16 +329,100 @@ def _fresh_document(baked: BakedScene, builder: BufferBuilder, fps: float) -> di
     start = stage.start_time_code
     offset = start if start is not None and math.isfinite(start) else \
         _finite_times(times)[0]
+    node_of: dict[str, int] = {}
+    placed: list[tuple[int, str, np.ndarray]] = []
+    mesh_nodes = []
     for cache in baked.meshes:
+        placement = cache.mesh.placement
+        paths = (cache.mesh.prim_path,) if placement is None else placement.paths
+        parent = 0
+        for k, path in enumerate(paths):
+            if path not in node_of:
+                doc["nodes"].append({"name": path.rsplit("/", 1)[-1]})
+                node_of[path] = len(doc["nodes"]) - 1
+                doc["nodes"][parent].setdefault("children", []).append(node_of[path])
+                if placement is not None:
+                    placed.append((node_of[path], path, placement.local_xforms[k]))
+            parent = node_of[path]
         name = cache.mesh.prim_path.rsplit("/", 1)[-1]
         mesh = {"name": name, "primitives": []}
         _add_cache_primitive(doc, builder, cache, mesh, None, baked.scene.source)
         _finish_cache_mesh(mesh, times, baked.settings, fps, offset)
         doc.setdefault("meshes", []).append(mesh)
-        doc["nodes"].append({"name": name, "mesh": len(doc["meshes"]) - 1})
-        root["children"].append(len(doc["nodes"]) - 1)
-    doc["animations"] = [_cache_animation(builder, times, fps, offset, root["children"])]
+        doc["nodes"][parent]["mesh"] = len(doc["meshes"]) - 1
+        mesh_nodes.append(parent)
+    animation = _cache_animation(builder, times, fps, offset, mesh_nodes)
+    keys = animation["samplers"][0]["input"]
+    for node, path, local in placed:
+        _place_node(doc["nodes"], node, local, builder, animation, keys,
+                    lambda problem, path=path: InputError(baked.scene.source, problem,
+                                                          prim=path))
+    doc["animations"] = [animation]
     return doc
+
+
+def _place_node(nodes: list[dict], index: int, local: np.ndarray, builder: BufferBuilder,
+                animation: dict, keys: int, error) -> None:
+    """Give node ``index`` the (T, 4, 4) local transforms: a matrix when they never change,
+    else translation, rotation and scale, the changing ones animated (LINEAR at the cache's
+    keys); ``error(problem)`` names the prim when glTF cannot animate the transform."""
+    node = nodes[index]
+    scale = max(float(np.abs(local).max()), 1.0)
+    if np.allclose(local, local[0], rtol=0, atol=1e-12 * scale):
+        if not np.allclose(local[0], np.eye(4), rtol=0, atol=1e-12):
+            node["matrix"] = [float(v) for v in local[0].ravel()]
+        return
+    linear = local[:, :3, :3]
+    scales = np.linalg.norm(linear, axis=2)
+    scales[:, 0] *= np.sign(np.linalg.det(linear))
+    if not (np.abs(scales) > 1e-12 * scale).all():
+        raise error("an animated transform has a zero scale: glTF cannot animate it")
+    rotations = linear / scales[:, :, None]
+    off = np.abs(rotations @ np.swapaxes(rotations, 1, 2) - np.eye(3)).max(axis=(1, 2))
+    if (off > 1e-6).any():
+        raise error("an animated transform has a shear (at frame index "
+                    f"{int(np.argmax(off > 1e-6))}): glTF animates translation, rotation and "
+                    "scale only")
+    parts = {"translation": local[:, 3, :3], "rotation": _quaternions(rotations),
+             "scale": scales}
+    defaults = {"translation": [0, 0, 0], "rotation": [0, 0, 0, 1], "scale": [1, 1, 1]}
+    for path, values in parts.items():
+        if np.allclose(values, values[0], rtol=0, atol=1e-12 * scale):
+            if not np.allclose(values[0], defaults[path], rtol=0, atol=1e-12):
+                node[path] = [float(v) for v in values[0]]
+            continue
+        animation["samplers"].append({"input": keys, "interpolation": "LINEAR",
+                                      "output": builder.add_accessor(values.astype(np.float32))})
+        animation["channels"].append({"sampler": len(animation["samplers"]) - 1,
+                                      "target": {"node": index, "path": path}})
+
+
+def _quaternions(rotations: np.ndarray) -> np.ndarray:
+    """(T, 4) unit ``[x, y, z, w]`` of (T, 3, 3) row-vector rotations (Shepperd's method: from
+    the largest of w², x², y², z², so half turns are exact), each on the same side as the one
+    before (so that interpolation takes the short way)."""
+    quats = np.empty((len(rotations), 4))
+    for t, row_form in enumerate(rotations):
+        c = row_form.T  # column form
+        trace = np.trace(c)
+        k = int(np.argmax([trace, c[0, 0], c[1, 1], c[2, 2]]))
+        if k == 0:
+            r = np.sqrt(1 + trace) * 2
+            q = [(c[2, 1] - c[1, 2]) / r, (c[0, 2] - c[2, 0]) / r, (c[1, 0] - c[0, 1]) / r,
+                 r / 4]
+        elif k == 1:
+            r = np.sqrt(1 + c[0, 0] - c[1, 1] - c[2, 2]) * 2
+            q = [r / 4, (c[0, 1] + c[1, 0]) / r, (c[0, 2] + c[2, 0]) / r, (c[2, 1] - c[1, 2]) / r]
+        elif k == 2:
+            r = np.sqrt(1 - c[0, 0] + c[1, 1] - c[2, 2]) * 2
+            q = [(c[0, 1] + c[1, 0]) / r, r / 4, (c[1, 2] + c[2, 1]) / r, (c[0, 2] - c[2, 0]) / r]
+        else:
+            r = np.sqrt(1 - c[0, 0] - c[1, 1] + c[2, 2]) * 2
+            q = [(c[0, 2] + c[2, 0]) / r, (c[1, 2] + c[2, 1]) / r, r / 4, (c[1, 0] - c[0, 1]) / r]
+        quats[t] = np.asarray(q) / np.linalg.norm(q)
+        if t and np.dot(quats[t], quats[t - 1]) < 0:
+            quats[t] = -quats[t]
+    return quats
 
 
 # -- caches ---------------------------------------------------------------------------------

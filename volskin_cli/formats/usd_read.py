@@ -21,6 +21,7 @@ from ..model import (
     MESH,
     POINTS,
     SKINNING_METHODS,
+    Placement,
     RigidPrim,
     Scene,
     SkinnedMesh,
@@ -513,7 +514,25 @@ class _PrimReader:
             posed_rest_points=np.array(posed) if posed else None,
             normals=normals, normals_interpolation=interpolation,
             posed_rest_normals=np.array(posed_normals) if posed_normals else None,
+            placement=self._placement(),
         )
+
+    def _placement(self) -> Placement:
+        """The prim and its ancestors (up to the root, or to the nearest one that resets the
+        transform stack), each with its local transform at every sample time."""
+        chain = []
+        for prim in _ancestors(self.prim):
+            chain.append(prim)
+            if prim.IsA(UsdGeom.Xformable) and UsdGeom.Xformable(prim).GetResetXformStack():
+                break
+        locals_ = np.empty((len(chain), len(self.sample_times), 4, 4))
+        for t, time in enumerate(self.sample_times):
+            xf_cache = UsdGeom.XformCache(time)
+            for k, prim in enumerate(chain):
+                locals_[k, t] = _matrix(xf_cache.GetLocalTransformation(prim)[0]) \
+                    if prim.IsA(UsdGeom.Xformable) else np.eye(4)
+        return Placement(paths=tuple(str(p.GetPath()) for p in reversed(chain)),
+                         local_xforms=locals_[::-1])
 
     def _influences(self, num_points: int, time: Usd.TimeCode) -> tuple[np.ndarray, np.ndarray]:
         """(V, K) indices and weights; K = 0 for prims deformed by blend shapes only."""
