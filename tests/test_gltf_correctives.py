@@ -7,6 +7,7 @@ tests/gltf_reference.py, independently of the writer, against the same bake writ
 
 from __future__ import annotations
 
+import base64
 import json
 
 import numpy as np
@@ -98,6 +99,71 @@ def test_all_targets_reproduce_the_bake_exactly(tmp_path):
         diagonal = np.linalg.norm(np.ptp(points, axis=0))
         shown = out.world_positions(node, 0, frame / FPS)
         assert np.linalg.norm(shown - points, axis=1).max() < 1e-6 * diagonal
+
+
+def _with_morph_target(tmp_path):
+    """RiggedSimple whose skinned mesh also has a morph target, its weight going 0 → 1 in the
+    walk clip and held at 0.5 in a second clip."""
+    doc = json.loads((KHRONOS / "RiggedSimple.gltf").read_text())
+    (buffer,) = doc["buffers"]
+    header, payload = buffer["uri"].split(",", 1)
+    data = bytearray(base64.b64decode(payload))
+
+    def append(array: np.ndarray, kind: str, **bounds) -> int:
+        array = np.asarray(array, "<f4")
+        data.extend(b"\0" * (-len(data) % 4))
+        doc["bufferViews"].append({"buffer": 0, "byteOffset": len(data),
+                                   "byteLength": array.nbytes})
+        data.extend(array.tobytes())
+        doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1,
+                                 "componentType": 5126, "count": len(array), "type": kind,
+                                 **bounds})
+        return len(doc["accessors"]) - 1
+
+    primitive = doc["meshes"][0]["primitives"][0]
+    count = doc["accessors"][primitive["attributes"]["POSITION"]]["count"]
+    delta = np.tile(np.float32([0.3, 0.0, 0.1]), (count, 1))
+    primitive["targets"] = [{"POSITION": append(delta, "VEC3", min=[0.3, 0.0, 0.1],
+                                                max=[0.3, 0.0, 0.1])}]
+    walk = doc["animations"][0]
+    end = doc["accessors"][walk["samplers"][0]["input"]]["max"][0]
+    keys = append(np.array([0.0, end]), "SCALAR", min=[0.0], max=[end])
+    walk["samplers"].append({"input": keys, "output": append(np.array([0.0, 1.0]), "SCALAR")})
+    walk["channels"].append({"sampler": len(walk["samplers"]) - 1,
+                             "target": {"node": 1, "path": "weights"}})
+    doc["animations"].append({"name": "hold", "samplers": [
+        {"input": keys, "output": append(np.array([0.5, 0.5]), "SCALAR")}],
+        "channels": [{"sampler": 0, "target": {"node": 1, "path": "weights"}}]})
+    buffer["uri"] = header + "," + base64.b64encode(bytes(data)).decode()
+    buffer["byteLength"] = len(data)
+    path = tmp_path / "morphed.gltf"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_correctives_follow_the_meshs_own_morph_targets(tmp_path):
+    """The node's own target keeps its place and its weights (sampled at the baked frames in
+    the baked clip, then the correctives'; in the other clip, zero corrective weights)."""
+    sample = _with_morph_target(tmp_path)
+    expected = corrected_frames(sample, tmp_path)
+    out, _ = bake_correctives(sample, tmp_path, "--corrective-tolerance", "1e-4")
+    source = Reference(sample)
+    mesh = out.gltf.meshes[out.gltf.nodes[1].mesh]
+    count = mesh.extras["volskin"]["targets"]
+    assert mesh.extras["volskin"]["firstTarget"] == 1 and count > 0
+    (first, *_) = mesh.primitives[0].targets
+    np.testing.assert_array_equal(out.accessor(first["POSITION"]),
+                                  source.accessor(source.gltf.meshes[0].primitives[0]
+                                                  .targets[0]["POSITION"]))
+    for frame, points in expected.items():
+        seconds = frame / FPS
+        diagonal = np.linalg.norm(np.ptp(points, axis=0))
+        shown = out.world_positions(1, 0, seconds)
+        assert np.linalg.norm(shown - points, axis=1).max() <= 1e-4 * diagonal
+        np.testing.assert_allclose(out.morph_weights(1, 0, seconds)[0],
+                                   source.morph_weights(1, 0, seconds)[0], atol=1e-6)
+        np.testing.assert_array_equal(out.morph_weights(1, 1, seconds),
+                                      [0.5] + [0.0] * count)
 
 
 def test_correctives_need_a_gltf_input(tmp_path):
