@@ -46,7 +46,8 @@ class Part:
     triangles: np.ndarray
 
     def shells(self) -> list[np.ndarray]:
-        """The triangles of each connected piece, points welded where they coincide at rest."""
+        """The triangles of each closed connected piece (points welded where they coincide at
+        rest): an open piece encloses no volume to keep."""
         triangles = np.asarray(self.triangles, np.int64).reshape(-1, 3)
         if not len(triangles):
             return []
@@ -58,7 +59,8 @@ class Part:
                              np.r_[corners[:, 1], corners[:, 2]])), shape=(count, count))
         _, labels = connected_components(edges, directed=False)
         face_labels = labels[corners[:, 0]]
-        return [triangles[face_labels == label] for label in np.unique(face_labels)]
+        return [triangles[face_labels == label] for label in np.unique(face_labels)
+                if _closed(corners[face_labels == label])]
 
     def skin(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """(V, 3, 3) linear parts and (V, 3) offsets of each point's blended transform."""
@@ -182,6 +184,14 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
     return Correctives(targets=tuple(t.reshape(high, len(part.corrected[0]), 3)
                                      for t, part in zip(per_part, parts, strict=True)),
                        weights=best_weights, error=best, tolerance=tolerance)
+
+
+def _closed(corners: np.ndarray) -> bool:
+    """Whether every directed edge of the (welded) triangles is matched by its reverse."""
+    edges = corners[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    forward = np.unique(edges, axis=0, return_counts=True)
+    backward = np.unique(edges[:, ::-1], axis=0, return_counts=True)
+    return all(np.array_equal(a, b) for a, b in zip(forward, backward, strict=True))
 
 
 def _volume(points: np.ndarray, triangles: np.ndarray) -> float:

@@ -1,0 +1,47 @@
+"""correctives.py on its own: the inverse skin and the shells it keeps, against plain formulas."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from volskin_cli.correctives import Part, bind_space_corrections, compress
+
+TETRAHEDRON = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+
+
+def linear_blend(points: np.ndarray, xforms: np.ndarray, joints: np.ndarray,
+                 weights: np.ndarray) -> np.ndarray:
+    """glTF's skin, one point and one influence at a time (Gf row form: [p, 1] · M)."""
+    result = np.zeros_like(points)
+    for v, point in enumerate(points):
+        for joint, weight in zip(joints[v], weights[v], strict=True):
+            result[v] += weight * (np.append(point, 1.0) @ xforms[joint])[:3]
+    return result
+
+
+def random_part(rng, frames: int = 3, points: int = 4, triangles=TETRAHEDRON):
+    xforms = np.tile(np.eye(4), (frames, 3, 1, 1))
+    xforms[:, :, :3, :3] += 0.3 * rng.standard_normal((frames, 3, 3, 3))
+    xforms[:, :, 3, :3] = rng.standard_normal((frames, 3, 3))
+    joints = rng.integers(0, 3, (points, 2))
+    weights = rng.random((points, 2))
+    weights /= weights.sum(axis=1, keepdims=True)
+    pre = rng.standard_normal((points, 3))
+    wanted = 0.1 * rng.standard_normal((frames, points, 3))
+    corrected = np.array([linear_blend(pre + wanted[t], xforms[t], joints, weights)
+                          for t in range(frames)])
+    return Part(corrected, pre, xforms, joints, weights, triangles), wanted
+
+
+def test_the_corrections_undo_the_linear_skin():
+    part, wanted = random_part(np.random.default_rng(7))
+    np.testing.assert_allclose(bind_space_corrections(part), wanted, atol=1e-9)
+
+
+def test_a_zero_tolerance_keeps_every_frame_and_only_closed_pieces_are_shells():
+    part, _ = random_part(np.random.default_rng(3))
+    assert [len(s) for s in part.shells()] == [4]
+    result = compress([part], 0.0)
+    assert result.count == 3 and result.error < 1e-6
+    open_part, _ = random_part(np.random.default_rng(3), triangles=TETRAHEDRON[:3])
+    assert open_part.shells() == []
