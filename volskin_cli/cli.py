@@ -28,8 +28,10 @@ from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
 from .frames import MAX_FRAMES, FrameSpecError, parse_frames
 from .options import DIRECTIONS, HOLDS, METRICS, NORMALS, SKINNING
+from .report import QC_CHECKS
 
 EXIT_USAGE = 2
+EXIT_QC = 3
 EXIT_SOFTWARE = 70
 EXIT_IOERR = 74
 EXIT_SIGINT = 130
@@ -42,6 +44,7 @@ EXIT_CODES_HELP = """\b
 Exit codes:
   0    success
   2    usage error (bad option or frame spec)
+  3    bake written, but a --fail-on quality check failed
   64   bad config or preset
   65   bad input data (malformed skin, bad weights, joint index out of range,
        nothing to bake, rig does not match)
@@ -172,6 +175,17 @@ def _frames(ctx, param, value):
         raise click.BadParameter(str(error)) from None
 
 
+def _checks(ctx, param, value):
+    if value is None:
+        return ()
+    checks = tuple(dict.fromkeys(c.strip() for c in value.split(",")))
+    unknown = [c for c in checks if c not in QC_CHECKS]
+    if unknown:
+        raise click.BadParameter(f"unknown check {unknown[0]!r} (expected a comma list of "
+                                 f"{', '.join(QC_CHECKS)})")
+    return checks
+
+
 class _FiniteFps(click.ParamType):
     """A positive, finite frame rate (``inf`` and ``nan`` are usage errors, not input errors)."""
 
@@ -296,9 +310,18 @@ def _options(preset, config_path, method, skinning, normals, hold, direction, me
                    "stdout for render farms.")
 @click.option("--report", "report_path", type=click.Path(path_type=Path, dir_okay=False),
               metavar="FILE.json", help="Write a machine-readable JSON report ('-' for stdout).")
+@click.option("--report-stable", is_flag=True,
+              help="Leave out of the report what differs between identical runs (wall-clock "
+                   "seconds; the target's folder), so golden reports compare equal.")
+@click.option("--fail-on", "fail_on", callback=_checks, metavar="CHECKS",
+              help="Comma list of flips, unconverged, uncorrected: exit 3 (after writing the "
+                   "output and report) when the bake flipped faces against the skinned "
+                   "surface, left frames unconverged, or left constraints or meshes "
+                   "uncorrected.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress and no summary; errors only.")
 def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mode: str,
-                 report_path: Path | None, quiet: bool, debug: bool, **settings) -> None:
+                 report_path: Path | None, report_stable: bool, fail_on: tuple[str, ...],
+                 quiet: bool, debug: bool, **settings) -> None:
     """Bake SOURCE (USD or glTF) into a point cache TARGET (.usda, .usdc, .usd, .glb, .gltf).
 
     Every frame is skinned with the native UsdSkel kernel, then corrected so that the body
@@ -315,10 +338,14 @@ def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mo
     report = _run(lambda: bake(source, target, options, progress=progress), debug)
     report.warnings[:] = dict.fromkeys([*report.warnings, *_take_warnings()])
     if report_path is not None:
-        _run(lambda: _write_report(report_path, report.to_json()), debug)
+        _run(lambda: _write_report(report_path, report.to_json(stable=report_stable)), debug)
     if not quiet:
         _print_warnings(report.warnings)
         click.echo(report.summary_line(), err=True)
+    failures = report.qc_failures(fail_on)
+    if failures:
+        _fail(f"{target}: quality check failed (--fail-on): {', '.join(failures)}; the output "
+              "was written", EXIT_QC)
 
 
 @cli.command(epilog=EXIT_CODES_HELP)

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+# What ``--fail-on`` can turn into a non-zero exit: the summary's count each one reads.
+QC_CHECKS = ("flips", "unconverged", "uncorrected")
 
 
 @dataclass
@@ -41,10 +45,18 @@ class BakeReport:
         worst_before = {"rel_error": 0.0}
         worst_after = {"rel_error": 0.0}
         uncorrected: list[dict] = []
-        flipped = 0
+        flipped = unconverged = 0
+        displacement = {"ratio": 0.0}
         for mesh in self.meshes:
             for frame in mesh.per_frame:
                 flipped += frame.get("flipped_faces", 0)
+                # A frame left as skinned (within float32 noise of its rest volumes) ran no
+                # iteration: its solver flag says unconverged, but nothing was attempted.
+                unconverged += not frame.get("converged", True) and frame.get("iterations", 0) > 0
+                ratio = frame.get("max_displacement_ratio") or 0.0
+                if ratio > displacement["ratio"]:
+                    displacement = {"prim_path": mesh.prim_path, "time": frame["time"],
+                                    "ratio": ratio}
                 for region in frame.get("constraints", []):
                     where = {"prim_path": mesh.prim_path, "time": frame["time"],
                              "joint": region["joint"]}
@@ -62,8 +74,25 @@ class BakeReport:
             "frames": self.frames, "worst_volume_error_before": worst_before,
             "worst_volume_error_after": worst_after,
             "uncorrected_constraint_frames": len(uncorrected), "uncorrected": uncorrected[:20],
-            "flipped_faces": flipped, "seconds": round(self.seconds, 3),
+            "uncorrected_meshes": [m.prim_path for m in self.meshes if m.uncorrected_reason],
+            "flipped_faces": flipped, "unconverged_frames": unconverged,
+            "max_displacement_per_edge": displacement, "seconds": round(self.seconds, 3),
         }
+
+    def qc_counts(self) -> dict[str, int]:
+        """Per ``--fail-on`` check, how many times the bake failed it: face-frames flipped
+        against the skinned surface, frames the solver left unconverged, and constraint-frames
+        plus whole meshes left uncorrected."""
+        s = self.summary()
+        return {"flips": s["flipped_faces"], "unconverged": s["unconverged_frames"],
+                "uncorrected": s["uncorrected_constraint_frames"] + len(s["uncorrected_meshes"])}
+
+    def qc_failures(self, checks) -> list[str]:
+        """One phrase per check in ``checks`` (names from ``QC_CHECKS``) the bake failed."""
+        counts = self.qc_counts()
+        words = {"flips": "flipped face-frames", "unconverged": "unconverged frames",
+                 "uncorrected": "uncorrected constraint-frames or meshes"}
+        return [f"{counts[c]} {words[c]}" for c in QC_CHECKS if c in checks and counts[c]]
 
     def summary_line(self) -> str:
         s = self.summary()
@@ -73,14 +102,22 @@ class BakeReport:
             line += (f"; worst constraint volume error "
                      f"{s['worst_volume_error_before']['rel_error']:.2%} before, "
                      f"{s['worst_volume_error_after']['rel_error']:.1e} after")
-            if s["uncorrected_constraint_frames"]:
-                line += f"; {s['uncorrected_constraint_frames']} constraint-frames left uncorrected"
+            counts = self.qc_counts()
+            line += (f"; {counts['flips']} flipped face-frames, {counts['unconverged']} "
+                     f"unconverged frames, {counts['uncorrected']} uncorrected "
+                     f"constraint-frames or meshes, largest displacement "
+                     f"{s['max_displacement_per_edge']['ratio']:.2f} local edge lengths")
         return line
 
-    def to_dict(self) -> dict:
+    def to_dict(self, *, stable: bool = False) -> dict:
+        """The report as JSON data. ``stable``: what compares equal across identical runs
+        (no wall-clock seconds, the target by its file name only)."""
         data = asdict(self)
         data["summary"] = self.summary()
+        if stable:
+            del data["seconds"], data["summary"]["seconds"]
+            data["target"] = Path(self.target).name
         return data
 
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2, sort_keys=False) + "\n"
+    def to_json(self, *, stable: bool = False) -> str:
+        return json.dumps(self.to_dict(stable=stable), indent=2, sort_keys=False) + "\n"

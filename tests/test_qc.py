@@ -1,0 +1,102 @@
+"""QC that a farm sees: the summary line and report count flips, unconverged frames and
+uncorrected meshes; ``--fail-on`` turns them into exit 3 with the output still written;
+``--report-stable`` reports compare equal across runs."""
+
+from __future__ import annotations
+
+import base64
+import json
+
+import numpy as np
+from conftest import KHRONOS, SAMPLES
+from pxr import Usd, UsdGeom
+
+CESIUM_MESH = "/scene/node1/Cesium_Man_p0"
+
+
+def _face_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    a, b, c = (points[triangles[:, k]] for k in range(3))
+    return np.cross(b - a, c - a)
+
+
+def test_flips_are_counted_against_the_skinned_surface_and_fail_on_exits_3(tmp_path, cli):
+    out, plain, report = tmp_path / "out.usdc", tmp_path / "plain.usdc", tmp_path / "r.json"
+    result = cli("bake", KHRONOS / "CesiumMan.gltf", out, "--progress", "none",
+                 "--report", report, "--fail-on", "flips")
+    # The surface under the correction, baked on its own: the hybrid kernel, uncorrected.
+    assert cli("bake", KHRONOS / "CesiumMan.gltf", plain, "--method", "none",
+               "--skinning", "hybrid", "-q").returncode == 0
+    stages = [Usd.Stage.Open(str(path)) for path in (out, plain)]
+    ours, skinned = (UsdGeom.Mesh(stage.GetPrimAtPath(CESIUM_MESH)) for stage in stages)
+    assert set(ours.GetFaceVertexCountsAttr().Get()) == {3}
+    triangles = np.array(ours.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+    flips = 0
+    for time in ours.GetPointsAttr().GetTimeSamples():
+        a, b = (np.array(m.GetPointsAttr().Get(time), np.float64) for m in (ours, skinned))
+        flips += int(((_face_normals(a, triangles) * _face_normals(b, triangles)).sum(1)
+                      < 0).sum())
+    assert flips > 0  # CesiumMan's walk flips a few faces: the check has something to see
+    summary = json.loads(report.read_text())["summary"]
+    assert summary["flipped_faces"] == flips
+    assert 0 < summary["max_displacement_per_edge"]["ratio"] < 5
+    assert result.returncode == 3, result.stderr
+    assert out.is_file()  # written, so it can be inspected
+    line = [t for t in result.stderr.splitlines() if t.startswith("volskin: baked")][0]
+    assert f"{flips} flipped face-frames" in line and "0 unconverged frames" in line
+    assert "largest displacement" in line
+    error = result.stderr.splitlines()[-1]
+    assert error.startswith("volskin: error: ") and "--fail-on" in error
+    assert f"{flips} flipped face-frames" in error
+    again = cli("bake", KHRONOS / "CesiumMan.gltf", out, "-q",
+                "--fail-on", "unconverged,uncorrected")
+    assert again.returncode == 0 and again.stderr == ""
+
+
+def test_fail_on_uncorrected_names_a_mesh_baked_as_skinned(tmp_path, cli):
+    doc = json.loads((KHRONOS / "RiggedSimple.gltf").read_text())
+    accessor = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]
+    view = doc["bufferViews"][accessor["bufferView"]]
+    header, payload = doc["buffers"][view["buffer"]]["uri"].split(",", 1)
+    data = bytearray(base64.b64decode(payload))
+    start = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
+    data[start:start + 12 * accessor["count"]] = bytes(12 * accessor["count"])  # all at 0
+    doc["buffers"][view["buffer"]]["uri"] = f"{header},{base64.b64encode(data).decode()}"
+    accessor["min"], accessor["max"] = [0.0] * 3, [0.0] * 3
+    source, out = tmp_path / "zeros.gltf", tmp_path / "out.usda"
+    source.write_text(json.dumps(doc))
+    result = cli("bake", source, out, "--progress", "none", "--fail-on", "uncorrected")
+    assert result.returncode == 3, result.stderr
+    assert out.is_file()
+    assert "1 uncorrected constraint-frames or meshes" in result.stderr.splitlines()[-1]
+    assert cli("bake", source, out, "-q", "--fail-on", "flips").returncode == 0
+
+
+def test_fail_on_refuses_an_unknown_check(tmp_path, cli):
+    out = tmp_path / "out.usda"
+    result = cli("bake", SAMPLES / "elbow.usda", out, "--fail-on", "flips,wobble")
+    assert result.returncode == 2
+    assert "wobble" in result.stderr and len(result.stderr.splitlines()) == 1
+    assert not out.exists()
+
+
+def test_help_documents_exit_code_3(cli):
+    assert "bake written, but a --fail-on" in cli("bake", "--help").stdout
+
+
+def test_stable_reports_compare_equal_across_runs_and_folders(tmp_path, cli):
+    texts = []
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        report = tmp_path / name / "r.json"
+        assert cli("bake", SAMPLES / "elbow.usda", tmp_path / name / "out.usdc", "-q",
+                   "--report", report, "--report-stable").returncode == 0
+        texts.append(report.read_text())
+    assert texts[0] == texts[1]
+    data = json.loads(texts[0])
+    assert "seconds" not in data and "seconds" not in data["summary"]
+    assert data["target"] == "out.usdc"
+    assert data["summary"]["frames"] == 24
+    plain = tmp_path / "plain.json"
+    assert cli("bake", SAMPLES / "elbow.usda", tmp_path / "out.usdc", "-q",
+               "--report", plain).returncode == 0
+    assert "seconds" in json.loads(plain.read_text())  # the default report keeps timing
