@@ -7,11 +7,12 @@ which frames are baked together (farm chunks give identical frames).
 
 from __future__ import annotations
 
+import fnmatch
 import os
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -77,6 +78,7 @@ class BakeOptions:
     allow_missing_layers: bool = False
     allow_outside_assets: bool = False
     threads: int | None = None  # corrected frames in parallel (None: frame_workers())
+    prims: tuple[str, ...] = ()  # fnmatch patterns of prim paths to bake (empty: all)
 
     @property
     def corrects(self) -> bool:
@@ -124,7 +126,39 @@ def read_input(source: Path, options: BakeOptions) -> Scene:
             problem = "rigid transforms are not finite"
         if problem:
             raise InputError(source, problem, prim=prim.prim_path)
-    return scene
+    return select_prims(scene, options.prims)
+
+
+MAX_LISTED = 10  # prim paths an error lists before "and N more"
+
+
+def prim_matches(prim_path: str, pattern: str) -> bool:
+    """``pattern`` names the prim itself or one of its ancestors (a SkelRoot, a group)."""
+    parts = prim_path.strip("/").split("/")
+    return any(fnmatch.fnmatchcase("/" + "/".join(parts[:n]), pattern)
+               for n in range(1, len(parts) + 1))
+
+
+def select_prims(scene: Scene, patterns: Iterable[str]) -> Scene:
+    """The scene with only the skinned and rigid prims ``patterns`` select (all when there
+    are none). A pattern that selects nothing is a usage error listing what exists."""
+    patterns = tuple(patterns)
+    if not patterns:
+        return scene
+    prims = [*scene.meshes, *scene.rigid_prims]
+    for pattern in patterns:
+        if not any(prim_matches(p.prim_path, pattern) for p in prims):
+            names = [p.prim_path for p in prims]
+            listed = ", ".join(names[:MAX_LISTED])
+            if len(names) > MAX_LISTED:
+                listed += f" and {len(names) - MAX_LISTED} more"
+            raise UsageError(scene.source, f"--prims {pattern!r} matches no skinned or rigid "
+                                           f"prim (there are: {listed})")
+
+    def keep(prims):
+        return tuple(p for p in prims if any(prim_matches(p.prim_path, q) for q in patterns))
+
+    return replace(scene, meshes=keep(scene.meshes), rigid_prims=keep(scene.rigid_prims))
 
 
 def check_outputs(outputs: Iterable[Path], inputs: Iterable[Path]) -> None:

@@ -260,6 +260,10 @@ def settings_options(command):
                           "combinations. Default: the times UsdSkel.BakeSkinning would bake "
                           "(every time sample that drives the skinning, plus the stage's frames "
                           "between them); for glTF, the animation's range at --fps."),
+        click.option("--prims", multiple=True, metavar="PATTERN",
+                     help="Bake only the skinned and rigid prims whose path, or an ancestor's "
+                          "(a SkelRoot), matches this fnmatch pattern; repeatable. glTF prims "
+                          "are named /<scene>/<node>/<mesh>_p<k>, as the report lists them."),
         click.option("--max-frames", type=click.IntRange(min=1), default=MAX_FRAMES,
                      show_default=True, is_eager=True, metavar="N",
                      help="Refuse to bake more frames than this (requested or default)."),
@@ -282,7 +286,7 @@ def settings_options(command):
 
 def _options(preset, config_path, method, skinning, normals, hold, direction, metric,
              smoothing, animation, fps, weights, frames, max_frames, allow_missing_layers,
-             allow_outside_assets, **extra) -> BakeOptions:
+             allow_outside_assets, prims, **extra) -> BakeOptions:
     settings = load_settings(preset=preset, config=config_path)
     flags = {"method": method, "skinning": skinning, "normals": normals, "hold": hold,
              "direction": direction, "metric": metric,
@@ -292,7 +296,7 @@ def _options(preset, config_path, method, skinning, normals, hold, direction, me
         animation = int(animation)
     return BakeOptions(settings=settings, frames=frames, animation=animation,
                        max_frames=max_frames, allow_missing_layers=allow_missing_layers,
-                       allow_outside_assets=allow_outside_assets, **extra)
+                       allow_outside_assets=allow_outside_assets, prims=prims, **extra)
 
 
 @cli.command(epilog=EXIT_CODES_HELP)
