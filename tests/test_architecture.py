@@ -11,7 +11,7 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "volskin_cli"
 PURE = {"volume.py", "regions.py", "solver.py", "options.py", "model.py", "frames.py", "report.py",
-        "errors.py", "normals.py"}
+        "errors.py", "normals.py", "diff.py"}
 PXR_ALLOWED = {"skinning.py"}
 
 

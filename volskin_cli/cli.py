@@ -32,6 +32,7 @@ from .report import QC_CHECKS
 
 EXIT_USAGE = 2
 EXIT_QC = 3
+EXIT_DIFFERENT = 1
 EXIT_SOFTWARE = 70
 EXIT_IOERR = 74
 EXIT_SIGINT = 130
@@ -44,6 +45,7 @@ EXIT_CODES_HELP = """\b
 Exit codes:
   0    success
   2    usage error (bad option or frame spec)
+  1    diff: the caches differ beyond the tolerance
   3    bake written, but a --fail-on quality check failed
   64   bad config or preset
   65   bad input data (malformed skin, bad weights, joint index out of range,
@@ -394,9 +396,42 @@ def preview_command(source: Path, frame: float, out: Path, mesh: str | None, vie
     _print_warnings(_take_warnings())
 
 
+@cli.command(epilog=EXIT_CODES_HELP)
+@click.argument("a", type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("b", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--atol", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="Absolute tolerance per component.")
+@click.option("--rtol", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="Relative tolerance per component, of B's value (|a - b| <= atol + "
+                   "rtol * |b|).")
+@click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON on stdout.")
+@click.option("--debug", is_flag=True, help="Show tracebacks for internal errors.")
+def diff_command(a: Path, b: Path, atol: float, rtol: float, as_json: bool,
+                 debug: bool) -> None:
+    """Compare the point caches A and B (USD or glTF, any mix) per prim and time sample:
+    points, normals, extents, rigid transforms, topology and primvars. Prints each prim's
+    worst frame, point and error; exits 0 when every value agrees within the tolerance (exact
+    by default) and 1 otherwise."""
+    import json
+
+    from .diff import diff_caches
+    from .formats.cache_read import read_cache
+
+    result = _run(lambda: diff_caches(read_cache(a), read_cache(b), atol=atol, rtol=rtol),
+                  debug)
+    if as_json:
+        click.echo(json.dumps(result.to_dict(), indent=2))
+    else:
+        for line in result.lines():
+            click.echo(line)
+    if not result.within:
+        sys.exit(EXIT_DIFFERENT)
+
+
 cli.add_command(bake_command, name="bake")
 cli.add_command(prepare_command, name="prepare")
 cli.add_command(preview_command, name="preview")
+cli.add_command(diff_command, name="diff")
 
 
 def _write_report(path: Path, text: str) -> None:

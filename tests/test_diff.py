@@ -1,0 +1,100 @@
+"""``volskin diff``: caches compared per prim and time sample, USD and glTF in any mix."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+from conftest import KHRONOS, OPENUSD, SAMPLES
+from pxr import Gf, Usd, UsdGeom
+
+ARM = "/Character/Arm"
+
+
+def _diff(cli, *args):
+    result = cli("diff", *args, "--json")
+    return result, (json.loads(result.stdout) if result.stdout.strip() else None)
+
+
+def test_identical_bakes_agree_exactly(tmp_path, cli):
+    first, second = tmp_path / "a.usdc", tmp_path / "b.usda"
+    for out in (first, second):
+        assert cli("bake", SAMPLES / "elbow.usda", out, "-q").returncode == 0
+    result = cli("diff", first, second)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert result.stdout.startswith(f"{ARM}: ok: points 0")
+
+
+def test_a_moved_point_is_found_at_its_prim_frame_and_index(tmp_path, cli):
+    baked, edited = tmp_path / "baked.usdc", tmp_path / "edited.usdc"
+    assert cli("bake", SAMPLES / "elbow.usda", baked, "-q").returncode == 0
+    shutil.copy(baked, edited)
+    stage = Usd.Stage.Open(str(edited))
+    attr = UsdGeom.Mesh(stage.GetPrimAtPath(ARM)).GetPointsAttr()
+    points = attr.Get(7)
+    original = Gf.Vec3f(points[100])
+    points[100] = original + Gf.Vec3f(0, 0.01, 0)
+    attr.Set(points, 7)
+    stage.GetRootLayer().Save()
+    moved = abs(float(points[100][1]) - float(original[1]))  # 0.01 after float32 rounding
+    result, data = _diff(cli, baked, edited)
+    assert result.returncode == 1
+    prim = data["prims"][0]
+    assert prim["prim_path"] == ARM and not prim["within_tolerance"]
+    assert prim["fields"]["points"] == {"max_error": moved, "time": 7.0, "index": 100,
+                                        "within_tolerance": False}
+    assert prim["fields"]["extents"]["within_tolerance"]  # the extent was not re-authored
+    text = cli("diff", baked, edited)
+    assert text.returncode == 1 and "DIFFERS" in text.stdout
+    assert "at time 7 index 100" in text.stdout
+    assert cli("diff", baked, edited, "--atol", "0.02").returncode == 0
+    assert cli("diff", baked, edited, "--rtol", "1e-9").returncode == 1
+
+
+def test_usd_and_gltf_of_one_bake_agree_within_float32(tmp_path, cli):
+    usd, glb = tmp_path / "out.usdc", tmp_path / "out.glb"
+    for out in (usd, glb):
+        assert cli("bake", KHRONOS / "CesiumMan.gltf", out, "-q", "--frames", "0-30x5"
+                   ).returncode == 0
+    result, data = _diff(cli, usd, glb, "--atol", "1e-5")
+    assert result.returncode == 0, result.stdout
+    (prim,) = data["prims"]
+    assert prim["prim_path"] == "/scene/node1/Cesium_Man_p0"
+    assert {"points", "normals", "extents"} <= prim["fields"].keys()
+    assert prim["fields"]["points"]["max_error"] < 1e-5
+    assert not prim["problems"]  # same times, same triangles
+    # Decoding is the spec's: a frame's glTF points equal USD's own read of that frame.
+    stage = Usd.Stage.Open(str(usd))
+    attr = UsdGeom.Mesh(stage.GetPrimAtPath(prim["prim_path"])).GetPointsAttr()
+    assert attr.GetTimeSamples() == [0, 5, 10, 15, 20, 25, 30]
+    assert not np.allclose(attr.Get(0), attr.Get(30))
+
+
+def test_different_frames_and_missing_prims_are_differences(tmp_path, cli):
+    whole, part = tmp_path / "whole.usdc", tmp_path / "part.usdc"
+    assert cli("bake", SAMPLES / "elbow.usda", whole, "-q", "--method", "none").returncode == 0
+    assert cli("bake", SAMPLES / "elbow.usda", part, "-q", "--method", "none",
+               "--frames", "1-10").returncode == 0
+    result, data = _diff(cli, whole, part)
+    assert result.returncode == 1
+    assert data["prims"][0]["problems"] == ["14 time sample(s) only in A (e.g. 11)"]
+    assert data["prims"][0]["fields"]["points"]["max_error"] == 0.0
+    other = tmp_path / "lbs.usdc"
+    assert cli("bake", OPENUSD / "bakeSkinning" / "lbs.usda", other, "-q", "--method", "none"
+               ).returncode == 0
+    result, data = _diff(cli, whole, other)
+    assert result.returncode == 1 and data["only_in_a"] == [ARM] and data["prims"] == []
+    assert "/Root/Mesh" in data["only_in_b"]
+
+
+def test_unreadable_files_are_one_line_errors(tmp_path, cli):
+    baked = tmp_path / "baked.usdc"
+    assert cli("bake", SAMPLES / "elbow.usda", baked, "-q", "--frames", "1").returncode == 0
+    for other, code, text in ((tmp_path / "missing.usdc", 66, "no such file"),
+                              (KHRONOS / "CesiumMan.gltf", 65, "not a point cache"),
+                              (SAMPLES / "README.md", 65, "unsupported input type")):
+        result = cli("diff", baked, other)
+        assert result.returncode == code, result.stderr
+        assert result.stderr.count("\n") == 1 and text in result.stderr
+        assert result.stderr.startswith(f"volskin: error: {other}")
