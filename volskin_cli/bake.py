@@ -31,6 +31,8 @@ from .errors import (
 from .formats import (
     ReadOptions,
     format_of,
+    input_suffixes,
+    output_suffixes,
     read_rig,
     read_scene,
     write_rig,
@@ -222,6 +224,12 @@ def prepare_scene_mesh(mesh: SkinnedMesh, settings: Settings) -> Precomputed:
 def prepare(source: str | Path, rig: str | Path, options: BakeOptions = BakeOptions()) -> dict:
     """Compute the precompute of every correctable mesh of ``source`` and save it to ``rig``."""
     source, rig = Path(source), Path(rig)
+    if options.frames is not None:
+        raise UsageError(None, "--frames does not apply to prepare: the precompute depends "
+                               "on the rest pose only")
+    if rig.suffix.lower() in {*input_suffixes(), *output_suffixes()}:
+        raise OutputError(rig, f"a rig is not a {rig.suffix} file: give it a suffix of its "
+                               "own (e.g. .rig), so it never overwrites a scene")
     check_source(source)
     check_outputs([rig], [source])
     scene = read_input(source, options)
@@ -325,6 +333,12 @@ def _ignored_options(scene: Scene, options: BakeOptions) -> list[str]:
     warnings = []
     if scene.format == "usd" and options.animation is not None:
         warnings.append("--animation applies to glTF input only; ignored for USD")
+    if scene.format == "usd" and options.settings.fps != Settings().fps:
+        warnings.append(f"--fps {options.settings.fps:g} applies to glTF input only; USD keeps "
+                        f"the stage's rate ({scene.stage.frames_per_second:g} fps)")
+    if options.corrects:
+        warnings.extend(options.settings.unmatched_rules(
+            [m.joint_names for m in scene.meshes if is_correctable(m)]))
     start, end = scene.stage.start_time_code, scene.stage.end_time_code
     if options.frames and start is not None and end is not None:
         outside = [f for f in options.frames if not start <= f <= end]

@@ -112,6 +112,14 @@ class Settings:
         return {"input": prim_method, "lbs": LINEAR, "dqs": DUAL_QUATERNION,
                 "hybrid": HYBRID}[choice]
 
+    def unmatched_rules(self, joint_names: list[tuple[str, ...]]) -> list[str]:
+        """Warnings for ``[[joints]]`` rules whose pattern names no joint of any mesh, so a
+        typo in a config does not pass unnoticed."""
+        return [f"{rule.origin}: [[joints]] match = {rule.match!r} matches no joint of any "
+                "mesh; the rule does nothing"
+                for rule in self.joints
+                if not any(rule.matches(name) for names in joint_names for name in names)]
+
     @staticmethod
     def _resolve(rule: JointRule, joint_names: tuple[str, ...]) -> str | None:
         """The joint ``rule.merge_into`` names; a pattern that names none is an error."""

@@ -56,6 +56,7 @@ def _read_gltf(path: Path, options: ReadOptions) -> Scene:
     sampler = AnimationSampler(gltf, accessors, _animation_index(gltf, options.animation))
     frames = _frames(gltf, sampler, options)
     reader = _SceneReader(gltf, accessors, sampler, frames, options)
+    reader.warnings.extend(_held_frames(sampler, frames, options))
     meshes = [mesh for node in skinned for mesh in reader.read_node(node)]
     if not meshes:
         raise gltf.error("nothing to bake: skinned meshes have no triangle primitives")
@@ -105,6 +106,19 @@ def _frames(gltf: GltfFile, sampler: AnimationSampler, options: ReadOptions) -> 
     if problem:
         raise gltf.error(f"animation range at {options.fps:g} fps: {problem}")
     return np.arange(count, dtype=np.float64)
+
+
+def _held_frames(sampler: AnimationSampler, frames: np.ndarray,
+                 options: ReadOptions) -> list[str]:
+    """A warning for requested frames outside the animation's keys: they bake held poses."""
+    if options.frames is None:
+        return []
+    span = sampler.end_time * options.fps
+    outside = frames[(frames < -FRAME_TOLERANCE) | (frames > span + FRAME_TOLERANCE)]
+    if not len(outside):
+        return []
+    return [f"{len(outside)} requested frame(s) lie outside the animation's range 0-{span:g} "
+            f"at {options.fps:g} fps (e.g. {outside[0]:g}): they bake held poses"]
 
 
 def unique_names(labels: list[str], indices: list[int]) -> list[str]:
