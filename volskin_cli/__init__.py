@@ -12,15 +12,18 @@ from .errors import (
     OutputError,
     RigError,
     UnsupportedError,
+    UsageError,
     VolskinError,
     WriteError,
 )
 from .formats import ReadOptions, read_scene
+from .frames import FrameSpecError, parse_frames
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "BakeOptions", "ConfigError", "InputError", "InputMissingError", "OutputError",
-    "ReadOptions", "RigError", "Settings", "UnsupportedError", "VolskinError", "WriteError",
-    "bake", "load_settings", "prepare", "read_scene",
+    "BakeOptions", "ConfigError", "FrameSpecError", "InputError", "InputMissingError",
+    "OutputError", "ReadOptions", "RigError", "Settings", "UnsupportedError", "UsageError",
+    "VolskinError", "WriteError", "bake", "load_settings", "parse_frames", "prepare",
+    "read_scene",
 ]

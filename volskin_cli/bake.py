@@ -38,7 +38,7 @@ from .formats import (
     write_rig,
     write_scene,
 )
-from .frames import MAX_FRAMES, frame_cap_problem
+from .frames import MAX_FRAMES, FrameSpecError, frame_cap_problem, parse_frames
 from .model import HYBRID, MESH, BakedScene, MeshCache, Scene, SkinnedMesh, mesh_problem
 from .report import BakeReport, MeshReport
 from .skinning import NativeSkinner, compute_extent
@@ -81,6 +81,39 @@ class BakeOptions:
     allow_outside_assets: bool = False
     threads: int | None = None  # corrected frames in parallel (None: frame_workers())
     prims: tuple[str, ...] = ()  # fnmatch patterns of prim paths to bake (empty: all)
+
+    def __post_init__(self) -> None:
+        """Coerce what a caller may pass loosely, as the CLI parses it: a frame spec string,
+        frames as any numbers, str paths, one pattern; refuse values outside closed sets."""
+        fix = object.__setattr__
+        if not isinstance(self.settings, Settings):
+            raise UsageError(None, f"settings = {self.settings!r}: expected a Settings")
+        if isinstance(self.max_frames, bool) or not isinstance(self.max_frames, int) \
+                or self.max_frames < 1:
+            raise UsageError(None, f"max_frames = {self.max_frames!r}: expected a whole "
+                                   "number >= 1")
+        if isinstance(self.frames, str):
+            try:
+                fix(self, "frames", parse_frames(self.frames, self.max_frames))
+            except FrameSpecError as error:
+                raise UsageError(None, f"frames: {error}") from None
+        elif self.frames is not None:
+            try:
+                fix(self, "frames", tuple(float(f) for f in self.frames))
+            except (TypeError, ValueError):
+                raise UsageError(None, f"frames = {self.frames!r}: expected a frame spec "
+                                       "such as '1-10' or a sequence of numbers") from None
+        if self.rig is not None:
+            fix(self, "rig", Path(self.rig))
+        if isinstance(self.prims, str):
+            fix(self, "prims", (self.prims,))
+        fix(self, "prims", tuple(self.prims))
+        if self.debug_colors not in (None, *DEBUG_COLORS):
+            raise UsageError(None, f"debug_colors = {self.debug_colors!r}: expected one of "
+                                   f"{', '.join(DEBUG_COLORS)}")
+        if self.animation is not None and (isinstance(self.animation, bool)
+                                           or not isinstance(self.animation, str | int)):
+            raise UsageError(None, f"animation = {self.animation!r}: expected a name or index")
 
     @property
     def corrects(self) -> bool:

@@ -77,6 +77,17 @@ class Settings:
     fps: float = 24.0
     weights: str = "normalize"
 
+    def __post_init__(self) -> None:
+        """The checks a config gets, for callers of the Python API: the same messages."""
+        for key, expected in _FIELDS.items():
+            _check(getattr(self, key), expected, key, "Settings")
+        if not self.fps > 0:
+            raise ConfigError("Settings", f"fps = {self.fps!r}: must be positive")
+        if not isinstance(self.gamma, GammaMix):
+            raise ConfigError("Settings", f"gamma = {self.gamma!r}: expected a GammaMix")
+        if not all(isinstance(rule, JointRule) for rule in self.joints):
+            raise ConfigError("Settings", "joints: expected JointRule entries")
+
     def solve_options(self) -> SolveOptions:
         """Frames within float32 noise of their rest volumes (as the rest pose is after float32
         skinning) are left exactly as skinned; all others are solved to 1e-12."""
@@ -143,6 +154,8 @@ _SCHEMA = {
                 "constraints": CONSTRAINTS},
     "input": {"fps": float, "weights": ("normalize", "keep")},
 }
+# Every scalar Settings field and what it must be (``_check``'s expected values).
+_FIELDS = {**_SCHEMA["correction"], **_SCHEMA["input"], **_SCHEMA["regions"]}
 _JOINT_KEYS = {"match": str, "pin": bool, "exclude": bool, "merge_into": str, "gamma": dict}
 
 
@@ -236,7 +249,7 @@ def _load(text: str, source: str) -> dict:
         raise ConfigError(source, f"not valid TOML ({error})") from None
 
 
-def load_settings(*, preset: str | None = None, config: Path | None = None) -> Settings:
+def load_settings(*, preset: str | None = None, config: str | Path | None = None) -> Settings:
     """Defaults, then the default preset, then ``preset``, then the ``config`` file."""
     settings = Settings()
     names = ["default"] + ([preset] if preset and preset != "default" else [])
@@ -248,6 +261,7 @@ def load_settings(*, preset: str | None = None, config: Path | None = None) -> S
         settings = apply_toml(settings, _load(resource.read_text(), f"preset {name}"),
                               f"preset {name}")
     if config is not None:
+        config = Path(config)
         if not config.is_file():
             raise ConfigError(config, "no such config file")
         settings = apply_toml(settings, _load(config.read_text(), str(config)), str(config))

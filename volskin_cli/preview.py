@@ -58,9 +58,11 @@ class PreviewData:
     shell_corrected: np.ndarray | None = None
 
 
-def preview(source: Path, frame: float, out: Path, options: BakeOptions = BakeOptions(), *,
-            mesh: str | None = None, view: str = "auto") -> None:
+def preview(source: str | Path, frame: float, out: str | Path,
+            options: BakeOptions = BakeOptions(), *, mesh: str | None = None,
+            view: str = "auto") -> None:
     """Write the preview PNG of ``source`` at ``frame`` to ``out``."""
+    source, out = Path(source), Path(out)
     if out.suffix.lower() != ".png":
         raise OutputError(out, "the preview is a PNG: name it *.png")
     check_source(source)
