@@ -38,7 +38,14 @@ from .formats import (
     write_rig,
     write_scene,
 )
-from .frames import MAX_FRAMES, FrameSpecError, frame_cap_problem, parse_frames
+from .frames import (
+    MAX_FRAMES,
+    STAGE,
+    FrameSpecError,
+    frame_cap_problem,
+    near_duplicate_warning,
+    parse_frames,
+)
 from .model import HYBRID, MESH, BakedScene, MeshCache, Scene, SkinnedMesh, mesh_problem
 from .report import BakeReport, MeshReport
 from .skinning import NativeSkinner, compute_extent
@@ -72,7 +79,7 @@ class BakeOptions:
     """Every choice a bake makes; the CLI and TOML configs fill it in."""
 
     settings: Settings = field(default_factory=Settings)
-    frames: tuple[float, ...] | None = None
+    frames: tuple[float, ...] | str | None = None  # a spec, numbers, or "stage"
     animation: str | int | None = None
     rig: Path | None = None
     debug_colors: str | None = None
@@ -92,7 +99,9 @@ class BakeOptions:
                 or self.max_frames < 1:
             raise UsageError(None, f"max_frames = {self.max_frames!r}: expected a whole "
                                    "number >= 1")
-        if isinstance(self.frames, str):
+        if self.frames == STAGE:
+            pass
+        elif isinstance(self.frames, str):
             try:
                 fix(self, "frames", parse_frames(self.frames, self.max_frames))
             except FrameSpecError as error:
@@ -147,8 +156,9 @@ def read_input(source: Path, options: BakeOptions) -> Scene:
     """Read ``source``, refusing what no format may hand on: more frames than the cap, or a
     mesh or rigid prim that is not valid input (``model.mesh_problem``). Requested frames
     are counted before anything is read."""
-    problem = frame_cap_problem(len(options.frames or ()), options.max_frames)
-    if problem is None and not np.isfinite(np.asarray(options.frames or (), float)).all():
+    requested = () if options.frames in (None, STAGE) else options.frames
+    problem = frame_cap_problem(len(requested), options.max_frames)
+    if problem is None and not np.isfinite(np.asarray(requested, float)).all():
         problem = "some are not finite"
     if problem:
         raise InputError(source, f"requested frames: {problem}")
@@ -373,7 +383,11 @@ def _ignored_options(scene: Scene, options: BakeOptions) -> list[str]:
         warnings.extend(options.settings.unmatched_rules(
             [m.joint_names for m in scene.meshes if is_correctable(m)]))
     start, end = scene.stage.start_time_code, scene.stage.end_time_code
-    if options.frames and start is not None and end is not None:
+    if options.frames is None:
+        near = near_duplicate_warning(
+            [t for p in (*scene.meshes, *scene.rigid_prims) for t in p.times])
+        warnings.extend([near] if near else [])
+    if options.frames not in (None, STAGE) and start is not None and end is not None:
         outside = [f for f in options.frames if not start <= f <= end]
         if outside:
             warnings.append(f"{len(outside)} requested frame(s) lie outside the stage's range "

@@ -26,7 +26,7 @@ from ._crash import watching as crash_watcher_installed
 from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, prepare
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
-from .frames import MAX_FRAMES, FrameSpecError, parse_frames
+from .frames import MAX_FRAMES, STAGE, FrameSpecError, parse_frames
 from .options import DIRECTIONS, HOLDS, METRICS, NORMALS, SKINNING
 from .report import QC_CHECKS
 
@@ -171,6 +171,8 @@ def _force_exit(signum: int) -> None:
 def _frames(ctx, param, value):
     if value is None:
         return None
+    if value.strip() == STAGE:
+        return STAGE
     try:
         return parse_frames(value, ctx.params.get("max_frames") or MAX_FRAMES)
     except FrameSpecError as error:
@@ -259,9 +261,10 @@ def settings_options(command):
                           "warning), or keep them as stored."),
         click.option("--frames", callback=_frames, metavar="SPEC",
                      help="Frames to bake: 1001-1100, 1-100x2, 1-10y3, 1,5,9 and comma-joined "
-                          "combinations. Default: the times UsdSkel.BakeSkinning would bake "
-                          "(every time sample that drives the skinning, plus the stage's frames "
-                          "between them); for glTF, the animation's range at --fps."),
+                          "combinations, or 'stage' for the stage's whole frames. Default: the "
+                          "times UsdSkel.BakeSkinning would bake (every time sample that drives "
+                          "the skinning, plus the stage's frames between them); for glTF, the "
+                          "animation's range at --fps."),
         click.option("--prims", multiple=True, metavar="PATTERN",
                      help="Bake only the skinned and rigid prims whose path, or an ancestor's "
                           "(a SkelRoot), matches this fnmatch pattern; repeatable. glTF prims "
@@ -428,10 +431,52 @@ def diff_command(a: Path, b: Path, atol: float, rtol: float, as_json: bool,
         sys.exit(EXIT_DIFFERENT)
 
 
+@cli.command(epilog=EXIT_CODES_HELP)
+@click.argument("source", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--chunk", type=click.IntRange(min=1), required=True, metavar="N",
+              help="Frames per chunk task.")
+@click.option("--frames", callback=_frames, metavar="SPEC",
+              help="Frames to plan, as for 'bake' (default: the frames 'bake' would bake).")
+@click.option("--prims", multiple=True, metavar="PATTERN", help="As for 'bake'.")
+@click.option("--animation", metavar="NAME|INDEX", help="glTF: the animation, as for 'bake'.")
+@click.option("--fps", type=FPS, help="glTF: frames per second, as for 'bake'.")
+@click.option("--max-frames", type=click.IntRange(min=1), default=MAX_FRAMES,
+              show_default=True, is_eager=True, metavar="N", help="As for 'bake'.")
+@click.option("--allow-missing-layers", is_flag=True, help="As for 'bake'.")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print prims, time range, frame count and chunks as JSON.")
+@click.option("--debug", is_flag=True, help="Show tracebacks for internal errors.")
+def plan_command(source: Path, chunk: int, frames, prims, animation, fps, max_frames: int,
+                 allow_missing_layers: bool, as_json: bool, debug: bool) -> None:
+    """Print the frame spec of each chunk task of a bake of SOURCE, one per line, for a farm
+    submitter ('volskin bake --frames SPEC' per task), without baking: only the time codes
+    are read."""
+    import json
+
+    from .plan import plan
+
+    def work():
+        settings = load_settings() if fps is None else replace(load_settings(), fps=fps)
+        index = int(animation) if animation is not None and animation.isdigit() else animation
+        options = BakeOptions(settings=settings, frames=frames, animation=index,
+                              max_frames=max_frames, prims=prims,
+                              allow_missing_layers=allow_missing_layers)
+        return plan(source, chunk, options)
+
+    result = _run(work, debug)
+    _print_warnings([*result.warnings, *_take_warnings()])
+    if as_json:
+        click.echo(json.dumps(result.to_dict(), indent=2))
+    else:
+        for spec in result.chunks:
+            click.echo(spec)
+
+
 cli.add_command(bake_command, name="bake")
 cli.add_command(prepare_command, name="prepare")
 cli.add_command(preview_command, name="preview")
 cli.add_command(diff_command, name="diff")
+cli.add_command(plan_command, name="plan")
 
 
 def _write_report(path: Path, text: str) -> None:

@@ -19,6 +19,8 @@ _TERM = re.compile(
     rf"^(?P<start>{_NUMBER})(?:-(?P<end>{_NUMBER})(?:(?P<op>[xy:])(?P<step>{_NUMBER}))?)?$")
 
 MAX_FRAMES = 100_000
+STAGE = "stage"  # ``--frames stage``: the stage's integer frames (glTF: the animation's range)
+NEAR_DUPLICATE = 1e-4  # time codes closer than this are the same frame, sampled twice
 
 
 class FrameSpecError(ValueError):
@@ -86,3 +88,65 @@ def parse_frames(spec: str, max_frames: int = MAX_FRAMES) -> tuple[float, ...]:
     if not frames:
         raise FrameSpecError(f"{spec.strip()[:40]!r} selects no frames")
     return tuple(sorted(frames))
+
+
+def stage_frames(start: float, end: float, max_frames: int = MAX_FRAMES) -> tuple[float, ...]:
+    """The whole time codes in ``[start, end]`` (``--frames stage``), counted before built."""
+    low, high = math.ceil(start - 1e-9), math.floor(end + 1e-9)
+    problem = frame_cap_problem(max(high - low + 1, 0), max_frames)
+    if problem:
+        raise FrameSpecError(f"stage frames {low}-{high}: {problem}")
+    return tuple(float(f) for f in range(low, high + 1))
+
+
+def near_duplicates(times) -> tuple[int, float, float] | None:
+    """How many sorted ``times`` lie within ``NEAR_DUPLICATE`` of the one before, and the
+    first such pair; None when there are none."""
+    ordered = sorted(set(map(float, times)))
+    pairs = [(a, b) for a, b in zip(ordered, ordered[1:]) if b - a < NEAR_DUPLICATE]
+    return (len(pairs), *pairs[0]) if pairs else None
+
+
+def near_duplicate_warning(times) -> str | None:
+    """What a default frame set with near-duplicate time codes costs, and the way out."""
+    found = near_duplicates(times)
+    if found is None:
+        return None
+    count, first, second = found
+    total = len(set(map(float, times)))
+    return (f"the default frame set holds {count} time code(s) within {NEAR_DUPLICATE:g} of "
+            f"another (e.g. {second:.9g} next to {first:.9g}): {total} frames are baked where "
+            f"{total - count} would do; --frames stage bakes the stage's whole frames")
+
+
+def _number(frame: float) -> str:
+    return f"{frame:.9f}".rstrip("0").rstrip(".")
+
+
+def format_frames(frames) -> str:
+    """A frame spec that ``parse_frames`` reads back as ``frames``: runs of one step become
+    ``a-b`` or ``a-bxk``, the rest single frames (to 9 decimals, as ``parse_frames`` rounds)."""
+    ordered = sorted(set(map(float, frames)))
+    terms, i = [], 0
+    while i < len(ordered):
+        j = i
+        if i + 2 < len(ordered):
+            step = round(ordered[i + 1] - ordered[i], 9)
+            while (j + 1 < len(ordered)
+                   and abs(round(ordered[j + 1] - ordered[j], 9) - step) < 1e-9
+                   and round(ordered[i] + (j + 1 - i) * step, 9) == ordered[j + 1]):
+                j += 1
+        if j - i >= 2:
+            suffix = "" if step == 1 else f"x{_number(step)}"
+            terms.append(f"{_number(ordered[i])}-{_number(ordered[j])}{suffix}")
+            i = j + 1
+        else:
+            terms.append(_number(ordered[i]))
+            i += 1
+    return ",".join(terms)
+
+
+def chunk_specs(frames, size: int) -> list[str]:
+    """The frames in order, cut into consecutive chunks of ``size``, one spec per chunk."""
+    ordered = sorted(set(map(float, frames)))
+    return [format_frames(ordered[k:k + size]) for k in range(0, len(ordered), size)]

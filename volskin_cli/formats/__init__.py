@@ -9,6 +9,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import InputError, OutputError
 from ..frames import MAX_FRAMES
 from ..model import BakedScene, Scene
@@ -18,7 +20,8 @@ from ..model import BakedScene, Scene
 class ReadOptions:
     """What a reader needs beyond the path; formats ignore what does not apply to them.
 
-    ``frames``: time codes to sample (None: the format's natural range).
+    ``frames``: time codes to sample (None: the format's natural range; ``"stage"``: the
+    stage's whole time codes, for glTF the animation's range).
     ``fps``: frames per second for formats timed in seconds (glTF).
     ``animation``: glTF animation name or index (None: the first).
     ``weights``: "normalize" renormalises influences that do not sum to 1; "keep" uses them.
@@ -28,7 +31,7 @@ class ReadOptions:
     ``allow_outside_assets``: glTF URIs may name files outside the asset's folder.
     """
 
-    frames: tuple[float, ...] | None = None
+    frames: tuple[float, ...] | str | None = None
     fps: float = 24.0
     animation: str | int | None = None
     weights: str = "normalize"
@@ -81,6 +84,18 @@ def format_of(path: Path, *, for_writing: bool = False) -> Format:
 def read_scene(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
     """Read any supported input into the neutral model."""
     return format_of(path).read(path, options)
+
+
+def read_times(path: Path, options: ReadOptions = ReadOptions()) -> dict[str, np.ndarray]:
+    """The time codes a bake of ``path`` samples, per prim path, sampling as little as the
+    format allows (USD: no skinning data at all; glTF: its small animation is read)."""
+    if format_of(path).name == "usd":
+        from .usd_read import read_usd_times
+
+        return read_usd_times(path, frames=options.frames, max_frames=options.max_frames,
+                              allow_missing_layers=options.allow_missing_layers)
+    scene = read_scene(path, options)
+    return {prim.prim_path: prim.times for prim in (*scene.meshes, *scene.rigid_prims)}
 
 
 def write_scene(baked: BakedScene, path: Path, *, suffix_of: Path | None = None) -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..frames import frame_cap_problem
+from ..frames import STAGE, frame_cap_problem
 from ..model import LINEAR, MESH, Scene, SkinnedMesh, StageInfo
 from . import ReadOptions
 from .gltf_accessors import AccessorReader
@@ -95,7 +95,7 @@ def _animation_index(gltf: GltfFile, wanted: str | int | None) -> int | None:
 def _frames(gltf: GltfFile, sampler: AnimationSampler, options: ReadOptions) -> np.ndarray:
     """Frame numbers to bake: the requested ones, else 0 … last key at ``fps`` (§8), counted
     and capped (``frames.MAX_FRAMES``, as frame specs are) before anything is allocated."""
-    if options.frames is not None:
+    if options.frames not in (None, STAGE):
         return np.array(sorted(set(options.frames)), np.float64)
     span = sampler.end_time * options.fps  # key times are finite (AnimationSampler)
     if not math.isfinite(span):
@@ -111,7 +111,7 @@ def _frames(gltf: GltfFile, sampler: AnimationSampler, options: ReadOptions) -> 
 def _held_frames(sampler: AnimationSampler, frames: np.ndarray,
                  options: ReadOptions) -> list[str]:
     """A warning for requested frames outside the animation's keys: they bake held poses."""
-    if options.frames is None:
+    if options.frames in (None, STAGE):
         return []
     span = sampler.end_time * options.fps
     outside = frames[(frames < -FRAME_TOLERANCE) | (frames > span + FRAME_TOLERANCE)]

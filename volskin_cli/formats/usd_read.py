@@ -15,7 +15,7 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from ..errors import InputError, InputMissingError, native_message
-from ..frames import MAX_FRAMES, frame_cap_problem
+from ..frames import MAX_FRAMES, STAGE, FrameSpecError, frame_cap_problem, stage_frames
 from ..model import (
     CURVES,
     MESH,
@@ -52,18 +52,20 @@ def open_stage(path: Path) -> Usd.Stage:
     return stage
 
 
-def read_usd(path: Path, *, frames: Sequence[float] | None = None,
+def read_usd(path: Path, *, frames: Sequence[float] | str | None = None,
              max_frames: int = MAX_FRAMES, allow_missing_layers: bool = False) -> Scene:
     """Read every skinned prim under every SkelRoot of ``path``.
 
     ``frames``: time codes to sample; ``None`` uses the times ``UsdSkel.BakeSkinning`` bakes
-    (refused past ``max_frames``). A sublayer, reference or payload that cannot be found is an
-    error (``InputMissingError``) unless ``allow_missing_layers``, then a warning. Any USD error
-    while reading (a corrupt crate value) is bad input naming the file.
+    (refused past ``max_frames``), ``"stage"`` the stage's whole time codes. A sublayer,
+    reference or payload that cannot be found is an error (``InputMissingError``) unless
+    ``allow_missing_layers``, then a warning. Any USD error while reading (a corrupt crate
+    value) is bad input naming the file.
     """
     path = Path(path)
     stage = open_stage(path)
     warnings = _check_composition(path, stage, allow_missing_layers)
+    frames = _requested_frames(path, stage, frames, max_frames)
     try:
         info = _stage_info(path, stage)
         meshes, rigid = _read_skinned(path, stage, frames, max_frames)
@@ -90,11 +92,10 @@ def _check_composition(path: Path, stage: Usd.Stage, allow_missing: bool) -> lis
     return [f"missing layer ignored: {text}" for text in missing]
 
 
-def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
-                  max_frames: int) -> tuple[list[SkinnedMesh], list[RigidPrim]]:
+def _skinning_targets(path: Path, stage: Usd.Stage):
+    """Per SkelRoot, the root and its checked (skeleton prim, skeleton query, skinning query)
+    triples, resolved by UsdSkel as ``BakeSkinning`` resolves them."""
     cache = UsdSkel.Cache()
-    meshes: list[SkinnedMesh] = []
-    rigid: list[RigidPrim] = []
     roots = []
     for prim in stage.Traverse(PREDICATE):  # an iterative walk: safe at any depth
         if prim.GetPath().pathElementCount > MAX_PRIM_DEPTH:
@@ -105,23 +106,71 @@ def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
             roots.append(UsdSkel.Root(prim))
     for root in roots:
         cache.Populate(root, PREDICATE)
-        baked: set[Sdf.Path] = set()
+        targets = []
         for binding in cache.ComputeSkelBindings(root, PREDICATE):
             skel_query = cache.GetSkelQuery(binding.GetSkeleton())
             _check_skeleton(path, binding.GetSkeleton(), skel_query)
-            for skinning_query in binding.GetSkinningTargets():
-                reader = _PrimReader(path, stage, binding.GetSkeleton().GetPrim(), skel_query,
-                                     skinning_query, frames, max_frames)
-                if skinning_query.HasJointInfluences() and skinning_query.IsRigidlyDeformed():
-                    rigid.append(reader.read_rigid())
-                elif reader.is_point_based() and (skinning_query.HasJointInfluences()
-                                                  or skinning_query.HasBlendShapes()):
-                    meshes.append(reader.read_points())
-                else:
-                    continue
-                baked.add(skinning_query.GetPrim().GetPath())
+            targets.extend((binding.GetSkeleton().GetPrim(), skel_query, skinning_query)
+                           for skinning_query in binding.GetSkinningTargets())
+        yield root, targets
+
+
+def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
+                  max_frames: int) -> tuple[list[SkinnedMesh], list[RigidPrim]]:
+    meshes: list[SkinnedMesh] = []
+    rigid: list[RigidPrim] = []
+    for root, targets in _skinning_targets(path, stage):
+        baked: set[Sdf.Path] = set()
+        for skel_prim, skel_query, skinning_query in targets:
+            reader = _PrimReader(path, stage, skel_prim, skel_query, skinning_query, frames,
+                                 max_frames)
+            kind = reader.kind()
+            if kind == "rigid":
+                rigid.append(reader.read_rigid())
+            elif kind == "points":
+                meshes.append(reader.read_points())
+            else:
+                continue
+            baked.add(skinning_query.GetPrim().GetPath())
         _check_unbaked(path, root.GetPrim(), baked)
     return meshes, rigid
+
+
+def read_usd_times(path: Path, *, frames: Sequence[float] | str | None = None,
+                   max_frames: int = MAX_FRAMES,
+                   allow_missing_layers: bool = False) -> dict[str, np.ndarray]:
+    """The time codes a bake samples per skinned or rigid prim, without sampling anything
+    (``volskin plan``)."""
+    path = Path(path)
+    stage = open_stage(path)
+    _check_composition(path, stage, allow_missing_layers)
+    frames = _requested_frames(path, stage, frames, max_frames)
+    times: dict[str, np.ndarray] = {}
+    try:
+        for _, targets in _skinning_targets(path, stage):
+            for skel_prim, skel_query, skinning_query in targets:
+                reader = _PrimReader(path, stage, skel_prim, skel_query, skinning_query,
+                                     frames, max_frames)
+                if reader.kind() is not None:
+                    times[reader.prim_path] = reader.times
+    except Tf.ErrorException as error:
+        raise InputError(path, f"USD error while reading ({native_message(error)})") from None
+    if not times:
+        raise InputError(path, "nothing to bake: no skinned prim under a SkelRoot")
+    return times
+
+
+def _requested_frames(path: Path, stage: Usd.Stage, frames: Sequence[float] | str | None,
+                      max_frames: int) -> Sequence[float] | None:
+    """``frames``, with ``stage`` resolved to the stage's whole time codes."""
+    if frames != STAGE:
+        return frames
+    if not stage.HasAuthoredTimeCodeRange():
+        raise InputError(path, "--frames stage: the stage has no startTimeCode/endTimeCode")
+    try:
+        return stage_frames(stage.GetStartTimeCode(), stage.GetEndTimeCode(), max_frames)
+    except FrameSpecError as error:
+        raise InputError(path, f"--frames stage: {error}") from None
 
 
 def _check_unbaked(path: Path, root: Usd.Prim, baked: set[Sdf.Path]) -> None:
@@ -317,6 +366,15 @@ class _PrimReader:
 
     def is_point_based(self) -> bool:
         return self.prim.IsA(UsdGeom.PointBased)
+
+    def kind(self) -> str | None:
+        """"rigid", "points" (deformed point-based prim) or None (nothing to bake)."""
+        if self._is_rigid():
+            return "rigid"
+        if self.is_point_based() and (self.query.HasJointInfluences()
+                                      or self.query.HasBlendShapes()):
+            return "points"
+        return None
 
     # -- times ------------------------------------------------------------------------------
     def _bake_times(self) -> list[float]:
