@@ -137,7 +137,8 @@ class BakeOptions:
     def describe(self) -> dict:
         return {**self.settings.describe(), "frames": self.frames, "animation": self.animation,
                 "rig": None if self.rig is None else str(self.rig),
-                "debug_colors": self.debug_colors}
+                "debug_colors": self.debug_colors,
+                **({"prims": list(self.prims)} if self.prims else {})}
 
 
 def check_source(source: Path) -> None:
