@@ -185,21 +185,25 @@ def prim_matches(prim_path: str, pattern: str) -> bool:
                for n in range(1, len(parts) + 1))
 
 
+def check_patterns(source: Path, prim_paths: list[str], patterns: Iterable[str]) -> None:
+    """A pattern that selects none of ``prim_paths`` is a usage error listing what exists."""
+    for pattern in patterns:
+        if not any(prim_matches(path, pattern) for path in prim_paths):
+            listed = ", ".join(prim_paths[:MAX_LISTED])
+            if len(prim_paths) > MAX_LISTED:
+                listed += f" and {len(prim_paths) - MAX_LISTED} more"
+            raise UsageError(source, f"--prims {pattern!r} matches no skinned or rigid "
+                                     f"prim (there are: {listed})")
+
+
 def select_prims(scene: Scene, patterns: Iterable[str]) -> Scene:
     """The scene with only the skinned and rigid prims ``patterns`` select (all when there
-    are none). A pattern that selects nothing is a usage error listing what exists."""
+    are none)."""
     patterns = tuple(patterns)
     if not patterns:
         return scene
-    prims = [*scene.meshes, *scene.rigid_prims]
-    for pattern in patterns:
-        if not any(prim_matches(p.prim_path, pattern) for p in prims):
-            names = [p.prim_path for p in prims]
-            listed = ", ".join(names[:MAX_LISTED])
-            if len(names) > MAX_LISTED:
-                listed += f" and {len(names) - MAX_LISTED} more"
-            raise UsageError(scene.source, f"--prims {pattern!r} matches no skinned or rigid "
-                                           f"prim (there are: {listed})")
+    check_patterns(scene.source, [p.prim_path for p in (*scene.meshes, *scene.rigid_prims)],
+                   patterns)
 
     def keep(prims):
         return tuple(p for p in prims if any(prim_matches(p.prim_path, q) for q in patterns))

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bake import BakeOptions, check_source, prim_matches
+from .bake import BakeOptions, check_patterns, check_source, prim_matches
 from .errors import UsageError
 from .formats import read_times
 from .frames import chunk_specs, near_duplicate_warning
@@ -42,10 +42,7 @@ def plan(source: str | Path, chunk: int, options: BakeOptions = BakeOptions()) -
     check_source(source)
     times = read_times(source, options.read_options())
     if options.prims:
-        for pattern in options.prims:
-            if not any(prim_matches(path, pattern) for path in times):
-                raise UsageError(source, f"--prims {pattern!r} matches no skinned or rigid "
-                                         f"prim (there are: {', '.join(list(times)[:10])})")
+        check_patterns(source, list(times), options.prims)
         times = {path: t for path, t in times.items()
                  if any(prim_matches(path, pattern) for pattern in options.prims)}
     frames = np.unique(np.concatenate(list(times.values())))
