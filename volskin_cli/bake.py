@@ -99,14 +99,12 @@ class BakeOptions:
                 or self.max_frames < 1:
             raise UsageError(None, f"max_frames = {self.max_frames!r}: expected a whole "
                                    "number >= 1")
-        if self.frames == STAGE:
-            pass
-        elif isinstance(self.frames, str):
+        if isinstance(self.frames, str) and self.frames != STAGE:
             try:
                 fix(self, "frames", parse_frames(self.frames, self.max_frames))
             except FrameSpecError as error:
                 raise UsageError(None, f"frames: {error}") from None
-        elif self.frames is not None:
+        elif self.frames is not None and not isinstance(self.frames, str):
             try:
                 fix(self, "frames", tuple(float(f) for f in self.frames))
             except (TypeError, ValueError):

@@ -30,9 +30,9 @@ from .frames import MAX_FRAMES, STAGE, FrameSpecError, parse_frames
 from .options import DIRECTIONS, HOLDS, METRICS, NORMALS, SKINNING
 from .report import QC_CHECKS
 
+EXIT_DIFFERENT = 1
 EXIT_USAGE = 2
 EXIT_QC = 3
-EXIT_DIFFERENT = 1
 EXIT_SOFTWARE = 70
 EXIT_IOERR = 74
 EXIT_SIGINT = 130
@@ -44,8 +44,8 @@ UNWIND_GRACE = 10.0  # s: cleanup after a handled signal may take this long, the
 EXIT_CODES_HELP = """\b
 Exit codes:
   0    success
-  2    usage error (bad option or frame spec)
   1    diff: the caches differ beyond the tolerance
+  2    usage error (bad option or frame spec)
   3    bake written, but a --fail-on quality check failed
   64   bad config or preset
   65   bad input data (malformed skin, bad weights, joint index out of range,

@@ -95,7 +95,7 @@ def _animation_index(gltf: GltfFile, wanted: str | int | None) -> int | None:
 def _frames(gltf: GltfFile, sampler: AnimationSampler, options: ReadOptions) -> np.ndarray:
     """Frame numbers to bake: the requested ones, else 0 … last key at ``fps`` (§8), counted
     and capped (``frames.MAX_FRAMES``, as frame specs are) before anything is allocated."""
-    if options.frames not in (None, STAGE):
+    if options.frames is not None and not _is_stage(options.frames):
         return np.array(sorted(set(options.frames)), np.float64)
     span = sampler.end_time * options.fps  # key times are finite (AnimationSampler)
     if not math.isfinite(span):
@@ -108,10 +108,14 @@ def _frames(gltf: GltfFile, sampler: AnimationSampler, options: ReadOptions) -> 
     return np.arange(count, dtype=np.float64)
 
 
+def _is_stage(frames) -> bool:
+    return isinstance(frames, str) and frames == STAGE
+
+
 def _held_frames(sampler: AnimationSampler, frames: np.ndarray,
                  options: ReadOptions) -> list[str]:
     """A warning for requested frames outside the animation's keys: they bake held poses."""
-    if options.frames in (None, STAGE):
+    if options.frames is None or _is_stage(options.frames):
         return []
     span = sampler.end_time * options.fps
     outside = frames[(frames < -FRAME_TOLERANCE) | (frames > span + FRAME_TOLERANCE)]

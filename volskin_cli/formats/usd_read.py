@@ -163,7 +163,7 @@ def read_usd_times(path: Path, *, frames: Sequence[float] | str | None = None,
 def _requested_frames(path: Path, stage: Usd.Stage, frames: Sequence[float] | str | None,
                       max_frames: int) -> Sequence[float] | None:
     """``frames``, with ``stage`` resolved to the stage's whole time codes."""
-    if frames != STAGE:
+    if not (isinstance(frames, str) and frames == STAGE):
         return frames
     if not stage.HasAuthoredTimeCodeRange():
         raise InputError(path, "--frames stage: the stage has no startTimeCode/endTimeCode")
