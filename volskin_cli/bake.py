@@ -273,11 +273,11 @@ def prepare(source: str | Path, rig: str | Path, options: BakeOptions = BakeOpti
     if options.frames is not None:
         raise UsageError(None, "--frames does not apply to prepare: the precompute depends "
                                "on the rest pose only")
+    check_source(source)
+    check_outputs([rig], [source])
     if rig.suffix.lower() in {*input_suffixes(), *output_suffixes()}:
         raise OutputError(rig, f"a rig is not a {rig.suffix} file: give it a suffix of its "
                                "own (e.g. .rig), so it never overwrites a scene")
-    check_source(source)
-    check_outputs([rig], [source])
     scene = read_input(source, options)
     check_outputs([rig], scene.files)
     degenerate = degenerate_meshes(scene)
