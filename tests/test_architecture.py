@@ -11,7 +11,7 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "volskin_cli"
 PURE = {"volume.py", "regions.py", "solver.py", "options.py", "model.py", "frames.py", "report.py",
-        "errors.py", "normals.py", "correctives.py"}
+        "errors.py", "normals.py", "correctives.py", "diff.py"}
 PXR_ALLOWED = {"skinning.py"}
 
 
@@ -70,3 +70,14 @@ def test_the_package_loads_its_api_on_first_use():
 
     assert result.stdout.split("]")[0] == "[", result.stdout
     assert result.stdout.split()[-1] == str(len(volskin_cli.__all__))
+
+
+def test_public_names_survive_their_modules_being_imported():
+    """``volskin_cli.bake`` is the function also after the command line imported the module
+    of the same name."""
+    probe = ("import importlib, volskin_cli\nimportlib.import_module('volskin_cli.cli')\n"
+             "from volskin_cli import bake, prepare\n"
+             "print(callable(volskin_cli.bake), bake.__module__, prepare.__name__)")
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                            check=True)
+    assert result.stdout.split() == ["True", "volskin_cli.bake", "prepare"]

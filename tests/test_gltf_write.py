@@ -7,6 +7,7 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 from urllib.parse import quote, unquote
 
 import numpy as np
@@ -378,14 +379,11 @@ def test_provenance_is_recorded_and_deterministic(tmp_path):
     assert {k: provenance["settings"][k] for k in organic} == organic
 
 
-def test_usd_placement_becomes_the_gltf_node_hierarchy(tmp_path):
-    """A character placed at (5, 0, 0) under an animated /World/chars (translate and rotate)
-    under a rotated, scaled /World, on a Z-up centimetre stage: per frame, the world-space
-    points of the input (usd-core's ComputeLocalToWorldTransform × the baked points) are the
-    output's (the spec evaluator, node transforms included) after glTF's metres and +Y."""
+def write_placed_shot(shot: Path) -> Path:
+    """skinnedArm at (5, 0, 0) under an animated /World/chars (translate and rotate) under a
+    rotated, scaled /World, on a Z-up centimetre stage, frames 1-10."""
     from pxr import Gf
 
-    shot = tmp_path / "shot.usda"
     stage = Usd.Stage.CreateNew(str(shot))
     UsdGeom.SetStageUpAxis(stage, "Z")
     UsdGeom.SetStageMetersPerUnit(stage, 0.01)
@@ -403,12 +401,22 @@ def test_usd_placement_becomes_the_gltf_node_hierarchy(tmp_path):
     arm.GetReferences().AddReference(str(OPENUSD / "skinnedArm.usda"))
     UsdGeom.Xformable(arm).AddTranslateOp().Set(Gf.Vec3d(5, 0, 0))
     stage.Save()
+    return shot
+
+
+def test_usd_placement_becomes_the_gltf_node_hierarchy(tmp_path):
+    """A character placed at (5, 0, 0) under an animated /World/chars (translate and rotate)
+    under a rotated, scaled /World, on a Z-up centimetre stage: per frame, the world-space
+    points of the input (usd-core's ComputeLocalToWorldTransform × the baked points) are the
+    output's (the spec evaluator, node transforms included) after glTF's metres and +Y."""
+    shot = write_placed_shot(tmp_path / "shot.usda")
     out = bake(shot, tmp_path / "out.glb")
     assert unused_or_errors(tmp_path / "out.glb") == []
     run_cli("bake", shot, tmp_path / "out.usda", "--method", "none", "--progress", "none",
             check=True)
     baked = Usd.Stage.Open(str(tmp_path / "out.usda"))
     points = UsdGeom.Mesh(baked.GetPrimAtPath("/World/chars/arm/Arm")).GetPointsAttr()
+    stage = Usd.Stage.Open(str(shot))
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/chars/arm/Arm"))
     (node, k), = cache_nodes(out).values()
     chain = [out.gltf.nodes[i].name for i in reversed(ancestors(out, node))]

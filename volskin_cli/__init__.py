@@ -8,6 +8,8 @@ signal) costs nothing.
 from __future__ import annotations
 
 import importlib
+import sys
+import types
 from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
@@ -16,15 +18,17 @@ _HOMES = {
     "BakeOptions": "bake", "bake": "bake", "prepare": "bake",
     "Settings": "config", "load_settings": "config",
     "ReadOptions": "formats", "read_scene": "formats",
+    "FrameSpecError": "frames", "parse_frames": "frames",
     **{name: "errors" for name in (
         "ConfigError", "InputError", "InputMissingError", "OutputError", "RigError",
-        "UnsupportedError", "VolskinError", "WriteError")},
+        "UnsupportedError", "UsageError", "VolskinError", "WriteError")},
 }
 
 __all__ = [
-    "BakeOptions", "ConfigError", "InputError", "InputMissingError", "OutputError",
-    "ReadOptions", "RigError", "Settings", "UnsupportedError", "VolskinError", "WriteError",
-    "bake", "load_settings", "prepare", "read_scene",
+    "BakeOptions", "ConfigError", "FrameSpecError", "InputError", "InputMissingError",
+    "OutputError", "ReadOptions", "RigError", "Settings", "UnsupportedError", "UsageError",
+    "VolskinError", "WriteError", "bake", "load_settings", "parse_frames", "prepare",
+    "read_scene",
 ]
 
 if TYPE_CHECKING:
@@ -37,10 +41,26 @@ if TYPE_CHECKING:
         OutputError,
         RigError,
         UnsupportedError,
+        UsageError,
         VolskinError,
         WriteError,
     )
     from .formats import ReadOptions, read_scene
+    from .frames import FrameSpecError, parse_frames
+
+
+class _Package(types.ModuleType):
+    """Importing the submodule ``volskin_cli.bake`` would bind it over the function ``bake``
+    (as Python binds every submodule on its package); the function keeps the name, as it did
+    when this package imported it eagerly."""
+
+    def __setattr__(self, name: str, value) -> None:
+        if isinstance(value, types.ModuleType) and name in _HOMES:
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
 
 
 def __getattr__(name: str):

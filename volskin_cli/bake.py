@@ -7,12 +7,13 @@ which frames are baked together (farm chunks give identical frames).
 
 from __future__ import annotations
 
+import fnmatch
 import hashlib
 import os
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -32,12 +33,21 @@ from .errors import (
 from .formats import (
     ReadOptions,
     format_of,
+    input_suffixes,
+    output_suffixes,
     read_rig,
     read_scene,
     write_rig,
     write_scene,
 )
-from .frames import MAX_FRAMES, frame_cap_problem
+from .frames import (
+    MAX_FRAMES,
+    STAGE,
+    FrameSpecError,
+    frame_cap_problem,
+    near_duplicate_warning,
+    parse_frames,
+)
 from .model import HYBRID, MESH, BakedScene, MeshCache, Scene, SkinnedMesh, mesh_problem
 from .report import BakeReport, MeshReport
 from .skinning import NativeSkinner, compute_extent
@@ -73,7 +83,7 @@ class BakeOptions:
     """Every choice a bake makes; the CLI and TOML configs fill it in."""
 
     settings: Settings = field(default_factory=Settings)
-    frames: tuple[float, ...] | None = None
+    frames: tuple[float, ...] | str | None = None  # a spec, numbers, or "stage"
     animation: str | int | None = None
     rig: Path | None = None
     debug_colors: str | None = None
@@ -87,6 +97,40 @@ class BakeOptions:
     gltf_layout: str = "cache"
     corrective_tolerance: float = DEFAULT_CORRECTIVE_TOLERANCE
     keep_source_animation: bool = False  # glTF cache: keep the source's joints and clips
+    prims: tuple[str, ...] = ()  # fnmatch patterns of prim paths to bake (empty: all)
+
+    def __post_init__(self) -> None:
+        """Coerce what a caller may pass loosely, as the CLI parses it: a frame spec string,
+        frames as any numbers, str paths, one pattern; refuse values outside closed sets."""
+        fix = object.__setattr__
+        if not isinstance(self.settings, Settings):
+            raise UsageError(None, f"settings = {self.settings!r}: expected a Settings")
+        if isinstance(self.max_frames, bool) or not isinstance(self.max_frames, int) \
+                or self.max_frames < 1:
+            raise UsageError(None, f"max_frames = {self.max_frames!r}: expected a whole "
+                                   "number >= 1")
+        if isinstance(self.frames, str) and self.frames != STAGE:
+            try:
+                fix(self, "frames", parse_frames(self.frames, self.max_frames))
+            except FrameSpecError as error:
+                raise UsageError(None, f"frames: {error}") from None
+        elif self.frames is not None and not isinstance(self.frames, str):
+            try:
+                fix(self, "frames", tuple(float(f) for f in self.frames))
+            except (TypeError, ValueError):
+                raise UsageError(None, f"frames = {self.frames!r}: expected a frame spec "
+                                       "such as '1-10' or a sequence of numbers") from None
+        if self.rig is not None:
+            fix(self, "rig", Path(self.rig))
+        if isinstance(self.prims, str):
+            fix(self, "prims", (self.prims,))
+        fix(self, "prims", tuple(self.prims))
+        if self.debug_colors not in (None, *DEBUG_COLORS):
+            raise UsageError(None, f"debug_colors = {self.debug_colors!r}: expected one of "
+                                   f"{', '.join(DEBUG_COLORS)}")
+        if self.animation is not None and (isinstance(self.animation, bool)
+                                           or not isinstance(self.animation, str | int)):
+            raise UsageError(None, f"animation = {self.animation!r}: expected a name or index")
 
     @property
     def corrects(self) -> bool:
@@ -103,7 +147,8 @@ class BakeOptions:
                 "rig": None if self.rig is None else str(self.rig),
                 "debug_colors": self.debug_colors, "gltf_layout": self.gltf_layout,
                 "corrective_tolerance": self.corrective_tolerance,
-                "keep_source_animation": self.keep_source_animation}
+                "keep_source_animation": self.keep_source_animation,
+                **({"prims": list(self.prims)} if self.prims else {})}
 
 
 def check_source(source: Path) -> None:
@@ -122,8 +167,9 @@ def read_input(source: Path, options: BakeOptions) -> Scene:
     """Read ``source``, refusing what no format may hand on: more frames than the cap, or a
     mesh or rigid prim that is not valid input (``model.mesh_problem``). Requested frames
     are counted before anything is read."""
-    problem = frame_cap_problem(len(options.frames or ()), options.max_frames)
-    if problem is None and not np.isfinite(np.asarray(options.frames or (), float)).all():
+    requested = () if options.frames in (None, STAGE) else options.frames
+    problem = frame_cap_problem(len(requested), options.max_frames)
+    if problem is None and not np.isfinite(np.asarray(requested, float)).all():
         problem = "some are not finite"
     if problem:
         raise InputError(source, f"requested frames: {problem}")
@@ -142,7 +188,43 @@ def read_input(source: Path, options: BakeOptions) -> Scene:
             problem = "rigid transforms are not finite"
         if problem:
             raise InputError(source, problem, prim=prim.prim_path)
-    return scene
+    return select_prims(scene, options.prims)
+
+
+MAX_LISTED = 10  # prim paths an error lists before "and N more"
+
+
+def prim_matches(prim_path: str, pattern: str) -> bool:
+    """``pattern`` names the prim itself or one of its ancestors (a SkelRoot, a group)."""
+    parts = prim_path.strip("/").split("/")
+    return any(fnmatch.fnmatchcase("/" + "/".join(parts[:n]), pattern)
+               for n in range(1, len(parts) + 1))
+
+
+def check_patterns(source: Path, prim_paths: list[str], patterns: Iterable[str]) -> None:
+    """A pattern that selects none of ``prim_paths`` is a usage error listing what exists."""
+    for pattern in patterns:
+        if not any(prim_matches(path, pattern) for path in prim_paths):
+            listed = ", ".join(prim_paths[:MAX_LISTED])
+            if len(prim_paths) > MAX_LISTED:
+                listed += f" and {len(prim_paths) - MAX_LISTED} more"
+            raise UsageError(source, f"--prims {pattern!r} matches no skinned or rigid "
+                                     f"prim (there are: {listed})")
+
+
+def select_prims(scene: Scene, patterns: Iterable[str]) -> Scene:
+    """The scene with only the skinned and rigid prims ``patterns`` select (all when there
+    are none)."""
+    patterns = tuple(patterns)
+    if not patterns:
+        return scene
+    check_patterns(scene.source, [p.prim_path for p in (*scene.meshes, *scene.rigid_prims)],
+                   patterns)
+
+    def keep(prims):
+        return tuple(p for p in prims if any(prim_matches(p.prim_path, q) for q in patterns))
+
+    return replace(scene, meshes=keep(scene.meshes), rigid_prims=keep(scene.rigid_prims))
 
 
 def check_outputs(outputs: Iterable[Path], inputs: Iterable[Path]) -> None:
@@ -206,8 +288,14 @@ def prepare_scene_mesh(mesh: SkinnedMesh, settings: Settings) -> Precomputed:
 def prepare(source: str | Path, rig: str | Path, options: BakeOptions = BakeOptions()) -> dict:
     """Compute the precompute of every correctable mesh of ``source`` and save it to ``rig``."""
     source, rig = Path(source), Path(rig)
+    if options.frames is not None:
+        raise UsageError(None, "--frames does not apply to prepare: the precompute depends "
+                               "on the rest pose only")
     check_source(source)
     check_outputs([rig], [source])
+    if rig.suffix.lower() in {*input_suffixes(), *output_suffixes()}:
+        raise OutputError(rig, f"a rig is not a {rig.suffix} file: give it a suffix of its "
+                               "own (e.g. .rig), so it never overwrites a scene")
     scene = read_input(source, options)
     check_outputs([rig], scene.files)
     degenerate = degenerate_meshes(scene)
@@ -333,8 +421,18 @@ def _ignored_options(scene: Scene, options: BakeOptions) -> list[str]:
                                           or options.gltf_layout != "cache"):
         warnings.append("--keep-source-animation applies to glTF caches from glTF input "
                         "only; ignored")
+    if scene.format == "usd" and options.settings.fps != Settings().fps:
+        warnings.append(f"--fps {options.settings.fps:g} applies to glTF input only; USD keeps "
+                        f"the stage's rate ({scene.stage.frames_per_second:g} fps)")
+    if options.corrects:
+        warnings.extend(options.settings.unmatched_rules(
+            [m.joint_names for m in scene.meshes if is_correctable(m)]))
     start, end = scene.stage.start_time_code, scene.stage.end_time_code
-    if options.frames and start is not None and end is not None:
+    if options.frames is None:
+        near = near_duplicate_warning(
+            [t for p in (*scene.meshes, *scene.rigid_prims) for t in p.times])
+        warnings.extend([near] if near else [])
+    if options.frames not in (None, STAGE) and start is not None and end is not None:
         outside = [f for f in options.frames if not start <= f <= end]
         if outside:
             warnings.append(f"{len(outside)} requested frame(s) lie outside the stage's range "

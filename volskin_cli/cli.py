@@ -36,10 +36,13 @@ from .bake import (
 )
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
-from .frames import MAX_FRAMES, FrameSpecError, parse_frames
+from .frames import MAX_FRAMES, STAGE, FrameSpecError, parse_frames
 from .options import DIRECTIONS, HOLDS, METRICS, NORMALS, SKINNING
+from .report import QC_CHECKS
 
+EXIT_DIFFERENT = 1
 EXIT_USAGE = 2
+EXIT_QC = 3
 EXIT_SOFTWARE = 70
 EXIT_OSERR = 71
 EXIT_IOERR = 74
@@ -52,7 +55,9 @@ UNWIND_GRACE = 10.0  # s: cleanup after a handled signal may take this long, the
 EXIT_CODES_HELP = """\b
 Exit codes:
   0    success
+  1    diff: the caches differ beyond the tolerance
   2    usage error (bad option or frame spec)
+  3    bake written, but a --fail-on quality check failed
   64   bad config or preset
   65   bad input data (malformed skin, bad weights, joint index out of range,
        nothing to bake, rig does not match)
@@ -178,10 +183,23 @@ def _force_exit(signum: int) -> None:
 def _frames(ctx, param, value):
     if value is None:
         return None
+    if value.strip() == STAGE:
+        return STAGE
     try:
         return parse_frames(value, ctx.params.get("max_frames") or MAX_FRAMES)
     except FrameSpecError as error:
         raise click.BadParameter(str(error)) from None
+
+
+def _checks(ctx, param, value):
+    if value is None:
+        return ()
+    checks = tuple(dict.fromkeys(c.strip() for c in value.split(",")))
+    unknown = [c for c in checks if c not in QC_CHECKS]
+    if unknown:
+        raise click.BadParameter(f"unknown check {unknown[0]!r} (expected a comma list of "
+                                 f"{', '.join(QC_CHECKS)})")
+    return checks
 
 
 class _FiniteFps(click.ParamType):
@@ -272,9 +290,14 @@ def settings_options(command):
                           "warning), or keep them as stored."),
         click.option("--frames", callback=_frames, metavar="SPEC",
                      help="Frames to bake: 1001-1100, 1-100x2, 1-10y3, 1,5,9 and comma-joined "
-                          "combinations. Default: the times UsdSkel.BakeSkinning would bake "
-                          "(every time sample that drives the skinning, plus the stage's frames "
-                          "between them); for glTF, the animation's range at --fps."),
+                          "combinations, or 'stage' for the stage's whole frames. Default: the "
+                          "times UsdSkel.BakeSkinning would bake (every time sample that drives "
+                          "the skinning, plus the stage's frames between them); for glTF, the "
+                          "animation's range at --fps."),
+        click.option("--prims", multiple=True, metavar="PATTERN",
+                     help="Bake only the skinned and rigid prims whose path, or an ancestor's "
+                          "(a SkelRoot), matches this fnmatch pattern; repeatable. glTF prims "
+                          "are named /<scene>/<node>/<mesh>_p<k>, as the report lists them."),
         click.option("--max-frames", type=click.IntRange(min=1), default=MAX_FRAMES,
                      show_default=True, is_eager=True, metavar="N",
                      help="Refuse to bake more frames than this (requested or default)."),
@@ -302,7 +325,7 @@ def settings_options(command):
 
 def _options(preset, config_path, method, skinning, normals, hold, direction, metric,
              smoothing, animation, fps, weights, frames, max_frames, allow_missing_layers,
-             allow_outside_assets, max_memory, **extra) -> BakeOptions:
+             allow_outside_assets, max_memory, prims, **extra) -> BakeOptions:
     global _memory_cap
     _memory_cap = max_memory
     settings = load_settings(preset=preset, config=config_path)
@@ -315,7 +338,7 @@ def _options(preset, config_path, method, skinning, normals, hold, direction, me
     return BakeOptions(settings=settings, frames=frames, animation=animation,
                        max_frames=max_frames, allow_missing_layers=allow_missing_layers,
                        allow_outside_assets=allow_outside_assets, max_memory=max_memory,
-                       **extra)
+                       prims=prims, **extra)
 
 
 @cli.command(epilog=EXIT_CODES_HELP)
@@ -333,6 +356,14 @@ def _options(preset, config_path, method, skinning, normals, hold, direction, me
                    "stdout for render farms.")
 @click.option("--report", "report_path", type=click.Path(path_type=Path, dir_okay=False),
               metavar="FILE.json", help="Write a machine-readable JSON report ('-' for stdout).")
+@click.option("--report-stable", is_flag=True,
+              help="Leave out of the report what differs between identical runs (wall-clock "
+                   "seconds; the target's folder), so golden reports compare equal.")
+@click.option("--fail-on", "fail_on", callback=_checks, metavar="CHECKS",
+              help="Comma list of flips, unconverged, uncorrected: exit 3 (after writing the "
+                   "output and report) when the bake flipped faces against the skinned "
+                   "surface, left frames unconverged, or left constraints or meshes "
+                   "uncorrected.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress and no summary; errors only.")
 @click.option("--gltf-layout", type=click.Choice(GLTF_LAYOUTS), default="cache",
               show_default=True,
@@ -347,9 +378,9 @@ def _options(preset, config_path, method, skinning, normals, hold, direction, me
               help="glTF cache from glTF: keep the source's joints and clips (after the cache's "
                    "animation 0, without channels that would move the cache).")
 def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mode: str,
-                 report_path: Path | None, quiet: bool, debug: bool, gltf_layout: str,
-                 corrective_tolerance: float, keep_source_animation: bool,
-                 **settings) -> None:
+                 report_path: Path | None, report_stable: bool, fail_on: tuple[str, ...],
+                 quiet: bool, debug: bool, gltf_layout: str, corrective_tolerance: float,
+                 keep_source_animation: bool, **settings) -> None:
     """Bake SOURCE (USD or glTF) into a point cache TARGET (.usda, .usdc, .usd, .glb, .gltf).
 
     Every frame is skinned with the native UsdSkel kernel, then corrected so that the body
@@ -369,10 +400,14 @@ def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mo
     report = _run(lambda: bake(source, target, options, progress=progress), debug)
     report.warnings[:] = dict.fromkeys([*report.warnings, *_take_warnings()])
     if report_path is not None:
-        _run(lambda: _write_report(report_path, report.to_json()), debug)
+        _run(lambda: _write_report(report_path, report.to_json(stable=report_stable)), debug)
     if not quiet:
         _print_warnings(report.warnings)
         click.echo(report.summary_line(), err=True)
+    failures = report.qc_failures(fail_on)
+    if failures:
+        _fail(f"{target}: quality check failed (--fail-on): {', '.join(failures)}; the output "
+              "was written", EXIT_QC)
 
 
 @cli.command(epilog=EXIT_CODES_HELP)
@@ -417,9 +452,84 @@ def preview_command(source: Path, frame: float, out: Path, mesh: str | None, vie
     _print_warnings(_take_warnings())
 
 
+@cli.command(epilog=EXIT_CODES_HELP)
+@click.argument("a", type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("b", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--atol", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="Absolute tolerance per component.")
+@click.option("--rtol", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="Relative tolerance per component, of B's value (|a - b| <= atol + "
+                   "rtol * |b|).")
+@click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON on stdout.")
+@click.option("--debug", is_flag=True, help="Show tracebacks for internal errors.")
+def diff_command(a: Path, b: Path, atol: float, rtol: float, as_json: bool,
+                 debug: bool) -> None:
+    """Compare the point caches A and B (USD or glTF, any mix) per prim and time sample:
+    points, normals, extents, rigid transforms, topology and primvars. Prints each prim's
+    worst frame, point and error; exits 0 when every value agrees within the tolerance (exact
+    by default) and 1 otherwise."""
+    import json
+
+    from .diff import diff_caches
+    from .formats.cache_read import read_cache
+
+    result = _run(lambda: diff_caches(read_cache(a), read_cache(b), atol=atol, rtol=rtol),
+                  debug)
+    if as_json:
+        click.echo(json.dumps(result.to_dict(), indent=2))
+    else:
+        for line in result.lines():
+            click.echo(line)
+    if not result.within:
+        sys.exit(EXIT_DIFFERENT)
+
+
+@cli.command(epilog=EXIT_CODES_HELP)
+@click.argument("source", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--chunk", type=click.IntRange(min=1), required=True, metavar="N",
+              help="Frames per chunk task.")
+@click.option("--frames", callback=_frames, metavar="SPEC",
+              help="Frames to plan, as for 'bake' (default: the frames 'bake' would bake).")
+@click.option("--prims", multiple=True, metavar="PATTERN", help="As for 'bake'.")
+@click.option("--animation", metavar="NAME|INDEX", help="glTF: the animation, as for 'bake'.")
+@click.option("--fps", type=FPS, help="glTF: frames per second, as for 'bake'.")
+@click.option("--max-frames", type=click.IntRange(min=1), default=MAX_FRAMES,
+              show_default=True, is_eager=True, metavar="N", help="As for 'bake'.")
+@click.option("--allow-missing-layers", is_flag=True, help="As for 'bake'.")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print prims, time range, frame count and chunks as JSON.")
+@click.option("--debug", is_flag=True, help="Show tracebacks for internal errors.")
+def plan_command(source: Path, chunk: int, frames, prims, animation, fps, max_frames: int,
+                 allow_missing_layers: bool, as_json: bool, debug: bool) -> None:
+    """Print the frame spec of each chunk task of a bake of SOURCE, one per line, for a farm
+    submitter ('volskin bake --frames SPEC' per task), without baking: only the time codes
+    are read."""
+    import json
+
+    from .plan import plan
+
+    def work():
+        settings = load_settings() if fps is None else replace(load_settings(), fps=fps)
+        index = int(animation) if animation is not None and animation.isdigit() else animation
+        options = BakeOptions(settings=settings, frames=frames, animation=index,
+                              max_frames=max_frames, prims=prims,
+                              allow_missing_layers=allow_missing_layers)
+        return plan(source, chunk, options)
+
+    result = _run(work, debug)
+    _print_warnings([*result.warnings, *_take_warnings()])
+    if as_json:
+        click.echo(json.dumps(result.to_dict(), indent=2))
+    else:
+        for spec in result.chunks:
+            click.echo(spec)
+
+
 cli.add_command(bake_command, name="bake")
 cli.add_command(prepare_command, name="prepare")
 cli.add_command(preview_command, name="preview")
+cli.add_command(diff_command, name="diff")
+cli.add_command(plan_command, name="plan")
 
 
 def _write_report(path: Path, text: str) -> None:

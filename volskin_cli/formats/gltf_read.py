@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..frames import frame_cap_problem
+from ..frames import STAGE, frame_cap_problem
 from ..model import LINEAR, MESH, Scene, SkinnedMesh, StageInfo
 from . import ReadOptions
 from .gltf_accessors import AccessorReader
@@ -57,6 +57,7 @@ def _read_gltf(path: Path, options: ReadOptions) -> Scene:
     sampler = AnimationSampler(gltf, accessors, clip)
     frames = _frames(gltf, sampler, options)
     reader = _SceneReader(gltf, accessors, sampler, clip, frames, options)
+    reader.warnings.extend(_held_frames(sampler, frames, options))
     meshes = [mesh for node in skinned for mesh in reader.read_node(node)]
     if not meshes:
         raise gltf.error("nothing to bake: skinned meshes have no triangle primitives")
@@ -95,7 +96,7 @@ def _animation_index(gltf: GltfFile, wanted: str | int | None) -> int | None:
 def _frames(gltf: GltfFile, sampler: AnimationSampler, options: ReadOptions) -> np.ndarray:
     """Frame numbers to bake: the requested ones, else 0 … last key at ``fps`` (§8), counted
     and capped (``frames.MAX_FRAMES``, as frame specs are) before anything is allocated."""
-    if options.frames is not None:
+    if options.frames is not None and not _is_stage(options.frames):
         return np.array(sorted(set(options.frames)), np.float64)
     span = sampler.end_time * options.fps  # key times are finite (AnimationSampler)
     if not math.isfinite(span):
@@ -106,6 +107,23 @@ def _frames(gltf: GltfFile, sampler: AnimationSampler, options: ReadOptions) -> 
     if problem:
         raise gltf.error(f"animation range at {options.fps:g} fps: {problem}")
     return np.arange(count, dtype=np.float64)
+
+
+def _is_stage(frames) -> bool:
+    return isinstance(frames, str) and frames == STAGE
+
+
+def _held_frames(sampler: AnimationSampler, frames: np.ndarray,
+                 options: ReadOptions) -> list[str]:
+    """A warning for requested frames outside the animation's keys: they bake held poses."""
+    if options.frames is None or _is_stage(options.frames):
+        return []
+    span = sampler.end_time * options.fps
+    outside = frames[(frames < -FRAME_TOLERANCE) | (frames > span + FRAME_TOLERANCE)]
+    if not len(outside):
+        return []
+    return [f"{len(outside)} requested frame(s) lie outside the animation's range 0-{span:g} "
+            f"at {options.fps:g} fps (e.g. {outside[0]:g}): they bake held poses"]
 
 
 def unique_names(labels: list[str], indices: list[int]) -> list[str]:
