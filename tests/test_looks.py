@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from conftest import KHRONOS, SAMPLES
 from pxr import Usd, UsdGeom
+from scipy.spatial import cKDTree
 
 from volskin_cli.formats import ReadOptions, read_scene
 from volskin_cli.model import HYBRID, LINEAR
@@ -116,9 +117,19 @@ def test_the_elbow_bulges_outward_and_leaves_the_inside_of_the_bend(cli, tmp_pat
     assert moved[inside].max() < 0.25 * moved[outside].max()
 
 
-def point_normals(points, counts, indices):
-    """Area-weighted normal of every input point over the polygons that use it (fan triangles)."""
-    out = np.zeros_like(points)
+def smooth_vertices(rest_points, rest_normals):
+    """Each point's smooth vertex, as a list of points: those at its rest place (1e-6 of the
+    size) whose authored rest normal agrees with its own to 1e-3 (copies of one normal)."""
+    size = np.linalg.norm(np.ptp(rest_points, axis=0))
+    unit = rest_normals / np.linalg.norm(rest_normals, axis=1, keepdims=True)
+    tree = cKDTree(rest_points)
+    return [[j for j in tree.query_ball_point(p, 1e-6 * size)
+             if np.linalg.norm(unit[j] - unit[i]) <= 1e-3] for i, p in enumerate(rest_points)]
+
+
+def smooth_normals(points, counts, indices, groups):
+    """Area-weighted normal of every point over the fan triangles of its smooth vertex."""
+    per_point = np.zeros_like(points)
     offset = 0
     for count in counts:
         polygon = indices[offset:offset + count]
@@ -126,7 +137,8 @@ def point_normals(points, counts, indices):
         for k in range(1, count - 1):
             a, b, c = polygon[0], polygon[k], polygon[k + 1]
             n = np.cross(points[b] - points[a], points[c] - points[a])
-            out[[a, b, c]] += n
+            per_point[[a, b, c]] += n
+    out = np.array([per_point[group].sum(axis=0) for group in groups])
     return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
 
 
@@ -135,20 +147,35 @@ def angles(a, b):
     return np.degrees(np.arccos(np.clip(cos, -1, 1)))
 
 
-def test_authored_normals_follow_the_corrected_surface(cli, tmp_path):
-    """How far each written normal leans from its surface is what plain skinning wrote."""
-    out, plain = bake_pair(cli, KHRONOS / "CesiumMan.gltf", tmp_path)
+@pytest.mark.parametrize("asset", ["CesiumMan", "RiggedFigure"])
+def test_authored_normals_follow_the_corrected_surface(asset, cli, tmp_path):
+    """How far each written normal leans from its surface is what plain skinning wrote, at
+    every smooth vertex (one place, one authored normal: RiggedFigure is faceted, so each
+    place has copies of one normal on its flat patches, and CesiumMan has UV seams)."""
+    source = KHRONOS / f"{asset}.gltf"
+    out, plain = bake_pair(cli, source, tmp_path)
     ours, normals, counts, indices = baked(out)
     skinned, plain_normals, _, _ = baked(plain)
     assert normals is not None and normals.shape == ours.shape
+    rest = mesh_of(source)
+    groups = smooth_vertices(rest.rest_points.astype(np.float64),
+                             np.asarray(rest.normals, np.float64))
+    copies = [(i, j) for i, group in enumerate(groups) for j in group if j > i]
+    assert copies  # both assets have copies of one normal at one place
+    first, second = np.array(copies).T
     worst_shift, worst_lean = 0.0, 0.0
-    for frame in range(0, len(ours), 8):
-        lean = angles(normals[frame], point_normals(ours[frame], counts, indices))
-        plain_lean = angles(plain_normals[frame], point_normals(skinned[frame], counts, indices))
+    for frame in range(0, len(ours), 5):
+        lean = angles(normals[frame], smooth_normals(ours[frame], counts, indices, groups))
+        plain_lean = angles(plain_normals[frame],
+                            smooth_normals(skinned[frame], counts, indices, groups))
         worst_lean = max(worst_lean, np.percentile(np.abs(lean - plain_lean), 99))
         worst_shift = max(worst_shift, angles(normals[frame], plain_normals[frame]).max())
+        # Copies of one normal stay one normal: a smooth surface gets one shading direction.
+        assert angles(normals[frame, first], normals[frame, second]).max() < 0.01
     assert worst_lean < 0.05
     assert worst_shift > 1.0  # the correction did tilt the surface, and the normals with it
+    if asset != "CesiumMan":
+        return
     skinned_out = tmp_path / "skinned.usdc"
     assert cli("bake", KHRONOS / "CesiumMan.gltf", skinned_out, "-q", "--normals",
                "skinned").returncode == 0

@@ -348,12 +348,14 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
     follow = normals is not None and settings.normals == "follow" and (
         pre is not None or skinner.method == HYBRID)
     if follow:
-        from .normals import fan_triangles, rotate_between, vertex_normals
+        from .normals import rotate_between, smooth_fans
 
-        # Per input point, as a renderer sees the surface: faceted and split-seam meshes turn
-        # each side's normals with that side's faces.
-        triangles = fan_triangles(mesh.face_vertex_counts, mesh.face_vertex_indices)
-        owners = skinner.normal_points
+        # Per smooth vertex (one place, one authored normal), as a renderer sees the surface:
+        # hard edges turn each side with its own faces, copies of one normal turn together.
+        place = (pre.weld_map if pre is not None
+                 else np.unique(mesh.rest_points, axis=0, return_inverse=True)[1].ravel())
+        fans = smooth_fans(mesh.face_vertex_counts, mesh.face_vertex_indices, place,
+                           mesh.normals, mesh.normals_interpolation == "faceVarying")
     report = MeshReport(prim_path=mesh.prim_path, kind=mesh.kind, points=mesh.num_points,
                         faces=len(mesh.face_vertex_counts), frames=frames,
                         skinning_method=skinner.method, corrected=pre is not None)
@@ -370,8 +372,7 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
                 joint_bends=skinner.joint_bends(frame))
             diagnostics = {"time": float(mesh.times[frame]), **solved.to_dict()}
         if follow and not np.array_equal(skinned, reference):
-            before, after = (vertex_normals(np.asarray(p, np.float64), triangles,
-                                            mesh.num_points)[owners]
+            before, after = (fans.normals(np.asarray(p, np.float64))
                              for p in (reference, skinned))
 
             def turn(values):

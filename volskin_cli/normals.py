@@ -6,13 +6,25 @@ with it. Each skinned normal is turned by the smallest rotation that takes the v
 of the skinned surface to the vertex normal of the corrected one. That keeps what the artist
 authored (hard edges, custom normals): the angle between a written normal and the surface's
 own normal is the same as before the correction.
+
+The vertex normals are taken per *smooth vertex* (:func:`smooth_fans`): the corners at one
+welded place that carry the same authored rest normal. A hard edge (two normals at one place)
+turns each side with its own faces; copies of one normal (a faceted export's split points on a
+flat patch, a UV seam) turn together, so one place on a smooth surface never gets two normals.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from volskin_cli.volume import cross_rows
+
+# Unit rest normals closer than this (about 0.06°) at one place are copies of one normal.
+SAME_NORMAL = 1e-3
 
 
 def fan_triangles(counts: np.ndarray, indices: np.ndarray) -> np.ndarray:
@@ -23,16 +35,6 @@ def fan_triangles(counts: np.ndarray, indices: np.ndarray) -> np.ndarray:
     base = np.repeat(np.cumsum(counts) - counts, per_face)
     local = np.arange(per_face.sum()) - np.repeat(np.cumsum(per_face) - per_face, per_face)
     return np.stack([indices[base], indices[base + local + 1], indices[base + local + 2]], 1)
-
-
-def vertex_normals(points: np.ndarray, triangles: np.ndarray, num_points: int) -> np.ndarray:
-    """(W, 3) unit area-weighted vertex normals (zero where a vertex has no area)."""
-    a, b, c = (points[triangles[:, k]] for k in range(3))
-    face = cross_rows(b - a, c - a)
-    sums = np.stack([np.bincount(triangles.ravel(), weights=np.repeat(face[:, k], 3),
-                                 minlength=num_points) for k in range(3)], axis=1)
-    length = np.sqrt(np.einsum("ij,ij->i", sums, sums))
-    return sums * np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)[:, None]
 
 
 def rotate_between(vectors: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
@@ -50,3 +52,61 @@ def rotate_between(vectors: np.ndarray, before: np.ndarray, after: np.ndarray) -
     k[~ok] = 0.0
     along = np.einsum("ij,ij->i", k, vectors) / (1.0 + c)
     return vectors * c[:, None] + cross_rows(k, vectors) + k * along[:, None]
+
+
+@dataclass(frozen=True, eq=False)
+class SmoothFans:
+    """The fan triangles of every smooth vertex (:func:`smooth_fans`).
+
+    ``triangles`` (T, 3) the corners' points, ``groups`` (T, 3) the corners' smooth vertices,
+    ``element_group`` (N,) the smooth vertex of each normal, ``count`` how many there are.
+    """
+
+    triangles: np.ndarray
+    groups: np.ndarray
+    element_group: np.ndarray
+    count: int
+
+    def normals(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) the unit area-weighted normal of each normal's smooth vertex (0: no area)."""
+        a, b, c = (points[self.triangles[:, k]] for k in range(3))
+        face = cross_rows(b - a, c - a)
+        sums = np.stack([np.bincount(self.groups.ravel(), weights=np.repeat(face[:, k], 3),
+                                     minlength=self.count) for k in range(3)], axis=1)
+        length = np.sqrt(np.einsum("ij,ij->i", sums, sums))
+        unit = sums * np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)[:, None]
+        return unit[self.element_group]
+
+
+def smooth_fans(counts: np.ndarray, indices: np.ndarray, place: np.ndarray,
+                rest_normals: np.ndarray, face_varying: bool) -> SmoothFans:
+    """Group the authored normals into smooth vertices: the same ``place`` (V,) (the welded
+    vertex of each point) and unit rest normals within ``SAME_NORMAL`` of each other
+    (transitively; a file's copies of one normal often differ in the last bits).
+    ``rest_normals`` has one row per point, or per corner when ``face_varying``."""
+    indices = np.asarray(indices, np.int64)
+    place = np.asarray(place, np.int64)
+    corners = np.arange(len(indices))
+    n = len(rest_normals)
+    element_place = np.full(n, -1, np.int64)
+    element_place[corners if face_varying else indices] = place[indices]
+    element_place[element_place < 0] = place.max(initial=0) + 1 + np.arange(
+        np.count_nonzero(element_place < 0))
+    normals = np.asarray(rest_normals, np.float64)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    unit = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
+    # Every pair of normals at one place, from the runs of a sort by place.
+    order = np.argsort(element_place, kind="stable")
+    sorted_place = element_place[order]
+    run_end = np.searchsorted(sorted_place, sorted_place, side="right")
+    later = run_end - np.arange(n) - 1
+    first = np.repeat(np.arange(n), later)
+    second = first + 1 + np.arange(later.sum()) - np.repeat(np.cumsum(later) - later, later)
+    a, b = order[first], order[second]
+    same = np.linalg.norm(unit[a] - unit[b], axis=1) <= SAME_NORMAL
+    graph = sp.csr_matrix((np.ones(int(same.sum())), (a[same], b[same])), shape=(n, n))
+    count, element_group = connected_components(graph, directed=False)
+    fans = fan_triangles(counts, corners)
+    corner_element = corners if face_varying else indices
+    return SmoothFans(indices[fans], element_group[corner_element[fans]],
+                      element_group.astype(np.int64), int(count))

@@ -153,16 +153,6 @@ class NativeSkinner:
             return skel_points.astype(np.float32)
         return transform_points_f32(skel_points, self.mesh.skel_to_mesh[frame])
 
-    @property
-    def normal_points(self) -> np.ndarray | None:
-        """(N,) the point each normal belongs to (a face-vertex's point for faceVarying)."""
-        mesh = self.mesh
-        if mesh.normals is None:
-            return None
-        if mesh.normals_interpolation == "faceVarying":
-            return mesh.face_vertex_indices
-        return np.arange(len(mesh.normals))
-
     def skin_normals(self, frame: int, turn=None) -> np.ndarray | None:
         """(N, 3) float32 normals in the mesh's own space, as the bake skins them, or None.
 
