@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import KHRONOS, SAMPLES
+from conftest import KHRONOS, SAMPLES, USD_WG
 from pxr import Usd, UsdGeom
 from scipy.spatial import cKDTree
 
@@ -181,3 +181,33 @@ def test_authored_normals_follow_the_corrected_surface(asset, cli, tmp_path):
                "skinned").returncode == 0
     _, kept, _, _ = baked(skinned_out)
     np.testing.assert_allclose(kept, plain_normals, rtol=0, atol=1e-6)
+
+
+def triangle_normals(points, counts, indices):
+    """(T, 3) unit normals of every polygon's fan triangles."""
+    tris = []
+    offset = 0
+    for count in counts:
+        polygon = indices[offset:offset + count]
+        offset += count
+        tris += [(polygon[0], polygon[k], polygon[k + 1]) for k in range(1, count - 1)]
+    a, b, c = (points[:, np.array(tris)[:, k]] for k in range(3))
+    n = np.cross(b - a, c - a)
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+
+
+@pytest.mark.parametrize("path", [USD_WG / "RiggedFigure.usdz", KHRONOS / "CesiumMan.gltf"],
+                         ids=["RiggedFigureUSD", "CesiumMan"])
+def test_slivers_are_not_turned_over(path, cli, tmp_path):
+    """No triangle turns by more than 75° against the skinned surface the correction starts
+    from (RiggedFigure's shoulder has slivers 0.012 wide between 0.1-long edges; before
+    neighbours were weighted by closeness they turned by 88°, and CesiumMan's by 128°)."""
+    out, base = tmp_path / "default.usdc", tmp_path / "base.usdc"
+    assert cli("bake", path, out, "-q").returncode == 0
+    assert cli("bake", path, base, "-q", "--method", "none", "--skinning", "hybrid").returncode == 0
+    ours, _, counts, indices = baked(out)
+    skinned, _, _, _ = baked(base)
+    assert np.abs(ours - skinned).max() > 0
+    cos = np.einsum("tij,tij->ti", triangle_normals(ours, counts, indices),
+                    triangle_normals(skinned, counts, indices))
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 75.0

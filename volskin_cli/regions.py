@@ -260,6 +260,23 @@ class Precomputed:
         return (sp.diags(np.divide(1.0, degree, out=np.zeros(welded), where=degree > 0))
                 @ adjacency).tocsr()
 
+    @cached_property
+    def close_average(self) -> sp.csr_matrix:
+        """(W, W) sparse: the mean over each welded vertex's edge neighbours, each weighted by
+        the inverse of its rest edge length, so vertices close together move together."""
+        welded = self.num_welded
+        edges = self.triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        edges = np.unique(np.sort(edges, axis=1), axis=0)
+        length = np.linalg.norm(self.welded_points[edges[:, 0]] - self.welded_points[edges[:, 1]],
+                                axis=1)
+        weight = np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)
+        adjacency = sp.csr_matrix((np.r_[weight, weight], (np.r_[edges[:, 0], edges[:, 1]],
+                                                            np.r_[edges[:, 1], edges[:, 0]])),
+                                  shape=(welded, welded))
+        total = np.asarray(adjacency.sum(axis=1)).ravel()
+        return (sp.diags(np.divide(1.0, total, out=np.zeros(welded), where=total > 0))
+                @ adjacency).tocsr()
+
     @property
     def num_regions(self) -> int:
         return len(self.region_joints)

@@ -39,7 +39,8 @@ from volskin_cli.regions import Precomputed
 from volskin_cli.volume import CappedVolumes
 
 WHOLE_MESH = "(whole mesh)"
-# Neighbour-averaging passes over the shells' steering field: a sliver triangle's corners then
+# Neighbour-averaging passes over the shells' steering field, each neighbour weighted by its
+# inverse rest edge length (``Precomputed.close_average``): a sliver triangle's corners then
 # move together instead of each along its own normal, which could fold it over.
 FIELD_PASSES = 2
 # How fast the inside of a bend stops taking volume: none at all from an inside measure of 4/3
@@ -483,7 +484,7 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
         active &= steered
         if active.any():
             field = (beta[None, :] * u).T
-            average = pre.neighbour_average
+            average = pre.close_average
             for _ in range(FIELD_PASSES):
                 field = 0.5 * field + 0.5 * (average @ field)
             field = np.ascontiguousarray(field.T * ((weight > 0) * squeeze))  # γ = 0 stays still
