@@ -210,16 +210,25 @@ def run_bake(source: Path, target: Path, report: Path, args: list[str], fps: flo
 
 
 def constraint_error(report: Path) -> tuple[float, float | None]:
-    """Worst |relative volume error after| over every region and frame the bake reports (the
-    regions it marks corrected), and that frame's time code."""
+    """Worst |relative volume error after| over every held volume and solved frame the bake
+    reports (the report's per-frame ``constraints`` it marks corrected: shells by default), and
+    that frame's time code. Frames with no iteration are the ones the bake leaves exactly as
+    skinned because every held volume is within float32 skinning noise (method.md §6.2): their
+    error is the input's, not the solve's, and the stored-volume row covers them. A report with
+    no solved, corrected held volume is an error, not a pass."""
     data = json.loads(report.read_text())
-    worst, when = 0.0, None
+    worst, when, seen = 0.0, None, 0
     for mesh in data["meshes"]:
         for frame in mesh["per_frame"]:
-            for region in frame.get("regions", []):
+            if frame["iterations"] == 0:
+                continue
+            for region in frame["constraints"]:
+                seen += bool(region.get("corrected"))
                 error = region.get("rel_error_after")
                 if region.get("corrected") and error is not None and abs(error) >= worst:
                     worst, when = abs(error), frame["time"]
+    if not seen:
+        raise SystemExit(f"quality: {report}: no corrected held volume in the report")
     return worst, when
 
 

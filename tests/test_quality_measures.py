@@ -242,8 +242,14 @@ def test_the_script_reads_bakes_back_into_skeleton_space(tmp_path):
         if name == "plain":
             assert np.abs(stored - rig.plain_stored).max() <= 1e-6 * rig.diag
         full, _ = quality.to_skeleton(stored, None, rig.mesh)
-        measured[name] = quality.measure(rig, full, None, report, selfint=True)
+        measured[name] = quality.measure(rig, full, None, report if name != "plain" else None,
+                                         selfint=True)
+        if name == "plain":  # a plain bake holds nothing: its report cannot pass the row
+            with pytest.raises(SystemExit, match="no corrected held volume"):
+                quality.constraint_error(report)
     assert measured["plain"]["volume"] > 1e-3  # the bend loses volume...
     assert measured["default"]["volume"] < 2e-6  # ...and the bake gives it back
-    assert measured["default"]["constraint"] < 1e-6
+    # The held shells of the solved frames, read from the report: exact in float64.
+    assert measured["default"]["constraint"] < 1e-9
+    assert measured["default"]["worst_time"]["constraint"] is not None
     assert measured["plain"]["step"] is None and measured["default"]["step"] > 0  # D = 0 for plain
