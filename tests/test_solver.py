@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from volskin_cli.options import GammaMix, JointOverride, RegionOptions, SolveOptions
 from volskin_cli.regions import prepare_mesh
-from volskin_cli.solver import correct_frame
+from volskin_cli.solver import INSIDE_GAIN, correct_frame
 
 PROPERTY = settings(max_examples=25, deadline=None)
 EACH = SolveOptions(hold="each")  # every constraint (region or zone) keeps its own volume
@@ -392,7 +392,7 @@ def test_the_inside_of_a_bend_takes_no_volume():
     unit = offset / np.linalg.norm(offset, axis=1, keepdims=True)
     inside = np.einsum("ij,ij->i", unit, np.where(offset[:, 1:2] >= 0, bends[1, 1], bends[1, 0]))
     zone = pre.welded_constraint[pre.weld_map] == pre.constraint_joints.index("j1")
-    deep = zone & (inside >= 4 / 3)
+    deep = zone & (inside >= 1 / INSIDE_GAIN)
     assert deep.sum() > 10
     np.testing.assert_array_equal(out[deep], case.skinned[deep])
     assert np.linalg.norm(out - case.skinned, axis=1).max() > 0 and diag.converged

@@ -43,9 +43,10 @@ WHOLE_MESH = "(whole mesh)"
 # inverse rest edge length (``Precomputed.close_average``): a sliver triangle's corners then
 # move together instead of each along its own normal, which could fold it over.
 FIELD_PASSES = 2
-# How fast the inside of a bend stops taking volume: none at all from an inside measure of 4/3
-# (a bend of about 80° at its inner crease); a steeper cut makes the outer bulge grow faster.
-INSIDE_GAIN = 0.75
+# How fast the inside of a bend stops taking volume: none at all from an inside measure of
+# 1 / 0.65 ≈ 1.54 (a bend of about 100° at its inner crease), smoothly (zero slope at both
+# ends); a steeper cut makes the outer bulge grow faster from frame to frame.
+INSIDE_GAIN = 0.65
 
 
 @dataclass(frozen=True)
@@ -559,17 +560,21 @@ class _ShellView:
 
 
 def _bend_squeeze(pre: Precomputed, joint_bends: np.ndarray | None) -> np.ndarray:
-    """(W,) 1 − INSIDE_GAIN × how far each vertex sits inside its zone's bend, in [0, 1].
+    """(W,) ``1 − S(INSIDE_GAIN × how far each vertex sits inside its zone's bend)``, in
+    [0, 1], with ``S`` the smoothstep ``3x² − 2x³`` on [0, 1].
 
     The inside of a bend is squeezed flesh, and its skinned normals may already have folded
-    over: pushing it out along them would fold it into itself.
+    over: pushing it out along them would fold it into itself. The smoothstep has no kink
+    where the inside begins or where it stops taking volume, so the share it gives up moves
+    smoothly to the outside as the bend grows.
     """
     squeeze = np.ones(pre.num_welded)
     if joint_bends is None:
         return squeeze
     has, towards, joint, side = pre.zone_sides
     inside = np.einsum("ij,ij->i", towards, joint_bends[joint, side])
-    squeeze[has] = np.clip(1.0 - INSIDE_GAIN * inside, 0.0, 1.0)
+    x = np.clip(INSIDE_GAIN * inside, 0.0, 1.0)
+    squeeze[has] = 1.0 - x * x * (3.0 - 2.0 * x)
     return squeeze
 
 
