@@ -302,3 +302,25 @@ def test_close_pairs_match_a_kd_tree(tolerance):
                                                    np.zeros(500)], axis=1)):
         want = {tuple(sorted(p)) for p in cKDTree(points).query_pairs(tolerance)}
         assert {tuple(p) for p in _close_pairs(points, tolerance).tolist()} == want
+
+
+def test_close_average_weights_edge_neighbours_by_inverse_rest_length():
+    """The steering field's average (solver, method.md §6.3): each vertex's edge neighbours,
+    weighted by one over their rest distance, summing to one; a sliver's short edge dominates."""
+    mesh = meshgen.cylinder(8, 6, n_joints=2, blend=0.8, jitter=0.3)
+    pre = prepare(mesh)
+    points = pre.welded_points
+    neighbours = {v: set() for v in range(pre.num_welded)}
+    for a, b, c in pre.triangles:
+        for u, v in ((a, b), (b, c), (c, a)):
+            neighbours[u].add(v)
+            neighbours[v].add(u)
+    want = np.zeros((pre.num_welded, pre.num_welded))
+    for v, around in neighbours.items():
+        weights = {u: 1.0 / np.linalg.norm(points[u] - points[v]) for u in around}
+        total = sum(weights.values())
+        for u, w in weights.items():
+            want[v, u] = w / total
+    np.testing.assert_allclose(pre.close_average.toarray(), want, rtol=1e-12, atol=0)
+    lengths = [np.linalg.norm(points[u] - points[v]) for v in neighbours for u in neighbours[v]]
+    assert max(lengths) > 1.5 * min(lengths)  # the jitter makes the weights differ

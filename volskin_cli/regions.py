@@ -266,7 +266,8 @@ class Precomputed:
         the inverse of its rest edge length, so vertices close together move together."""
         welded = self.num_welded
         edges = self.triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-        edges = np.unique(np.sort(edges, axis=1), axis=0)
+        key = _sorted_unique(edges.min(axis=1) * np.int64(max(welded, 1)) + edges.max(axis=1))
+        edges = np.stack([key // max(welded, 1), key % max(welded, 1)], axis=1)
         length = np.linalg.norm(self.welded_points[edges[:, 0]] - self.welded_points[edges[:, 1]],
                                 axis=1)
         weight = np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)
