@@ -215,3 +215,43 @@ def test_slivers_are_not_turned_over(path, cli, tmp_path):
     kept = area >= 0.25 * np.median(area, axis=0)
     cos = np.einsum("tij,tij->ti", normal, base_normal)[kept]
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 75.0
+
+
+def test_a_round_twist_must_change_by_half_an_edge_per_frame(cli, tmp_path):
+    """Why issue 8's 0.30-edge limit on the frame-to-frame change of D = X − X_plain cannot hold
+    on its twist tube (48 × 60, 180° in 24 frames): plain skinning puts the 50/50 ring at radius
+    r cos(θ/2), a round ring keeps r, so the radial gap alone grows by r (cos(θ_t/2) −
+    cos(θ_t+1/2)), about 0.52 local edge lengths at the last frame, and the default bake, which
+    keeps the ring round, changes at least that much."""
+    from make_samples import Character, write_character
+
+    source = write_character(tmp_path / "twist.usda", Character(
+        bones=2, bend_degrees=0.0, twist_degrees=180.0, rings=60, sides=48, blend=0.5, frames=24,
+        length=2.0))
+    out, plain = bake_pair(cli, source, tmp_path)
+    ours, _, counts, indices = baked(out)
+    skinned, _, _, _ = baked(plain)
+    stage = Usd.Stage.Open(str(source))
+    rest = np.array(UsdGeom.Mesh.Get(stage, "/Character/Arm").GetPointsAttr().Get(), np.float64)
+    edges = set()
+    offset = 0
+    for count in counts:
+        polygon = indices[offset:offset + count]
+        offset += count
+        edges |= {tuple(sorted((polygon[k], polygon[(k + 1) % count]))) for k in range(count)}
+    edges = np.array(sorted(edges))
+    length = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
+    edge = (np.bincount(edges.ravel(), np.repeat(length, 2), len(rest))
+            / np.maximum(np.bincount(edges.ravel(), minlength=len(rest)), 1))
+    radius = np.hypot(rest[:, 1], rest[:, 2])
+    ring = np.abs(rest[:, 0] - 1.0) < 1e-6  # the 50/50 ring at the twisting joint
+    assert ring.sum() == 48 and np.allclose(radius[ring], 0.25)
+    gap = radius - np.hypot(skinned[..., 1], skinned[..., 2])
+    theta = np.radians(180.0) * np.arange(24) / 23
+    analytic = 0.25 * np.abs(np.diff(np.cos(theta / 2)))
+    measured = np.abs(np.diff(gap[:, ring], axis=0)).max(axis=1)
+    np.testing.assert_allclose(measured, analytic, rtol=0.02, atol=1e-4)
+    bound = (analytic / edge[ring].mean()).max()
+    assert 0.5 < bound < 0.55
+    change = np.linalg.norm(np.diff(ours - skinned, axis=0), axis=2) / edge
+    assert change[:, ring].max() >= 0.99 * bound
