@@ -255,3 +255,33 @@ def test_a_round_twist_must_change_by_half_an_edge_per_frame(cli, tmp_path):
     assert 0.5 < bound < 0.55
     change = np.linalg.norm(np.diff(ours - skinned, axis=0), axis=2) / edge
     assert change[:, ring].max() >= 0.99 * bound
+
+
+def test_smooth_vertices_join_copies_of_one_normal_and_keep_hard_edges():
+    """Two faceted triangles meet along an edge whose points are split (0 ≡ 3, 2 ≡ 4). With one
+    authored normal on both sides (to float noise), the split points are one smooth vertex and
+    get the normal of both faces; with a hard edge (two normals), each side keeps its own."""
+    from volskin_cli.normals import smooth_fans
+
+    points = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0], [0, 1, 0], [-1, 0, 1]], float)
+    counts, indices = np.array([3, 3]), np.array([0, 1, 2, 3, 4, 5])
+    place = np.array([0, 1, 2, 0, 2, 3])
+    face_a = np.cross(points[1] - points[0], points[2] - points[0])
+    face_b = np.cross(points[4] - points[3], points[5] - points[3])
+
+    def unit(v):
+        return v / np.linalg.norm(v)
+
+    one = np.tile([0.0, 0.0, 1.0], (6, 1)) + 1e-7 * np.arange(18).reshape(6, 3)
+    normals = smooth_fans(counts, indices, place, one, face_varying=False).normals(points)
+    for k in (0, 2, 3, 4):
+        np.testing.assert_allclose(normals[k], unit(face_a + face_b), atol=1e-12)
+    hard = np.array([[0, 0, 1]] * 3 + [[1, 0, 0]] * 3, float)
+    normals = smooth_fans(counts, indices, place, hard, face_varying=False).normals(points)
+    for k in (0, 2):
+        np.testing.assert_allclose(normals[k], unit(face_a), atol=1e-12)
+    for k in (3, 4):
+        np.testing.assert_allclose(normals[k], unit(face_b), atol=1e-12)
+    # Face-varying: one normal per corner (here the corners are the points, in order).
+    corners = smooth_fans(counts, indices, place, hard, face_varying=True).normals(points)
+    np.testing.assert_allclose(corners[[0, 3]], [unit(face_a), unit(face_b)], atol=1e-12)
