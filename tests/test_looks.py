@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import KHRONOS, SAMPLES
+from conftest import KHRONOS, SAMPLES, USD_WG
 from pxr import Usd, UsdGeom
+from scipy.spatial import cKDTree
 
 from volskin_cli.formats import ReadOptions, read_scene
 from volskin_cli.model import HYBRID, LINEAR
@@ -116,9 +117,19 @@ def test_the_elbow_bulges_outward_and_leaves_the_inside_of_the_bend(cli, tmp_pat
     assert moved[inside].max() < 0.25 * moved[outside].max()
 
 
-def point_normals(points, counts, indices):
-    """Area-weighted normal of every input point over the polygons that use it (fan triangles)."""
-    out = np.zeros_like(points)
+def smooth_vertices(rest_points, rest_normals):
+    """Each point's smooth vertex, as a list of points: those at its rest place (1e-6 of the
+    size) whose authored rest normal agrees with its own to 1e-3 (copies of one normal)."""
+    size = np.linalg.norm(np.ptp(rest_points, axis=0))
+    unit = rest_normals / np.linalg.norm(rest_normals, axis=1, keepdims=True)
+    tree = cKDTree(rest_points)
+    return [[j for j in tree.query_ball_point(p, 1e-6 * size)
+             if np.linalg.norm(unit[j] - unit[i]) <= 1e-3] for i, p in enumerate(rest_points)]
+
+
+def smooth_normals(points, counts, indices, groups):
+    """Area-weighted normal of every point over the fan triangles of its smooth vertex."""
+    per_point = np.zeros_like(points)
     offset = 0
     for count in counts:
         polygon = indices[offset:offset + count]
@@ -126,7 +137,8 @@ def point_normals(points, counts, indices):
         for k in range(1, count - 1):
             a, b, c = polygon[0], polygon[k], polygon[k + 1]
             n = np.cross(points[b] - points[a], points[c] - points[a])
-            out[[a, b, c]] += n
+            per_point[[a, b, c]] += n
+    out = np.array([per_point[group].sum(axis=0) for group in groups])
     return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
 
 
@@ -135,22 +147,141 @@ def angles(a, b):
     return np.degrees(np.arccos(np.clip(cos, -1, 1)))
 
 
-def test_authored_normals_follow_the_corrected_surface(cli, tmp_path):
-    """How far each written normal leans from its surface is what plain skinning wrote."""
-    out, plain = bake_pair(cli, KHRONOS / "CesiumMan.gltf", tmp_path)
+@pytest.mark.parametrize("asset", ["CesiumMan", "RiggedFigure"])
+def test_authored_normals_follow_the_corrected_surface(asset, cli, tmp_path):
+    """How far each written normal leans from its surface is what plain skinning wrote, at
+    every smooth vertex (one place, one authored normal: RiggedFigure is faceted, so each
+    place has copies of one normal on its flat patches, and CesiumMan has UV seams)."""
+    source = KHRONOS / f"{asset}.gltf"
+    out, plain = bake_pair(cli, source, tmp_path)
     ours, normals, counts, indices = baked(out)
     skinned, plain_normals, _, _ = baked(plain)
     assert normals is not None and normals.shape == ours.shape
+    rest = mesh_of(source)
+    groups = smooth_vertices(rest.rest_points.astype(np.float64),
+                             np.asarray(rest.normals, np.float64))
+    copies = [(i, j) for i, group in enumerate(groups) for j in group if j > i]
+    assert copies  # both assets have copies of one normal at one place
+    first, second = np.array(copies).T
     worst_shift, worst_lean = 0.0, 0.0
-    for frame in range(0, len(ours), 8):
-        lean = angles(normals[frame], point_normals(ours[frame], counts, indices))
-        plain_lean = angles(plain_normals[frame], point_normals(skinned[frame], counts, indices))
+    for frame in range(0, len(ours), 5):
+        lean = angles(normals[frame], smooth_normals(ours[frame], counts, indices, groups))
+        plain_lean = angles(plain_normals[frame],
+                            smooth_normals(skinned[frame], counts, indices, groups))
         worst_lean = max(worst_lean, np.percentile(np.abs(lean - plain_lean), 99))
         worst_shift = max(worst_shift, angles(normals[frame], plain_normals[frame]).max())
+        # Copies of one normal stay one normal: a smooth surface gets one shading direction.
+        assert angles(normals[frame, first], normals[frame, second]).max() < 0.01
     assert worst_lean < 0.05
     assert worst_shift > 1.0  # the correction did tilt the surface, and the normals with it
+    if asset != "CesiumMan":
+        return
     skinned_out = tmp_path / "skinned.usdc"
     assert cli("bake", KHRONOS / "CesiumMan.gltf", skinned_out, "-q", "--normals",
                "skinned").returncode == 0
     _, kept, _, _ = baked(skinned_out)
     np.testing.assert_allclose(kept, plain_normals, rtol=0, atol=1e-6)
+
+
+def triangle_normals(points, counts, indices):
+    """(T, F, 3) unit normals of every polygon's fan triangles and (T, F) their areas."""
+    tris = []
+    offset = 0
+    for count in counts:
+        polygon = indices[offset:offset + count]
+        offset += count
+        tris += [(polygon[0], polygon[k], polygon[k + 1]) for k in range(1, count - 1)]
+    a, b, c = (points[:, np.array(tris)[:, k]] for k in range(3))
+    n = np.cross(b - a, c - a)
+    area = np.linalg.norm(n, axis=-1, keepdims=True)
+    return n / np.maximum(area, 1e-300), area[..., 0] / 2
+
+
+@pytest.mark.parametrize("path", [USD_WG / "RiggedFigure.usdz", KHRONOS / "CesiumMan.gltf"],
+                         ids=["RiggedFigureUSD", "CesiumMan"])
+def test_slivers_are_not_turned_over(path, cli, tmp_path):
+    """No triangle turns by more than 75° against the skinned surface the correction starts
+    from (RiggedFigure's shoulder has slivers 0.012 wide between 0.1-long edges; before
+    neighbours were weighted by closeness they turned by 88°). Triangles that skinning itself
+    crushed (below a quarter of their median area over the frames) have no direction to keep."""
+    out, base = tmp_path / "default.usdc", tmp_path / "base.usdc"
+    assert cli("bake", path, out, "-q").returncode == 0
+    assert cli("bake", path, base, "-q", "--method", "none", "--skinning", "hybrid").returncode == 0
+    ours, _, counts, indices = baked(out)
+    skinned, _, _, _ = baked(base)
+    assert np.abs(ours - skinned).max() > 0
+    (normal, _), (base_normal, area) = (triangle_normals(p, counts, indices)
+                                        for p in (ours, skinned))
+    kept = area >= 0.25 * np.median(area, axis=0)
+    cos = np.einsum("tij,tij->ti", normal, base_normal)[kept]
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 75.0
+
+
+def test_a_round_twist_must_change_by_half_an_edge_per_frame(cli, tmp_path):
+    """Why issue 8's 0.30-edge limit on the frame-to-frame change of D = X − X_plain cannot hold
+    on its twist tube (48 × 60, 180° in 24 frames): plain skinning puts the 50/50 ring at radius
+    r cos(θ/2), a round ring keeps r, so the radial gap alone grows by r (cos(θ_t/2) −
+    cos(θ_t+1/2)), about 0.52 local edge lengths at the last frame, and the default bake, which
+    keeps the ring round, changes at least that much."""
+    from make_samples import Character, write_character
+
+    source = write_character(tmp_path / "twist.usda", Character(
+        bones=2, bend_degrees=0.0, twist_degrees=180.0, rings=60, sides=48, blend=0.5, frames=24,
+        length=2.0))
+    out, plain = bake_pair(cli, source, tmp_path)
+    ours, _, counts, indices = baked(out)
+    skinned, _, _, _ = baked(plain)
+    stage = Usd.Stage.Open(str(source))
+    rest = np.array(UsdGeom.Mesh.Get(stage, "/Character/Arm").GetPointsAttr().Get(), np.float64)
+    edges = set()
+    offset = 0
+    for count in counts:
+        polygon = indices[offset:offset + count]
+        offset += count
+        edges |= {tuple(sorted((polygon[k], polygon[(k + 1) % count]))) for k in range(count)}
+    edges = np.array(sorted(edges))
+    length = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
+    edge = (np.bincount(edges.ravel(), np.repeat(length, 2), len(rest))
+            / np.maximum(np.bincount(edges.ravel(), minlength=len(rest)), 1))
+    radius = np.hypot(rest[:, 1], rest[:, 2])
+    ring = np.abs(rest[:, 0] - 1.0) < 1e-6  # the 50/50 ring at the twisting joint
+    assert ring.sum() == 48 and np.allclose(radius[ring], 0.25)
+    gap = radius - np.hypot(skinned[..., 1], skinned[..., 2])
+    theta = np.radians(180.0) * np.arange(24) / 23
+    analytic = 0.25 * np.abs(np.diff(np.cos(theta / 2)))
+    measured = np.abs(np.diff(gap[:, ring], axis=0)).max(axis=1)
+    np.testing.assert_allclose(measured, analytic, rtol=0.02, atol=1e-4)
+    bound = (analytic / edge[ring].mean()).max()
+    assert 0.5 < bound < 0.55
+    change = np.linalg.norm(np.diff(ours - skinned, axis=0), axis=2) / edge
+    assert change[:, ring].max() >= 0.99 * bound
+
+
+def test_smooth_vertices_join_copies_of_one_normal_and_keep_hard_edges():
+    """Two faceted triangles meet along an edge whose points are split (0 ≡ 3, 2 ≡ 4). With one
+    authored normal on both sides (to float noise), the split points are one smooth vertex and
+    get the normal of both faces; with a hard edge (two normals), each side keeps its own."""
+    from volskin_cli.normals import smooth_fans
+
+    points = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0], [0, 1, 0], [-1, 0, 1]], float)
+    counts, indices = np.array([3, 3]), np.array([0, 1, 2, 3, 4, 5])
+    place = np.array([0, 1, 2, 0, 2, 3])
+    face_a = np.cross(points[1] - points[0], points[2] - points[0])
+    face_b = np.cross(points[4] - points[3], points[5] - points[3])
+
+    def unit(v):
+        return v / np.linalg.norm(v)
+
+    one = np.tile([0.0, 0.0, 1.0], (6, 1)) + 1e-7 * np.arange(18).reshape(6, 3)
+    normals = smooth_fans(counts, indices, place, one, face_varying=False).normals(points)
+    for k in (0, 2, 3, 4):
+        np.testing.assert_allclose(normals[k], unit(face_a + face_b), atol=1e-12)
+    hard = np.array([[0, 0, 1]] * 3 + [[1, 0, 0]] * 3, float)
+    normals = smooth_fans(counts, indices, place, hard, face_varying=False).normals(points)
+    for k in (0, 2):
+        np.testing.assert_allclose(normals[k], unit(face_a), atol=1e-12)
+    for k in (3, 4):
+        np.testing.assert_allclose(normals[k], unit(face_b), atol=1e-12)
+    # Face-varying: one normal per corner (here the corners are the points, in order).
+    corners = smooth_fans(counts, indices, place, hard, face_varying=True).normals(points)
+    np.testing.assert_allclose(corners[[0, 3]], [unit(face_a), unit(face_b)], atol=1e-12)
