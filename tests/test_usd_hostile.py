@@ -504,3 +504,25 @@ def test_values_of_the_wrong_type_are_refused(case, tmp_path, cli):
     out = tmp_path / "out.usdc"
     result = cli("bake", source, out, "--method", "none", "--progress", "none")
     assert_clean_failure(result, out, 65, f"{source}:", prim, needle)
+
+
+def test_parse_error_whose_text_is_not_utf8_is_bad_input(tmp_path, cli):
+    """usd-core quotes the offending bytes of a .usda in its error, and Python cannot read
+    that text back (found by the atheris harness): still one line and exit 65."""
+    text = (SAMPLES / "elbow.usda").read_bytes()
+    source = tmp_path / "garbled.usda"
+    source.write_bytes(text.replace(b"prepend apiSchemas", b"\xff\xffepend apiSchemas", 2))
+    out = tmp_path / "out.usda"
+    assert_clean_failure(cli("bake", source, out), out, 65, f"{source}:",
+                         "message that is not UTF-8 text")
+
+
+def test_skeleton_joints_of_an_unknown_type_are_bad_input(tmp_path, cli):
+    """A typo'd type name gives an unregistered value, which usd-core's own API rejects with
+    a Python ArgumentError (found by the atheris harness): checked before any use."""
+    text = (SAMPLES / "elbow.usda").read_text()
+    source = tmp_path / "typo.usda"
+    source.write_text(text.replace("uniform token[] joints", "uniform noken[] joints", 1))
+    out = tmp_path / "out.usda"
+    assert_clean_failure(cli("bake", source, out), out, 65, f"{source}:",
+                         "/Character/Skeleton: joints holds a UnregisteredValue value")

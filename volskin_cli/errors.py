@@ -14,8 +14,13 @@ _NATIVE = re.compile(r"^Error in .*? : '(?P<message>.*?)'?$")
 
 def native_message(error: Exception) -> str:
     """The first (most specific) message of a native (Tf) error, without its C++ function
-    and file."""
-    lines = [line.strip(" \t-") for line in str(error).strip().splitlines() if line.strip()]
+    and file. Tf's text can carry bytes that are not UTF-8 (from a corrupt file's own text),
+    which Python cannot even turn into ``str``: then only what kind of error it was is said."""
+    try:
+        text = str(error)
+    except UnicodeDecodeError:
+        return f"{type(error).__name__}, with a message that is not UTF-8 text"
+    lines = [line.strip(" \t-") for line in text.strip().splitlines() if line.strip()]
     if not lines:
         return type(error).__name__
     match = _NATIVE.match(lines[0])

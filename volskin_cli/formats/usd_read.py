@@ -241,6 +241,7 @@ def _stage_info(path: Path, stage: Usd.Stage) -> StageInfo:
 
 def _check_skeleton(path: Path, skeleton: UsdSkel.Skeleton,
                     skel_query: UsdSkel.SkeletonQuery) -> None:
+    _check_value_types(path, skeleton.GetPrim())  # before any value reaches usd-core's API
     joints = skeleton.GetJointsAttr().Get() or []
     valid, reason = UsdSkel.Topology(joints).Validate()
     if not valid:
@@ -248,7 +249,6 @@ def _check_skeleton(path: Path, skeleton: UsdSkel.Skeleton,
     if not skel_query:
         raise InputError(path, "skeleton cannot be evaluated", prim=str(skeleton.GetPath()))
     prim = str(skeleton.GetPath())
-    _check_value_types(path, skeleton.GetPrim())
     binds = skeleton.GetBindTransformsAttr().Get() or []
     if len(binds) != len(joints):
         raise InputError(
