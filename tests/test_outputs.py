@@ -87,7 +87,7 @@ def test_failure_while_writing_publishes_nothing(source, tmp_path, monkeypatch):
     out = tmp_path / "out.usda"
     out.write_text("previous")
 
-    def half_write(baked, path):
+    def half_write(baked, path, *options):
         path.write_text("partial")
         raise OSError(28, "No space left on device")
 

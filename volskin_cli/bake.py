@@ -27,9 +27,22 @@ from .errors import (
     UsageError,
     WriteError,
 )
+from .farm import (
+    Template,
+    bake_times,
+    chunk_plan,
+    chunk_template,
+    input_digest,
+    provenance,
+    same_bake,
+    slice_scene,
+    template_of,
+)
 from .formats import (
     ReadOptions,
+    WriteOptions,
     format_of,
+    read_provenance,
     read_rig,
     read_scene,
     write_rig,
@@ -62,6 +75,7 @@ def frame_workers(requested: int | None = None) -> int:
                                "(or unset it)")
     return int(text)
 DEBUG_COLORS = ("regions", "gamma")
+LAYOUTS = ("flatten", "over")
 
 
 @dataclass(frozen=True)
@@ -77,6 +91,9 @@ class BakeOptions:
     allow_missing_layers: bool = False
     allow_outside_assets: bool = False
     threads: int | None = None  # corrected frames in parallel (None: frame_workers())
+    layout: str = "flatten"  # USD output: flatten (stand-alone) | over (cache over the source)
+    chunk: int | None = None  # bake this many frames at a time into clip layers, then stitch
+    skip_existing: bool = False  # leave up-to-date outputs (same input, settings, version)
 
     @property
     def corrects(self) -> bool:
@@ -236,41 +253,131 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
          progress: Progress | None = None) -> BakeReport:
     """Bake ``source`` into a point cache at ``target``; return what happened.
 
-    The output appears only when everything succeeded (temporary file + rename).
+    The output appears only when everything succeeded (temporary file + rename). A name
+    template target (``farm.template_of``) or ``options.chunk`` bakes chunk clip layers, a
+    chunk's frames at a time (memory stays flat in the frame count); with ``chunk`` and a
+    plain target they are then stitched into ``target``.
     """
     started = time.perf_counter()
     frame_workers(options.threads)  # a malformed thread count fails before any work
     source, target = Path(source), Path(target)
+    template = _check_farm_options(target, options)
     check_source(source)
-    format_of(target, for_writing=True)
+    fmt = format_of(target, for_writing=True)
     check_outputs(output_paths(target), [source])
     scene = read_input(source, options)
     check_outputs(output_paths(target), scene.files)
+    if options.layout == "over" and scene.format != "usd":
+        raise UsageError(None, "--layout over lays the cache over a USD input; a glTF input "
+                               "has no USD asset to sublayer (use --layout flatten)")
     report = BakeReport(source=str(source), target=str(target), method=options.settings.method,
                         settings=options.describe(),
                         rigid_prims=[r.prim_path for r in scene.rigid_prims],
                         warnings=list(scene.warnings))
     report.warnings.extend(_ignored_options(scene, options))
-    if scene.rigid_prims and format_of(target, for_writing=True).name == "gltf":
+    if scene.rigid_prims and fmt.name == "gltf":
         report.warnings.append(f"{len(scene.rigid_prims)} rigidly bound prim(s) have no mesh "
                                "geometry and are not written to glTF")
     degenerate = degenerate_meshes(scene) if options.corrects else {}
     report.warnings.extend(f"{prim}: baked as skinned (uncorrected): {reason}"
                            for prim, reason in degenerate.items())
+    digest = input_digest(scene)
+    counter = _Counter(progress, sum(len(m.times) for m in scene.meshes))
+    if template is None:
+        record = provenance(scene, digest, options.describe(), target, bake_times(scene),
+                            options.layout)
+        if options.skip_existing and same_bake(read_provenance(target), record):
+            report.warnings.append(f"{target}: up to date, left alone (--skip-existing)")
+        else:
+            precomputes = _checked_precomputes(scene, options, degenerate, report)
+            caches = _bake_meshes(scene, options, precomputes, degenerate, counter, report,
+                                  source)
+            baked = BakedScene(scene=scene, meshes=tuple(caches), settings=options.describe(),
+                               provenance=record)
+            report.warnings.extend(write_baked(baked, target, options.layout))
+    else:
+        _bake_chunks(scene, target, template, options, degenerate, digest, counter, report)
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+def _check_farm_options(target: Path, options: BakeOptions) -> Template | None:
+    """The chunk template a bake writes to (None: one file), refusing what cannot work."""
+    if options.layout not in LAYOUTS:
+        raise UsageError(None, f"layout = {options.layout!r}: expected one of "
+                               f"{', '.join(LAYOUTS)}")
+    chunk = options.chunk
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int)
+                              or chunk < 1):
+        raise UsageError(None, f"chunk = {chunk!r}: expected a whole number >= 1")
+    template = template_of(target)
+    if template is None and chunk is not None:
+        template = chunk_template(target)
+    if template is not None and format_of(target, for_writing=True).name != "usd":
+        raise UsageError(None, f"{target.name}: chunks are USD value clips: name a .usd, "
+                               ".usda or .usdc output")
+    return template
+
+
+def _checked_precomputes(scene: Scene, options: BakeOptions, degenerate: dict[str, str],
+                         report: BakeReport) -> dict[str, Precomputed]:
     precomputes = _precomputes(scene, options, degenerate) if options.corrects else {}
     report.warnings.extend(_flat_regions(precomputes))
-    counter = _Counter(progress, sum(len(m.times) for m in scene.meshes))
+    return precomputes
+
+
+def _bake_meshes(scene: Scene, options: BakeOptions, precomputes: dict[str, Precomputed],
+                 degenerate: dict[str, str], counter: _Counter, report: BakeReport,
+                 source: Path) -> list[MeshCache]:
+    """Bake every mesh of ``scene``; a prim already in ``report`` (an earlier chunk) gets
+    this chunk's frames added to its entry."""
     caches = []
+    entries = {entry.prim_path: entry for entry in report.meshes}
     for mesh in scene.meshes:
         cache, mesh_report = bake_mesh(mesh, options, precomputes.get(mesh.prim_path),
                                        counter.step, source=source)
         caches.append(cache)
-        mesh_report.uncorrected_reason = degenerate.get(mesh.prim_path)
-        report.meshes.append(mesh_report)
-    baked = BakedScene(scene=scene, meshes=tuple(caches), settings=options.describe())
-    write_baked(baked, target)
-    report.seconds = time.perf_counter() - started
-    return report
+        entry = entries.get(mesh.prim_path)
+        if entry is None:
+            mesh_report.uncorrected_reason = degenerate.get(mesh.prim_path)
+            report.meshes.append(mesh_report)
+        else:
+            entry.frames += mesh_report.frames
+            entry.per_frame.extend(mesh_report.per_frame)
+    return caches
+
+
+def _bake_chunks(scene: Scene, target: Path, template: Template, options: BakeOptions,
+                 degenerate: dict[str, str], digest: str, counter: _Counter,
+                 report: BakeReport) -> None:
+    """Bake, write and drop one chunk clip layer at a time (the precompute is made once, when
+    the first chunk needs it); with a plain ``target``, stitch them into it."""
+    plan = chunk_plan(scene, template, options.chunk)
+    check_outputs([path for path, _ in plan], scene.files)
+    settings = options.describe()
+    precomputes = None
+    kept = 0
+    for path, frames in plan:
+        record = provenance(scene, digest, settings, path, frames, "clip")
+        if options.skip_existing and same_bake(read_provenance(path), record):
+            kept += 1
+            continue
+        if precomputes is None:
+            precomputes = _checked_precomputes(scene, options, degenerate, report)
+        piece = slice_scene(scene, frames)
+        caches = _bake_meshes(piece, options, precomputes, degenerate, counter, report,
+                              scene.source)
+        baked = BakedScene(scene=piece, meshes=tuple(caches), settings=settings,
+                           provenance=record)
+        report.warnings.extend(write_baked(baked, path, "clip"))
+        del caches, baked  # a chunk's frames leave memory before the next chunk's come
+    if kept:
+        report.warnings.append(f"{kept} of {len(plan)} chunk(s) up to date, left alone "
+                               "(--skip-existing)")
+    if template_of(target) is None:
+        from .stitch import stitch
+
+        stitch(target, [path for path, _ in plan], layout=options.layout)
 
 
 def _flat_regions(precomputes: dict[str, Precomputed]) -> list[str]:
@@ -300,8 +407,9 @@ def _ignored_options(scene: Scene, options: BakeOptions) -> list[str]:
     return warnings
 
 
-def write_baked(baked: BakedScene, target: Path) -> None:
-    """Publish ``baked`` at ``target`` atomically (the writer sees a temporary path).
+def write_baked(baked: BakedScene, target: Path, layout: str = "flatten") -> list[str]:
+    """Publish ``baked`` at ``target`` atomically (the writer sees a temporary path); return
+    the writer's warnings.
 
     A format of several files (a ``.gltf`` and its ``.bin``) publishes them itself, in an
     order that keeps them consistent.
@@ -310,9 +418,10 @@ def write_baked(baked: BakedScene, target: Path) -> None:
     try:
         if fmt.publish is not None:
             fmt.publish(baked, target)
-            return
+            return []
         with atomic_outputs(output_paths(target)) as temporaries:
-            write_scene(baked, temporaries[-1], suffix_of=target)
+            return write_scene(baked, temporaries[-1], suffix_of=target,
+                               options=WriteOptions(layout=layout, target=target))
     except OSError as error:
         raise WriteError(target, f"cannot write ({error.strerror or error})") from None
 

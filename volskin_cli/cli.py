@@ -23,7 +23,15 @@ from . import __version__
 from ._atomic import abort, defer_signal, final_path, published_paths
 from ._crash import report_native_crashes
 from ._crash import watching as crash_watcher_installed
-from .bake import DEBUG_COLORS, BakeOptions, bake, check_outputs, output_paths, prepare
+from .bake import (
+    DEBUG_COLORS,
+    LAYOUTS,
+    BakeOptions,
+    bake,
+    check_outputs,
+    output_paths,
+    prepare,
+)
 from .config import METHODS, load_settings, preset_names
 from .errors import VolskinError
 from .frames import MAX_FRAMES, FrameSpecError, parse_frames
@@ -296,8 +304,21 @@ def _options(preset, config_path, method, skinning, normals, hold, direction, me
                    "stdout for render farms.")
 @click.option("--report", "report_path", type=click.Path(path_type=Path, dir_okay=False),
               metavar="FILE.json", help="Write a machine-readable JSON report ('-' for stdout).")
+@click.option("--layout", type=click.Choice(LAYOUTS), default="flatten", show_default=True,
+              help="USD output: flatten (a stand-alone file: the cache composed over the "
+                   "input, flattened) or over (a thin cache layer of overs with the input as a "
+                   "relative sublayer; USD input only).")
+@click.option("--chunk", type=click.IntRange(min=1), metavar="N",
+              help="Bake N frames at a time into chunk clip layers TARGET-STEM.####-####.EXT "
+                   "beside TARGET, then stitch them into TARGET (memory stays flat in the "
+                   "frame count). A template TARGET (NAME.####.EXT per frame, "
+                   "NAME.####-####.EXT per chunk) writes the chunks only.")
+@click.option("--skip-existing", is_flag=True,
+              help="Leave an output or chunk alone when it exists and records the same input "
+                   "bytes, settings and volskin version; otherwise bake it.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress and no summary; errors only.")
-def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mode: str,
+def bake_command(source: Path, target: Path, rig_path, debug_colors, layout: str,
+                 chunk: int | None, skip_existing: bool, progress_mode: str,
                  report_path: Path | None, quiet: bool, debug: bool, **settings) -> None:
     """Bake SOURCE (USD or glTF) into a point cache TARGET (.usda, .usdc, .usd, .glb, .gltf).
 
@@ -306,7 +327,9 @@ def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mo
     a temporary file beside TARGET and
     renamed into place only when the whole bake succeeded; SOURCE is never modified.
     """
-    options = _run(lambda: _options(**settings, rig=rig_path, debug_colors=debug_colors), debug)
+    options = _run(lambda: _options(**settings, rig=rig_path, debug_colors=debug_colors,
+                                    layout=layout, chunk=chunk, skip_existing=skip_existing),
+                   debug)
     to_stdout = report_path == Path("-")
     if report_path is not None and not to_stdout:
         _run(lambda: check_outputs([report_path], [source, *output_paths(target)]), debug)
@@ -363,7 +386,34 @@ def preview_command(source: Path, frame: float, out: Path, mesh: str | None, vie
     _print_warnings(_take_warnings())
 
 
+@cli.command(epilog=EXIT_CODES_HELP)
+@click.argument("target", type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("chunks", nargs=-1, required=True)
+@click.option("--layout", type=click.Choice(LAYOUTS), default="flatten", show_default=True,
+              help="The stitched stage's base: flatten (the input flattened once into "
+                   "TARGET-STEM.base.EXT) or over (the input itself, as a relative sublayer).")
+@click.option("--debug", is_flag=True, help="Show tracebacks for internal errors.")
+@click.option("-q", "--quiet", is_flag=True, help="No summary; errors only.")
+def stitch_command(target: Path, chunks: tuple[str, ...], layout: str, debug: bool,
+                   quiet: bool) -> None:
+    """Stitch chunk clip layers into TARGET with UsdUtils.StitchClips.
+
+    CHUNKS are files, globs ('shot.*.usdc') or a name template ('shot.####-####.usdc', one #
+    per digit). Writes TARGET (the clip-set root layer), TARGET-STEM.topology.EXT and
+    TARGET-STEM.manifest.EXT; every chunk must come from the same input, settings and volskin
+    version, with frames of its own.
+    """
+    from .stitch import stitch
+
+    done = _run(lambda: stitch(target, chunks, layout=layout), debug)
+    if not quiet:
+        _print_warnings(_take_warnings())
+        click.echo(f"volskin: stitched {done['chunks']} chunk(s), {done['frames']} frame(s) "
+                   f"-> {target}", err=True)
+
+
 cli.add_command(bake_command, name="bake")
+cli.add_command(stitch_command, name="stitch")
 cli.add_command(prepare_command, name="prepare")
 cli.add_command(preview_command, name="preview")
 

@@ -86,3 +86,32 @@ def parse_frames(spec: str, max_frames: int = MAX_FRAMES) -> tuple[float, ...]:
     if not frames:
         raise FrameSpecError(f"{spec.strip()[:40]!r} selects no frames")
     return tuple(sorted(frames))
+
+
+def format_frames(frames) -> str:
+    """The shortest spec ``parse_frames`` reads back as ``frames`` (sorted, unique): runs of
+    whole frames one apart as ``a-b``, every other frame on its own, comma-joined. A static
+    input's single default time (NaN) is ``static``."""
+    values = sorted(float(f) for f in frames if not math.isnan(float(f)))
+    if not values:
+        return "static"
+    terms: list[str] = []
+    start = previous = None
+    for value in values:
+        whole = value.is_integer()
+        if whole and previous is not None and value == previous + 1:
+            previous = value
+            continue
+        if start is not None:
+            terms.append(_run(start, previous))
+        start, previous = (value, value) if whole else (None, None)
+        if not whole:
+            text = repr(value)
+            terms.append(f"{value:.17f}".rstrip("0") if "e" in text else text)
+    if start is not None:
+        terms.append(_run(start, previous))
+    return ",".join(terms)
+
+
+def _run(start: float, end: float) -> str:
+    return f"{int(start)}" if start == end else f"{int(start)}-{int(end)}"

@@ -282,8 +282,10 @@ class MeshCache:
 
 @dataclass(frozen=True, eq=False)
 class BakedScene:
-    """The writer's input: the scene it came from plus a cache per mesh."""
+    """The writer's input: the scene it came from plus a cache per mesh, and the provenance
+    every output records (volskin version, settings, input and its hash, frames)."""
 
     scene: Scene
     meshes: tuple[MeshCache, ...]
     settings: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)

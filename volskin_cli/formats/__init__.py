@@ -38,6 +38,20 @@ class ReadOptions:
 
 
 @dataclass(frozen=True)
+class WriteOptions:
+    """How a writer lays its output out; formats ignore what does not apply to them.
+
+    ``layout``: USD: "flatten" (a stand-alone file), "over" (the cache layer over the source as
+    a relative sublayer) or "clip" (the cache layer alone for its own frames: a chunk).
+    ``target``: the final path the output is published at (relative paths are computed from
+    its folder, not from the temporary the writer writes).
+    """
+
+    layout: str = "flatten"
+    target: Path | None = None
+
+
+@dataclass(frozen=True)
 class Format:
     """A format's reader and its writer: ``write`` writes one file to a temporary path the
     pipeline then renames; ``publish`` instead writes and publishes the output's files itself,
@@ -47,7 +61,7 @@ class Format:
     read_suffixes: tuple[str, ...]
     write_suffixes: tuple[str, ...]
     read: Callable[[Path, ReadOptions], Scene]
-    write: Callable[[BakedScene, Path], None] | None = None
+    write: Callable[[BakedScene, Path, WriteOptions], list[str]] | None = None
     publish: Callable[[BakedScene, Path], None] | None = None
 
 
@@ -83,9 +97,11 @@ def read_scene(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
     return format_of(path).read(path, options)
 
 
-def write_scene(baked: BakedScene, path: Path, *, suffix_of: Path | None = None) -> None:
-    """Write ``baked`` to ``path`` with the writer chosen by ``suffix_of`` (default ``path``)."""
-    format_of(suffix_of or path, for_writing=True).write(baked, path)
+def write_scene(baked: BakedScene, path: Path, *, suffix_of: Path | None = None,
+                options: WriteOptions = WriteOptions()) -> list[str]:
+    """Write ``baked`` to ``path`` with the writer chosen by ``suffix_of`` (default ``path``);
+    return the writer's warnings."""
+    return format_of(suffix_of or path, for_writing=True).write(baked, path, options) or []
 
 
 def read_rig(path: Path):
@@ -108,10 +124,10 @@ def _read_usd(path: Path, options: ReadOptions) -> Scene:
                     allow_missing_layers=options.allow_missing_layers)
 
 
-def _write_usd(baked: BakedScene, path: Path) -> None:
+def _write_usd(baked: BakedScene, path: Path, options: WriteOptions) -> list[str]:
     from .usd_write import write_usd
 
-    write_usd(baked, path)
+    return write_usd(baked, path, options)
 
 
 register(Format("usd", (".usd", ".usda", ".usdc", ".usdz"), (".usd", ".usda", ".usdc"),
@@ -132,3 +148,23 @@ def _publish_gltf(baked: BakedScene, target: Path) -> None:
 
 register(Format("gltf", (".gltf", ".glb"), (".gltf", ".glb"), _read_gltf,
                 publish=_publish_gltf))
+
+
+def relative_path(path: Path, folder: Path) -> str:
+    """``path`` relative to ``folder`` with forward slashes (as USD asset paths and provenance
+    record it), or absolute when no relative path exists (another drive)."""
+    import os
+
+    try:
+        return Path(os.path.relpath(Path(path).resolve(), Path(folder).resolve())).as_posix()
+    except ValueError:
+        return Path(path).resolve().as_posix()
+
+
+def read_provenance(path: Path) -> dict | None:
+    """The provenance a volskin USD output records, or None (not USD, unreadable, foreign)."""
+    if Path(path).suffix.lower() not in (".usd", ".usda", ".usdc"):
+        return None
+    from .usd_write import read_provenance as read
+
+    return read(path)

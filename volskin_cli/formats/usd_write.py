@@ -1,54 +1,116 @@
-"""Write a baked scene as a USD point cache, laid out as ``UsdSkel.BakeSkinning`` writes it.
+"""Write a baked scene as a USD point cache, built from one unit: the cache layer.
 
-A USD input is flattened into the output (so the file stands on its own), then every baked prim
-gets time-sampled ``points`` (and ``normals``, ``extent``), rigid prims get
-``xformOp:transform`` samples, ancestor ``extentsHint`` values are refreshed where authored, and
-each SkelRoot above a baked prim becomes an ``Xform`` (usdskel.md §4). A non-USD input gets a
-fresh stage with one Mesh per baked mesh.
+The cache layer holds ``over`` specs at the baked prims' paths with only what the bake made:
+time-sampled ``points``, ``normals`` and ``extent``, rigid ``xformOp:transform`` samples,
+refreshed ``extentsHint`` of models above them, and the overrides that stop the prims being
+skinned again and keep USD's validators quiet (SkelBindingAPI deleted, ``skel:`` properties
+blocked, SkelRoots above baked prims retyped to ``Xform``, their stale ``extent`` blocked,
+tangents blocked since they would not follow the points). The volskin primvars go in once, as
+defaults. Every USD output is that layer, laid out one of three ways (``WriteOptions``):
+
+- ``over``: the cache layer with the source as a relative sublayer (paths, variants, payloads
+  and the source's own asset paths stay as published);
+- ``flatten``: the composition of the cache layer over the source, flattened, asset paths made
+  relative to the output's folder where the source had them relative (the stand-alone file
+  ``UsdSkel.BakeSkinning`` users expect); a glTF input's base is a fresh stage from the model;
+- ``clip``: the cache layer alone, for its own frames (start/end time codes = its first/last
+  frame), no sublayer: a value clip for ``usd_clips.stitch``.
+
+Every output records ``customLayerData["volskin"]`` (the bake's provenance).
 """
 
 from __future__ import annotations
 
+import json
+import os
 import re
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 
 from ..errors import InputError, native_message
 from ..model import MESH, BakedScene, MeshCache, StageInfo
+from . import WriteOptions, relative_path
 
 REGION_PRIMVAR = "volskin:region"
 ZONE_PRIMVAR = "volskin:zone"
 GAMMA_PRIMVAR = "volskin:gamma"
+PROVENANCE_KEY = "volskin"
+_TANGENTS = re.compile(r"^primvars:(?:\w+:)*(?:tangents?|bitangents?|binormals?)$", re.I)
+_SKIP_INFO = ("subLayers", "subLayerOffsets", "customLayerData")
 
 
-def write_usd(baked: BakedScene, path: Path) -> None:
-    """Write ``baked`` to ``path`` (format from the extension: .usda, .usdc, .usd = usdc)."""
-    stage = _output_stage(baked)
-    retyped: set[Sdf.Path] = set()
-    for cache in baked.meshes:
-        prim = _mesh_prim(stage, cache)
-        _write_points(prim, cache)
-        _write_primvars(prim, cache)
-        _retype_skel_root(prim, retyped)
-    for rigid in baked.scene.rigid_prims:
-        prim = stage.GetPrimAtPath(rigid.prim_path)
-        xformable = UsdGeom.Xformable(prim)
-        op_attr = prim.CreateAttribute("xformOp:transform", Sdf.ValueTypeNames.Matrix4d)
-        op_attr.Clear()
-        for time, matrix in zip(_time_codes(rigid.times), rigid.local_xforms, strict=True):
-            op_attr.Set(_gf_matrix(matrix), time)
-        xformable.GetXformOpOrderAttr().Set(Vt.TokenArray(["xformOp:transform"]))
-        _retype_skel_root(prim, retyped)
-    _update_extents_hints(stage, baked)
+def write_usd(baked: BakedScene, path: Path, options: WriteOptions = WriteOptions()) -> list[str]:
+    """Write ``baked`` to ``path`` (format from the extension: .usda, .usdc, .usd = usdc) in
+    ``options.layout``; return warnings for the user."""
+    target = Path(options.target or path)
+    stage, source_layer = _cache_stage(baked)
+    roots, warnings = _author_cache(stage, baked)
+    cache = stage.GetRootLayer()
+    if source_layer is None or options.layout == "clip":
+        cache.subLayerPaths.clear()
+        layer = cache
+        if options.layout == "clip":
+            times = np.concatenate([c.times for c in baked.meshes]
+                                   + [r.times for r in baked.scene.rigid_prims])
+            layer.startTimeCode, layer.endTimeCode = float(times.min()), float(times.max())
+    elif options.layout == "over":
+        cache.subLayerPaths[:] = [relative_path(Path(source_layer.realPath), target.parent)]
+        layer = cache
+    else:
+        layer = stage.Flatten(addSourceFileComment=False)
+        _drop_defaults(layer, cache)
+        clean_flattened(layer, roots)
+        relative_asset_paths(layer, stage, target.parent)
+    set_provenance(layer, baked.provenance)
+    export_layer(layer, path)
+    return warnings
+
+
+def export_layer(layer: Sdf.Layer, path: Path) -> None:
+    """Export ``layer`` to ``path`` (.usd is crate); a failed write is an OSError."""
     args = {"format": "usdc"} if path.suffix == ".usd" else {}
     try:
-        written = stage.GetRootLayer().Export(str(path), args=args)
+        written = layer.Export(str(path), args=args)
     except Tf.ErrorException as error:  # disk full, I/O error: an OSError like any other write
         raise OSError(_first_problem(error)) from None
     if not written:
         raise OSError("USD could not write the layer")
+
+
+def set_provenance(layer: Sdf.Layer, provenance: dict) -> None:
+    """Record ``provenance`` in ``customLayerData["volskin"]``; nested values as JSON text (USD
+    dictionaries hold no None), keys sorted, so equal bakes give equal bytes."""
+    if not provenance:
+        return
+    data = dict(layer.customLayerData)
+    data[PROVENANCE_KEY] = {key: value if isinstance(value, str)
+                            else json.dumps(value, sort_keys=True)
+                            for key, value in sorted(provenance.items())}
+    layer.customLayerData = data
+
+
+def read_provenance(path: Path) -> dict | None:
+    """The provenance recorded in the USD file at ``path``, or None when it has none or cannot
+    be read as a layer (a truncated or foreign file)."""
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    except Tf.ErrorException:
+        return None
+    if layer is None:
+        return None
+    stored = layer.customLayerData.get(PROVENANCE_KEY)
+    if not isinstance(stored, dict):
+        return None
+    result = {}
+    for key, value in stored.items():
+        try:
+            result[key] = json.loads(value) if value[:1] in '[{"' or value in ("null",) \
+                else value
+        except (TypeError, json.JSONDecodeError):
+            result[key] = value
+    return result
 
 
 def _first_problem(error: Exception) -> str:
@@ -61,33 +123,71 @@ def _first_problem(error: Exception) -> str:
     return found.group(1) if found else " ".join(text.split())[:200]
 
 
-def _output_stage(baked: BakedScene) -> Usd.Stage:
+def _cache_stage(baked: BakedScene) -> tuple[Usd.Stage, Sdf.Layer | None]:
+    """A stage whose root (edit target) is an empty cache layer over the source (USD input),
+    with the source's layer metadata; or a fresh stage for a non-USD input."""
     scene = baked.scene
     if scene.format == "usd":
         try:  # the source is read once more, whole: corrupt values may surface only here
-            source = Usd.Stage.Open(str(scene.source), Usd.Stage.LoadAll)
-            _uninstance(source, [cache.mesh.prim_path for cache in baked.meshes]
+            source = Sdf.Layer.FindOrOpen(str(Path(scene.source).resolve()))
+            cache = Sdf.Layer.CreateAnonymous(".usda")
+            for key in source.pseudoRoot.ListInfoKeys():
+                if key not in _SKIP_INFO:
+                    cache.pseudoRoot.SetInfo(key, source.pseudoRoot.GetInfo(key))
+            cache.subLayerPaths.append(source.identifier)
+            stage = Usd.Stage.Open(cache, Usd.Stage.LoadAll)
+            _uninstance(stage, [cache.mesh.prim_path for cache in baked.meshes]
                         + [rigid.prim_path for rigid in scene.rigid_prims])
-            return Usd.Stage.Open(source.Flatten(addSourceFileComment=False))
+            return stage, source
         except Tf.ErrorException as error:
             raise InputError(scene.source, "USD error while reading "
                                            f"({native_message(error)})") from None
     stage = Usd.Stage.CreateInMemory()
     _set_stage_info(stage, scene.stage)
-    return stage
+    return stage, None
+
+
+def _author_cache(stage: Usd.Stage, baked: BakedScene) -> tuple[set[Sdf.Path], list[str]]:
+    """Author every baked value and override into ``stage``'s root layer; return the
+    SkelRoots above baked prims and warnings."""
+    roots: set[Sdf.Path] = set()
+    tangents: list[tuple[str, str]] = []
+    for cache in baked.meshes:
+        prim = _mesh_prim(stage, cache)
+        _write_points(prim, cache)
+        _write_primvars(prim, cache)
+        tangents.extend(_block_tangents(prim))
+        _skel_root(prim, roots)
+    for rigid in baked.scene.rigid_prims:
+        prim = stage.GetPrimAtPath(rigid.prim_path)
+        xformable = UsdGeom.Xformable(prim)
+        op_attr = prim.CreateAttribute("xformOp:transform", Sdf.ValueTypeNames.Matrix4d)
+        for time, matrix in zip(_time_codes(rigid.times), rigid.local_xforms, strict=True):
+            op_attr.Set(_gf_matrix(matrix), time)
+        xformable.GetXformOpOrderAttr().Set(Vt.TokenArray(["xformOp:transform"]))
+        _skel_root(prim, roots)
+    for root in sorted(roots):
+        _unbind(stage.GetPrimAtPath(root))
+    with Usd.EditContext(stage, stage.GetSessionLayer()):  # bounds as the flattened cache's
+        for root in roots:
+            stage.GetPrimAtPath(root).SetTypeName("Xform")
+    _update_extents_hints(stage, baked)
+    stage.GetSessionLayer().Clear()
+    warnings = [f"{path}: {name} blocked (tangents do not follow the baked points)"
+                for path, name in tangents]
+    return roots, warnings
 
 
 def _uninstance(stage: Usd.Stage, prim_paths: list[str]) -> None:
     """Make instances above baked prims editable: a point cache is per instance."""
-    with Usd.EditContext(stage, stage.GetSessionLayer()):
-        for prim_path in prim_paths:
+    for prim_path in prim_paths:
+        prim = stage.GetPrimAtPath(prim_path)
+        while prim and prim.IsInstanceProxy():
+            ancestor = prim.GetParent()
+            while ancestor and not ancestor.IsInstance():
+                ancestor = ancestor.GetParent()
+            ancestor.SetInstanceable(False)
             prim = stage.GetPrimAtPath(prim_path)
-            while prim and prim.IsInstanceProxy():
-                ancestor = prim.GetParent()
-                while ancestor and not ancestor.IsInstance():
-                    ancestor = ancestor.GetParent()
-                ancestor.SetInstanceable(False)
-                prim = stage.GetPrimAtPath(prim_path)
 
 
 def _set_stage_info(stage: Usd.Stage, info: StageInfo) -> None:
@@ -142,16 +242,13 @@ def _write_points(prim: Usd.Prim, cache: MeshCache) -> None:
     point_based = UsdGeom.PointBased(prim)
     times = _time_codes(cache.times)
     points_attr = point_based.GetPointsAttr()
-    points_attr.Clear()
     for time, points in zip(times, cache.points, strict=True):
         points_attr.Set(Vt.Vec3fArray.FromNumpy(points), time)
     if cache.normals is not None:
         normals_attr = point_based.GetNormalsAttr()
-        normals_attr.Clear()
         for time, normals in zip(times, cache.normals, strict=True):
             normals_attr.Set(Vt.Vec3fArray.FromNumpy(normals), time)
     extent_attr = point_based.CreateExtentAttr()
-    extent_attr.Clear()
     for time, extent in zip(times, cache.extents, strict=True):
         value = Vt.Vec3fArray.FromNumpy(extent)
         if cache.mesh.kind != MESH:  # curves and points: widths count, as in the bake
@@ -178,12 +275,81 @@ def _write_primvars(prim: Usd.Prim, cache: MeshCache) -> None:
             Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(cache.point_colors, np.float32)))
 
 
-def _retype_skel_root(prim: Usd.Prim, done: set[Sdf.Path]) -> None:
+def _block_tangents(prim: Usd.Prim) -> list[tuple[str, str]]:
+    """Block authored tangent primvars of a deforming prim: static tangents would be wrong
+    on every moved frame, and recomputing them needs the UVs' parametrisation."""
+    blocked = []
+    for attr in prim.GetAttributes():
+        name = attr.GetName()
+        base = name.removesuffix(":indices")
+        if _TANGENTS.match(base) and attr.HasAuthoredValue():
+            attr.Block()
+            if name == base:
+                blocked.append((str(prim.GetPath()), name))
+    return blocked
+
+
+def _skel_root(prim: Usd.Prim, done: set[Sdf.Path]) -> None:
     root = UsdSkel.Root.Find(prim)
-    if root and root.GetPath() not in done:
+    if root:
         done.add(root.GetPath())
-        root.GetPrim().SetTypeName("Xform")
-        root.GetPrim().SetSpecifier(Sdf.SpecifierDef)
+
+
+def _unbind(root: Usd.Prim) -> None:
+    """Nothing under a baked SkelRoot is skinned any more: block every ``skel:skeleton``
+    binding there (no skeleton, no skinning, so nothing is deformed twice) and the root's
+    stale ``extent``. SkelBindingAPI and the skel primvars stay: an ``over`` cannot remove the
+    source's properties, and USD's validators reject them on a prim without the API or outside
+    a SkelRoot (the flatten layout removes all three, ``clean_flattened``)."""
+    extent = root.GetAttribute("extent")
+    if extent and extent.HasAuthoredValue():
+        extent.Block()
+    for prim in Usd.PrimRange(root):
+        rel = prim.GetRelationship("skel:skeleton")
+        if rel or (prim == root and prim.HasAPI(UsdSkel.BindingAPI)):
+            prim.CreateRelationship("skel:skeleton", custom=False).SetTargets([])
+
+
+def _drop_defaults(flat: Sdf.Layer, cache: Sdf.Layer) -> None:
+    """A baked attribute of a flattened cache holds its samples only, as a chunk's does: the
+    source's rest value beside them would also let crate share one array between equal
+    values that differ in the sign of a zero."""
+
+    def visit(path: Sdf.Path) -> None:
+        if path.IsPropertyPath() and cache.GetNumTimeSamplesForPath(path):
+            spec = flat.GetAttributeAtPath(path)
+            if spec is not None and spec.HasDefaultValue():
+                spec.ClearDefaultValue()
+
+    cache.Traverse(Sdf.Path.absoluteRootPath, visit)
+
+
+def clean_flattened(flat: Sdf.Layer, roots: set[Sdf.Path]) -> None:
+    """In a flattened cache nothing is skinned any more: each baked SkelRoot becomes an
+    ``Xform`` (as ``UsdSkel.BakeSkinning`` does), and every prim under it loses
+    SkelBindingAPI, its ``skel:`` properties and, on the root, the stale ``extent``."""
+    for root in roots:
+        root_spec = flat.GetPrimAtPath(root)
+        if root_spec is None:
+            continue
+        root_spec.typeName = "Xform"
+        if "extent" in root_spec.properties:
+            root_spec.RemoveProperty(root_spec.properties["extent"])
+        specs = [root_spec]
+        while specs:
+            spec = specs.pop()
+            specs.extend(spec.nameChildren)
+            schemas = spec.GetInfo("apiSchemas") if spec.HasInfo("apiSchemas") else None
+            if schemas is None or "SkelBindingAPI" not in schemas.ApplyOperations([]):
+                continue
+            kept = [name for name in schemas.ApplyOperations([]) if name != "SkelBindingAPI"]
+            if kept:
+                spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=kept))
+            else:
+                spec.ClearInfo("apiSchemas")
+            for prop in list(spec.properties):
+                if prop.name.startswith(("skel:", "primvars:skel:")):
+                    spec.RemoveProperty(prop)
 
 
 def _update_extents_hints(stage: Usd.Stage, baked: BakedScene) -> None:
@@ -200,11 +366,30 @@ def _update_extents_hints(stage: Usd.Stage, baked: BakedScene) -> None:
             prim = prim.GetParent()
     for model_path, model_times in times.items():
         model = UsdGeom.ModelAPI(stage.GetPrimAtPath(model_path))
-        model.GetExtentsHintAttr().Clear()
         for time in _time_codes(np.array(sorted(model_times))):
             cache = UsdGeom.BBoxCache(time, UsdGeom.Imageable.GetOrderedPurposeTokens(),
                                       useExtentsHint=False)
             model.SetExtentsHint(model.ComputeExtentsHint(cache), time)
+
+
+def relative_asset_paths(flat: Sdf.Layer, stage: Usd.Stage, folder: Path) -> None:
+    """Flattening anchors every asset path (absolute); make those the source authored relative
+    relative again, to the output's folder, so the cache moves with its assets."""
+    anchored: set[str] = set()
+    for layer in stage.GetUsedLayers():
+        if layer.anonymous:
+            continue
+
+        def record(asset: str, layer: Sdf.Layer = layer) -> str:
+            if asset and not os.path.isabs(asset) and not asset.startswith("@"):
+                anchored.add(layer.ComputeAbsolutePath(asset))
+            return asset
+
+        UsdUtils.ModifyAssetPaths(layer, record)
+    if anchored:
+        UsdUtils.ModifyAssetPaths(
+            flat, lambda asset: relative_path(Path(asset), folder) if asset in anchored
+            else asset)
 
 
 def _gf_matrix(matrix: np.ndarray) -> Gf.Matrix4d:

@@ -1,0 +1,195 @@
+"""Chunked bakes as USD value clips: chunk layers, ``volskin stitch``, templates and
+``--skip-existing``, checked through ``Usd.Stage`` reads against a one-piece bake."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+from conftest import KHRONOS, OPENUSD, SAMPLES
+from pxr import Sdf, Usd, UsdUtils
+
+FRAMES = "1-22,2.5,7.25"  # 24 frames: chunks of 5 are uneven, two hold sub-frames
+LBS = OPENUSD / "bakeSkinning" / "lbs.usda"
+
+
+def sampled(path) -> tuple[dict, list[str]]:
+    """Every baked value of the stage at ``path`` as bytes, by (prim, attribute, time), read
+    at the times the one-piece bake wrote; and the USD diagnostics opening and reading gave."""
+    delegate = UsdUtils.CoalescingDiagnosticDelegate()
+    stage = Usd.Stage.Open(str(path))
+    values = {}
+    for prim in stage.Traverse():
+        for name in ("points", "normals", "extent", "xformOp:transform", "extentsHint"):
+            attr = prim.GetAttribute(name)
+            if attr:
+                for time in attr.GetTimeSamples():
+                    values[(str(prim.GetPath()), name, time)] = np.array(attr.Get(time))
+    messages = [d.commentary for d in delegate.TakeUncoalescedDiagnostics()]
+    return values, messages
+
+
+def values_at(path, keys) -> dict:
+    stage = Usd.Stage.Open(str(path))
+    return {key: np.array(stage.GetPrimAtPath(key[0]).GetAttribute(key[1]).Get(key[2]))
+            for key in keys}
+
+
+def assert_same_bytes(want: dict, got: dict) -> None:
+    assert want.keys() == got.keys()
+    for key, value in want.items():
+        assert value.dtype == got[key].dtype and value.tobytes() == got[key].tobytes(), key
+
+
+@pytest.mark.parametrize("source,extra", [(SAMPLES / "elbow.usda", ()),
+                                          (LBS, ("--method", "none"))],
+                         ids=["elbow-corrected", "lbs-none"])
+@pytest.mark.parametrize("layout", ["flatten", "over"])
+def test_chunked_bake_stitches_to_the_one_piece_bake(source, extra, layout, tmp_path, cli):
+    one = tmp_path / "one.usda"
+    assert cli("bake", source, one, "--frames", FRAMES, "-q", *extra).returncode == 0
+    want, _ = sampled(one)
+    assert {key[2] for key in want} >= {2.5, 7.25, 22.0}
+    out = tmp_path / "shot" / "shot.usda"
+    out.parent.mkdir()
+    result = cli("bake", source, out, "--frames", FRAMES, "--chunk", "5", "--layout", layout,
+                 "-q", *extra)
+    assert result.returncode == 0, result.stderr
+    chunks = sorted(p.name for p in out.parent.glob("shot.*-*.usda"))
+    assert chunks == ["shot.0001-0004.usda", "shot.0005-0008.usda", "shot.0009-0013.usda",
+                      "shot.0014-0018.usda", "shot.0019-0022.usda"]
+    for name in chunks:  # each chunk covers exactly its own frames, without the source
+        layer = Sdf.Layer.FindOrOpen(str(out.parent / name))
+        first, last = (float(x) for x in name.split(".")[1].split("-"))
+        assert (layer.startTimeCode, layer.endTimeCode) == (first, last)
+        assert not layer.subLayerPaths
+        assert not [p for p in _prim_types(layer) if p in ("SkelAnimation", "Skeleton")]
+    got, messages = sampled(out)
+    assert not messages, messages
+    assert_same_bytes(want, values_at(out, want))
+    assert sorted(got) == sorted(want)
+    root = Sdf.Layer.FindOrOpen(str(out))
+    base = root.subLayerPaths[-1]
+    assert base == ("shot.base.usda" if layout == "flatten"
+                    else os.path.relpath(source, out.parent))
+    record = root.customLayerData["volskin"]
+    assert record["frames"] == "1-2,2.5,3-7,7.25,8-22" and record["layout"] == layout
+
+
+def _prim_types(layer: Sdf.Layer) -> list[str]:
+    types = []
+    layer.Traverse(Sdf.Path.absoluteRootPath, lambda path: types.append(
+        layer.GetPrimAtPath(path).typeName) if path.IsPrimPath() else None)
+    return types
+
+
+def test_per_frame_template_and_stitch_by_template(tmp_path, cli):
+    source = SAMPLES / "elbow.usda"
+    result = cli("bake", source, tmp_path / "out.####.usdc", "--frames", "3-5", "-q")
+    assert result.returncode == 0, result.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "out.0003.usdc", "out.0004.usdc", "out.0005.usdc"]
+    one = tmp_path / "one" / "one.usda"
+    one.parent.mkdir()
+    assert cli("bake", source, one, "--frames", "3-5", "-q").returncode == 0
+    stitched = tmp_path / "out.usda"
+    result = cli("stitch", stitched, tmp_path / "out.####.usdc", "--layout", "over")
+    assert result.returncode == 0, result.stderr
+    assert "stitched 3 chunk(s), 3 frame(s)" in result.stderr
+    want, _ = sampled(one)
+    assert_same_bytes(want, values_at(stitched, want))
+
+
+def test_farm_chunks_by_template_then_glob_stitch(tmp_path, cli):
+    """Farm tasks write NAME.####-####.EXT chunks of their own frames; one task stitches."""
+    for spec in ("1-10", "11-20", "21-24"):
+        assert cli("bake", LBS, tmp_path / "c.####-####.usdc", "--frames", spec,
+                   "--method", "none", "-q").returncode == 0
+    one = tmp_path / "one" / "one.usdc"
+    one.parent.mkdir()
+    assert cli("bake", LBS, one, "--frames", "1-24", "--method", "none", "-q").returncode == 0
+    result = cli("stitch", tmp_path / "c.usd", str(tmp_path / "c.*.usdc"))
+    assert result.returncode == 0, result.stderr
+    want, _ = sampled(one)
+    assert_same_bytes(want, values_at(tmp_path / "c.usd", want))
+
+
+def test_stitch_refuses_chunks_of_other_settings_or_foreign_files(tmp_path, cli):
+    source = SAMPLES / "elbow.usda"
+    assert cli("bake", source, tmp_path / "c.####-####.usda", "--frames", "1-4",
+               "-q").returncode == 0
+    assert cli("bake", source, tmp_path / "c.####-####.usda", "--frames", "5-8",
+               "--preset", "rubber", "-q").returncode == 0
+    result = cli("stitch", tmp_path / "s.usda", tmp_path / "c.####-####.usda")
+    assert result.returncode == 65
+    assert "c.0005-0008.usda: made with another settings" in result.stderr
+    (tmp_path / "c.0005-0008.usda").write_text("#usda 1.0\n")
+    result = cli("stitch", tmp_path / "s.usda", tmp_path / "c.####-####.usda")
+    assert result.returncode == 65 and "not a volskin chunk" in result.stderr
+    assert not list(tmp_path.glob("s.*"))
+
+
+def test_skip_existing_keeps_complete_chunks_and_rebakes_the_rest(tmp_path, cli):
+    source = SAMPLES / "elbow.usda"
+    out = tmp_path / "shot.usda"
+    args = ("bake", source, out, "--frames", "1-12", "--chunk", "4", "--skip-existing", "-q")
+    assert cli(*args).returncode == 0
+    chunks = [tmp_path / f"shot.{a:04d}-{a + 3:04d}.usda" for a in (1, 5, 9)]
+    reference = {c: c.read_bytes() for c in chunks}
+    kept = chunks[0].stat().st_mtime_ns
+    chunks[1].write_bytes(reference[chunks[1]][:4000])  # a truncated chunk, as a kill leaves
+    foreign = tmp_path / "other" / "shot.0009-0012.usda"  # the same frames, other settings
+    foreign.parent.mkdir()
+    assert cli("bake", source, foreign.parent / "shot.usda", "--frames", "1-12", "--chunk",
+               "4", "--preset", "rubber", "-q").returncode == 0
+    shutil.copy(foreign, chunks[2])
+    result = cli(*args[:-1])
+    assert result.returncode == 0, result.stderr
+    assert "1 of 3 chunk(s) up to date" in result.stderr
+    assert chunks[0].stat().st_mtime_ns == kept
+    assert {c: c.read_bytes() for c in chunks} == reference
+    rubber = json.loads(Sdf.Layer.FindOrOpen(str(foreign)).customLayerData[
+        "volskin"]["settings"])
+    rebaked = json.loads(Sdf.Layer.FindOrOpen(str(chunks[2])).customLayerData[
+        "volskin"]["settings"])
+    assert rebaked != rubber
+
+
+def test_skip_existing_one_file(tmp_path, cli):
+    out = tmp_path / "o.usdc"
+    args = ("bake", SAMPLES / "elbow.usda", out, "--frames", "1-3", "--skip-existing")
+    assert cli(*args).returncode == 0
+    before = out.stat().st_mtime_ns
+    result = cli(*args)
+    assert result.returncode == 0 and "up to date, left alone" in result.stderr
+    assert out.stat().st_mtime_ns == before
+    assert cli(*args, "--method", "none").returncode == 0
+    assert out.stat().st_mtime_ns != before
+
+
+def test_gltf_chunks_stitch_over_their_own_topology(tmp_path, cli):
+    source = KHRONOS / "RiggedSimple.gltf"
+    one = tmp_path / "one.usda"
+    assert cli("bake", source, one, "-q").returncode == 0
+    out = tmp_path / "shot" / "s.usda"
+    out.parent.mkdir()
+    result = cli("bake", source, out, "--chunk", "7", "-q")
+    assert result.returncode == 0, result.stderr
+    want, _ = sampled(one)
+    got, messages = sampled(out)
+    assert not messages and len(want) > 20
+    assert_same_bytes(want, values_at(out, want))
+
+
+def test_bad_templates_and_chunk_options_are_usage_errors(tmp_path, cli):
+    source = SAMPLES / "elbow.usda"
+    result = cli("bake", source, tmp_path / "o.##-###.usda")
+    assert result.returncode == 2 and "name template" in result.stderr
+    result = cli("bake", source, tmp_path / "o.####.usda", "--chunk", "3")
+    assert result.returncode == 2 and "chunk template" in result.stderr
+    result = cli("bake", source, tmp_path / "o.glb", "--chunk", "3")
+    assert result.returncode == 2
+    assert not list(tmp_path.iterdir())

@@ -1,0 +1,153 @@
+"""Stitch chunk clip layers into one stage with ``UsdUtils.StitchClips``.
+
+The result is three files beside ``OUT``: ``OUT`` (the clip-set root layer: clip metadata on
+the clip prim(s), the stage's time range), ``OUT.topology.EXT`` (every chunk's static specs:
+the overrides and volskin primvars, once) and ``OUT.manifest.EXT`` (the time-sampled
+attributes the clips provide). The root layer's sublayers are the topology and then the base:
+the source, by a relative path, or a flattened static base written once (``OUT.base.EXT``).
+
+A clip set applies to one prim and everything below it, so the clip prim is the deepest common
+ancestor of every baked prim; baked prims under several top-level prims get one clip set per
+top-level prim (named after it), each listing the same clips.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pxr import Sdf, Tf, Usd, UsdUtils
+
+from ..errors import InputError, native_message
+from . import relative_path
+from .usd_write import (
+    PROVENANCE_KEY,
+    clean_flattened,
+    export_layer,
+    relative_asset_paths,
+    set_provenance,
+)
+
+_STAGE_INFO = ("timeCodesPerSecond", "framesPerSecond", "upAxis", "metersPerUnit",
+               "defaultPrim", "kilogramsPerUnit")
+
+
+def companion_paths(target: Path, *, base: bool) -> list[Path]:
+    """The files a stitch into ``target`` writes, in publishing order (``target`` last)."""
+    stem, suffix = target.with_suffix(""), target.suffix
+    names = [f"{stem}.topology{suffix}", f"{stem}.manifest{suffix}"]
+    if base:
+        names.append(f"{stem}.base{suffix}")
+    return [*map(Path, names), target]
+
+
+def clip_prims(chunks: list[Path]) -> list[Sdf.Path]:
+    """The clip prim(s): the deepest common ancestor of every prim with time samples in the
+    chunks, or each top-level prim holding some when they share only the root."""
+    baked: set[Sdf.Path] = set()
+    for chunk in chunks:
+        layer = _open(chunk)
+
+        def visit(path: Sdf.Path, layer: Sdf.Layer = layer) -> None:
+            if path.IsPropertyPath() and layer.GetNumTimeSamplesForPath(path):
+                baked.add(path.GetPrimPath())
+
+        layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    if not baked:
+        raise InputError(chunks[0], "the chunks hold no time samples: nothing to stitch")
+    common = next(iter(baked))
+    for path in baked:
+        common = common.GetCommonPrefix(path)
+    if common != Sdf.Path.absoluteRootPath:
+        return [common]
+    return sorted({path.GetPrefixes()[0] for path in baked})
+
+
+def stitch_clips(temporaries: list[Path], target: Path, chunks: list[Path], source: Path | None,
+                 provenance: dict) -> None:
+    """Write the stitched layers of ``chunks`` to ``temporaries`` (``companion_paths`` order)
+    as they must read once published beside ``target``. ``source``: the USD input to sublayer
+    (None: a glTF input, the topology is the whole base); a base temporary in the list means a
+    flattened static base instead of the source."""
+    flatten = len(temporaries) == 4
+    scratch = temporaries[0].parent  # the private folder: StitchClips names files by the root
+    finals = companion_paths(target, base=flatten)
+    root_path = scratch / target.name
+    try:
+        root = Sdf.Layer.CreateNew(str(root_path))
+        prims = clip_prims(chunks)
+        if not UsdUtils.StitchClips(root, [str(c.resolve()) for c in chunks], prims[0]):
+            raise OSError("UsdUtils.StitchClips failed")
+    except Tf.ErrorException as error:
+        raise InputError(chunks[0], f"cannot stitch ({native_message(error)})") from None
+    topology = Sdf.Layer.FindOrOpen(UsdUtils.GenerateClipTopologyName(str(root_path)))
+    manifest = Sdf.Layer.FindOrOpen(UsdUtils.GenerateClipManifestName(str(root_path)))
+    first = _open(chunks[0])
+    for layer in (root, topology):
+        for key in _STAGE_INFO:
+            if first.pseudoRoot.HasInfo(key):
+                layer.pseudoRoot.SetInfo(key, first.pseudoRoot.GetInfo(key))
+        data = dict(layer.customLayerData)
+        data.pop(PROVENANCE_KEY, None)
+        layer.customLayerData = data
+    _more_clip_sets(root, prims)
+    renamed = {str(scratch / final.name): final.name for final in finals}
+    chunk_names = {str(c.resolve()): relative_path(c, target.parent) for c in chunks}
+
+    def final_asset(asset: str) -> str:
+        absolute = str(Path(root.ComputeAbsolutePath(asset)))
+        return renamed.get(absolute) or chunk_names.get(absolute, asset)
+
+    UsdUtils.ModifyAssetPaths(root, final_asset)
+    if flatten:
+        base = _flattened_base(topology, source, target)
+        export_layer(base, temporaries[2])
+        root.subLayerPaths.append(finals[2].name)
+    elif source is not None:
+        root.subLayerPaths.append(relative_path(source, target.parent))
+    set_provenance(root, provenance)
+    set_provenance(topology, provenance)
+    export_layer(topology, temporaries[0])
+    export_layer(manifest, temporaries[1])
+    export_layer(root, temporaries[-1])
+
+
+def _more_clip_sets(root: Sdf.Layer, prims: list[Sdf.Path]) -> None:
+    """One clip set per further top-level clip prim, the first one's clips at its own path."""
+    if len(prims) == 1:
+        return
+    first = root.GetPrimAtPath(prims[0])
+    clips = dict(first.GetInfo("clips"))
+    settings = dict(clips.pop("default"))
+    first.ClearInfo("clips")
+    for prim in prims:
+        spec = root.GetPrimAtPath(prim) or Sdf.CreatePrimInLayer(root, prim)
+        spec.SetInfo("clips", {prim.name: {**settings, "primPath": str(prim)}})
+
+
+def _flattened_base(topology: Sdf.Layer, source: Path | None, target: Path) -> Sdf.Layer:
+    """The static cache (topology) over the source, flattened once: what every frame shares."""
+    if source is None:
+        return topology
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    source_layer = Sdf.Layer.FindOrOpen(str(source.resolve()))
+    layer.subLayerPaths[:] = [topology.identifier, source_layer.identifier]
+    for key in source_layer.pseudoRoot.ListInfoKeys():
+        if key not in ("subLayers", "subLayerOffsets", "customLayerData"):
+            layer.pseudoRoot.SetInfo(key, source_layer.pseudoRoot.GetInfo(key))
+    stage = Usd.Stage.Open(layer, Usd.Stage.LoadAll)
+    flat = stage.Flatten(addSourceFileComment=False)
+    skel_roots = {prim.GetPath() for prim in stage.Traverse()
+                  if prim.GetTypeName() == "SkelRoot" and topology.GetPrimAtPath(prim.GetPath())}
+    clean_flattened(flat, skel_roots)
+    relative_asset_paths(flat, stage, target.parent)
+    return flat
+
+
+def _open(path: Path) -> Sdf.Layer:
+    try:
+        layer = Sdf.Layer.FindOrOpen(str(Path(path).resolve()))
+    except Tf.ErrorException as error:
+        raise InputError(path, f"not a readable USD layer ({native_message(error)})") from None
+    if layer is None:
+        raise InputError(path, "not a readable USD layer")
+    return layer

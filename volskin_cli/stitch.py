@@ -1,0 +1,99 @@
+"""``volskin stitch``: assemble chunk clip layers into one stage, checked and published atomically.
+
+Chunks are named as files, globs or a name template (``farm.template_of``). Each must be a
+volskin chunk (its ``customLayerData`` says so) made from the same input bytes, settings and
+volskin version as the others, with frames no other chunk holds; anything else is refused
+naming the chunk, so a foreign or stale file never slips into a shot.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+from collections.abc import Iterable
+from pathlib import Path
+
+from ._atomic import atomic_outputs
+from .errors import InputError, InputMissingError, UsageError
+from .farm import template_of
+from .formats import format_of, read_provenance, relative_path
+from .frames import format_frames, parse_frames
+
+LAYOUTS = ("flatten", "over")
+_SAME = ("version", "input_sha256", "settings")
+
+
+def expand_chunks(names: Iterable[str | Path]) -> list[Path]:
+    """The chunk files ``names`` name: a file as is, a glob's matches, a template's matches."""
+    paths: list[Path] = []
+    for name in names:
+        text = str(name)
+        template = template_of(Path(text)) if "#" in Path(text).name else None
+        if template is not None:
+            found = template.matches()
+        elif glob.has_magic(text):
+            found = sorted(Path(p) for p in glob.glob(text))
+        else:
+            found = [Path(text)]
+        if not found:
+            raise InputMissingError(text, "matches no chunk file")
+        paths.extend(found)
+    return list(dict.fromkeys(paths))
+
+
+def stitch(target: str | Path, chunks: Iterable[str | Path], *, layout: str = "flatten") -> dict:
+    """Stitch ``chunks`` into ``target`` (+ its topology, manifest and, with ``flatten``, base
+    layers); return what was stitched (chunks, frames, files written)."""
+    from .formats.usd_clips import companion_paths, stitch_clips
+
+    target = Path(target)
+    if layout not in LAYOUTS:
+        raise UsageError(None, f"layout = {layout!r}: expected one of {', '.join(LAYOUTS)}")
+    if format_of(target, for_writing=True).name != "usd":
+        raise UsageError(None, f"{target.name}: a stitched stage is USD: name a .usd, .usda "
+                               "or .usdc output")
+    own = {p.resolve() for p in companion_paths(target, base=True)}
+    paths = [p for p in expand_chunks(chunks) if p.resolve() not in own]
+    if not paths:
+        raise UsageError(None, "no chunk to stitch")
+    records = []
+    for path in paths:
+        if not path.is_file():
+            raise InputMissingError(path, "no such file")
+        record = read_provenance(path)
+        if not record or record.get("layout") != "clip":
+            raise InputError(path, "not a volskin chunk (no clip provenance in its "
+                                   "customLayerData; was it baked with --chunk or a "
+                                   "NAME.####-####.EXT output?)")
+        records.append((path, record, parse_frames(record["frames"])))
+    records.sort(key=lambda item: item[2][0])
+    first_path, first, _ = records[0]
+    source = (first_path.parent / first["input"]).resolve()
+    seen: dict[float, Path] = {}
+    for path, record, frames in records:
+        for key in _SAME:
+            if json.dumps(record.get(key), sort_keys=True) != json.dumps(first.get(key),
+                                                                         sort_keys=True):
+                raise InputError(path, f"made with another {key.replace('_', ' ')} than "
+                                       f"{first_path.name}: rebake it")
+        if (path.parent / record["input"]).resolve() != source:
+            raise InputError(path, f"made from another input than {first_path.name}")
+        for frame in frames:
+            if frame in seen:
+                raise InputError(path, f"frame {frame:g} is also in {seen[frame].name}")
+            seen[frame] = path
+    usd_source = format_of(source).name == "usd"
+    if usd_source and not source.is_file():
+        raise InputMissingError(source, f"the input {first_path.name} was baked from is "
+                                        "missing")
+    chunk_paths = [path for path, _, _ in records]
+    finals = companion_paths(target, base=layout == "flatten" and usd_source)
+    from .bake import check_outputs
+
+    check_outputs(finals, [source, *chunk_paths])
+    provenance = {**first, "frames": format_frames(seen), "layout": layout,
+                  "input": relative_path(source, target.parent)}
+    with atomic_outputs(finals) as temporaries:
+        stitch_clips(temporaries, target, chunk_paths, source if usd_source else None,
+                     provenance)
+    return {"chunks": len(chunk_paths), "frames": len(seen), "files": [str(p) for p in finals]}
