@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from conftest import KHRONOS, OPENUSD, SAMPLES
 from pxr import Sdf, Usd, UsdUtils
+from test_layouts import validation_errors
 
 FRAMES = "1-22,2.5,7.25"  # 24 frames: chunks of 5 are uneven, two hold sub-frames
 LBS = OPENUSD / "bakeSkinning" / "lbs.usda"
@@ -71,6 +72,10 @@ def test_chunked_bake_stitches_to_the_one_piece_bake(source, extra, layout, tmp_
     assert not messages, messages
     assert_same_bytes(want, values_at(out, want))
     assert sorted(got) == sorted(want)
+    input_errors = validation_errors(Usd.Stage.Open(str(source)))
+    own = {name for name, _ in input_errors if name.startswith("Missing")}
+    assert not {e for e in validation_errors(Usd.Stage.Open(str(out)))
+                if e not in input_errors and e[0] not in own}
     root = Sdf.Layer.FindOrOpen(str(out))
     base = root.subLayerPaths[-1]
     assert base == ("shot.base.usda" if layout == "flatten"

@@ -16,11 +16,12 @@ from .errors import (
     WriteError,
 )
 from .formats import ReadOptions, read_scene
+from .stitch import stitch
 
 __version__ = "0.1.0"
 
 __all__ = [
     "BakeOptions", "ConfigError", "InputError", "InputMissingError", "OutputError",
     "ReadOptions", "RigError", "Settings", "UnsupportedError", "VolskinError", "WriteError",
-    "bake", "load_settings", "prepare", "read_scene",
+    "bake", "load_settings", "prepare", "read_scene", "stitch",
 ]

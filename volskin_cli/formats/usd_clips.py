@@ -102,6 +102,7 @@ def stitch_clips(temporaries: list[Path], target: Path, chunks: list[Path], sour
         base = _flattened_base(topology, source, target)
         export_layer(base, temporaries[2])
         root.subLayerPaths.append(finals[2].name)
+        _drop_skel_blocks(topology)
     elif source is not None:
         root.subLayerPaths.append(relative_path(source, target.parent))
     set_provenance(root, provenance)
@@ -141,6 +142,18 @@ def _flattened_base(topology: Sdf.Layer, source: Path | None, target: Path) -> S
     clean_flattened(flat, skel_roots)
     relative_asset_paths(flat, stage, target.parent)
     return flat
+
+
+def _drop_skel_blocks(topology: Sdf.Layer) -> None:
+    """Over a flattened base nothing is bound any more: the topology's blocked ``skel:``
+    bindings would only bring back properties the validators reject without SkelBindingAPI."""
+    specs = list(topology.rootPrims)
+    while specs:
+        spec = specs.pop()
+        specs.extend(spec.nameChildren)
+        for prop in list(spec.properties):
+            if prop.name.startswith("skel:"):
+                spec.RemoveProperty(prop)
 
 
 def _open(path: Path) -> Sdf.Layer:
