@@ -7,10 +7,10 @@ each as a fresh process whose peak RSS is read by a wrapper process
 - the reference: open the stage, ``UsdSkel.BakeSkinning``, ``Stage.Export`` to .usdc;
 - ``volskin bake IN OUT.usdc`` (one file) and ``volskin bake IN OUT.usdc --chunk N``.
 
-Prints peak RSS and seconds per run, as ratios to the reference where it ran, and the growth of
-the chunked bake's peak RSS from the smallest to the largest frame count (goal: < 10 %). The
-reference and the one-file bake hold every frame in memory, so they are skipped above
-``--whole-max`` frames (about 1.2 MB per frame each at 100k points).
+Prints peak RSS and seconds per run, as ratios to the reference, and the growth of the chunked
+bake's peak RSS from the smallest to the largest frame count (goal: < 10 %), per method: plain
+skinning (``--method none``) at every count, the default correction up to ``--corrected-max``.
+The one-file bake holds every frame in memory, so it is skipped above ``--whole-max`` frames.
 """
 
 from __future__ import annotations
@@ -56,56 +56,56 @@ def main() -> None:
     parser.add_argument("--frames", default="48,480,4800",
                         help="comma-separated frame counts (default 48,480,4800)")
     parser.add_argument("--chunk", type=int, default=48, help="frames per chunk (default 48)")
-    parser.add_argument("--method", default="local", help="volskin --method (default local)")
-    parser.add_argument("--method-above", type=int, default=480, metavar="N",
-                        help="above N frames bake with --method none instead (default 480: "
-                             "the corrected 4800-frame bake takes too long on a shared node)")
+    parser.add_argument("--corrected-max", type=int, default=480, metavar="N",
+                        help="also bake with the default correction up to N frames (default "
+                             "480: the corrected 4800-frame bake takes too long on a shared "
+                             "node); --method none runs at every count")
     parser.add_argument("--whole-max", type=int, default=480, metavar="N",
-                        help="run the reference and the one-file bake only up to N frames")
+                        help="run the one-file bakes only up to N frames (default 480)")
+    parser.add_argument("--reference-max", type=int, default=4800, metavar="N",
+                        help="run the BakeSkinning reference only up to N frames")
     args = parser.parse_args()
     counts = [int(x) for x in args.frames.split(",")]
-    rows = []
+    chunked: dict[str, list[tuple[int, int]]] = {"none": [], "local": []}
     for frames in counts:
         with tempfile.TemporaryDirectory() as folder:
             folder = Path(folder)
             source = write_character(folder / "big.usdc", Character(
                 bones=4, rings=999, sides=100, influences=4, blend=0.5, frames=frames,
                 twist_degrees=90.0))
-            method = args.method if frames <= args.method_above else "none"
-            bake = [sys.executable, "-m", "volskin_cli", "bake", str(source)]
-            row = {"frames": frames, "method": method}
-            if frames <= args.whole_max:
-                row["reference"] = measure([sys.executable, "-c", REFERENCE, str(source),
-                                            str(folder / "reference.usdc")])
-                row["one_file"] = measure([*bake, str(folder / "one.usdc"), "-q",
-                                           "--method", method])
-            out = folder / "chunked" / "shot.usdc"
-            out.parent.mkdir()
-            row["chunked"] = measure([*bake, str(out), "-q", "--method", method, "--chunk",
-                                      str(args.chunk)])
-            shutil.rmtree(out.parent)
-            rows.append(row)
-            print(_line(row), flush=True)
-    chunked = [row["chunked"]["peak_rss"] for row in rows]
-    growth = chunked[-1] / chunked[0] - 1
-    print(f"chunked peak RSS growth {counts[0]} -> {counts[-1]} frames: {growth:+.1%} "
-          f"(goal < 10 %): {'pass' if growth < 0.10 else 'FAIL'}")
+            reference = None
+            if frames <= args.reference_max:
+                reference = measure([sys.executable, "-c", REFERENCE, str(source),
+                                     str(folder / "reference.usdc")])
+                print(f"{frames:>5} frames: reference {_cost(reference)}", flush=True)
+            bake = [sys.executable, "-m", "volskin_cli", "bake", str(source), "-q"]
+            for method in ("none", "local"):
+                if method == "local" and frames > args.corrected_max:
+                    continue
+                if frames <= args.whole_max:
+                    run = measure([*bake, str(folder / "one.usdc"), "--method", method])
+                    print(f"{frames:>5} frames: one file, --method {method}: "
+                          f"{_cost(run, reference)}", flush=True)
+                out = folder / "chunked" / "shot.usdc"
+                out.parent.mkdir()
+                run = measure([*bake, str(out), "--method", method, "--chunk", str(args.chunk)])
+                print(f"{frames:>5} frames: --chunk {args.chunk}, --method {method}: "
+                      f"{_cost(run, reference)}", flush=True)
+                chunked[method].append((frames, run["peak_rss"]))
+                shutil.rmtree(out.parent)
+    for method, runs in chunked.items():
+        if len(runs) > 1:
+            growth = runs[-1][1] / runs[0][1] - 1
+            print(f"--chunk peak RSS growth, --method {method}, {runs[0][0]} -> {runs[-1][0]} "
+                  f"frames: {growth:+.1%} (goal < 10 %): {'pass' if growth < 0.10 else 'FAIL'}")
 
 
-def _line(row: dict) -> str:
-    parts = [f"{row['frames']:>5} frames ({row['method']}):"]
-    reference = row.get("reference")
-    for name in ("reference", "one_file", "chunked"):
-        if name not in row:
-            parts.append(f"{name} not run")
-            continue
-        run = row[name]
-        text = f"{name} {run['peak_rss'] / 2**20:,.0f} MB {run['seconds']:.1f} s"
-        if reference and name != "reference":
-            text += (f" ({run['peak_rss'] / reference['peak_rss']:.2f}x RSS, "
-                     f"{run['seconds'] / reference['seconds']:.2f}x time)")
-        parts.append(text)
-    return "  ".join(parts)
+def _cost(run: dict, reference: dict | None = None) -> str:
+    text = f"peak RSS {run['peak_rss'] / 2**20:,.0f} MB, {run['seconds']:.1f} s"
+    if reference is not None:
+        text += (f" ({run['peak_rss'] / reference['peak_rss']:.2f}x RSS, "
+                 f"{run['seconds'] / reference['seconds']:.2f}x time of BakeSkinning)")
+    return text
 
 
 if __name__ == "__main__":

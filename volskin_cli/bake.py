@@ -94,6 +94,7 @@ class BakeOptions:
     layout: str = "flatten"  # USD output: flatten (stand-alone) | over (cache over the source)
     chunk: int | None = None  # bake this many frames at a time into clip layers, then stitch
     skip_existing: bool = False  # leave up-to-date outputs (same input, settings, version)
+    scheduler: str | None = None  # bake the chunks on this dask.distributed cluster
 
     @property
     def corrects(self) -> bool:
@@ -301,6 +302,38 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
     return report
 
 
+def _bake_on_cluster(scene: Scene, template: Template, options: BakeOptions,
+                     degenerate: dict[str, str], todo: list, counter: _Counter,
+                     report: BakeReport) -> None:
+    """The chunks of ``todo`` baked by dask workers, the precompute shared through a rig file
+    (``options.rig``, or one written here first, beside the chunks)."""
+    from .dask_farm import bake_on_cluster
+
+    rig = options.rig
+    if rig is None and options.corrects and todo:
+        precomputes = _checked_precomputes(scene, options, degenerate, report)
+        if precomputes:
+            rig = template.folder / f"{template.head.rstrip('.') or 'chunks'}.rig"
+            with atomic_outputs([rig]) as (temporary,):
+                write_rig(temporary, precomputes)
+
+    def done(meshes: list[dict]) -> None:
+        entries = {entry.prim_path: entry for entry in report.meshes}
+        for data in meshes:
+            mesh = MeshReport(**data)
+            entry = entries.get(mesh.prim_path)
+            if entry is None:
+                report.meshes.append(mesh)
+            else:
+                entry.frames += mesh.frames
+                entry.per_frame.extend(mesh.per_frame)
+            for _ in range(mesh.frames):
+                counter.step()
+
+    bake_on_cluster(options.scheduler, scene.source, template.path(),
+                    [(p, f) for p, f, _ in todo], options, rig, done)
+
+
 def _check_farm_options(target: Path, options: BakeOptions) -> Template | None:
     """The chunk template a bake writes to (None: one file), refusing what cannot work."""
     if options.layout not in LAYOUTS:
@@ -313,6 +346,9 @@ def _check_farm_options(target: Path, options: BakeOptions) -> Template | None:
     template = template_of(target)
     if template is None and chunk is not None:
         template = chunk_template(target)
+    if options.scheduler is not None and template is None:
+        raise UsageError(None, "--scheduler bakes chunks: add --chunk N or name a chunk "
+                               "template (NAME.####-####.EXT)")
     if template is not None and format_of(target, for_writing=True).name != "usd":
         raise UsageError(None, f"{target.name}: chunks are USD value clips: name a .usd, "
                                ".usda or .usdc output")
@@ -357,11 +393,17 @@ def _bake_chunks(scene: Scene, target: Path, template: Template, options: BakeOp
     settings = options.describe()
     precomputes = None
     kept = 0
+    todo = []
     for path, frames in plan:
         record = provenance(scene, digest, settings, path, frames, "clip")
         if options.skip_existing and same_bake(read_provenance(path), record):
             kept += 1
-            continue
+        else:
+            todo.append((path, frames, record))
+    if options.scheduler is not None:
+        _bake_on_cluster(scene, template, options, degenerate, todo, counter, report)
+        todo = []
+    for path, frames, record in todo:
         if precomputes is None:
             precomputes = _checked_precomputes(scene, options, degenerate, report)
         piece = slice_scene(scene, frames)

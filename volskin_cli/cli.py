@@ -316,9 +316,14 @@ def _options(preset, config_path, method, skinning, normals, hold, direction, me
 @click.option("--skip-existing", is_flag=True,
               help="Leave an output or chunk alone when it exists and records the same input "
                    "bytes, settings and volskin version; otherwise bake it.")
+@click.option("--scheduler", metavar="ADDRESS",
+              help="Bake the chunks on a dask.distributed cluster: tcp://host:8786, or local "
+                   "/ local:N for a LocalCluster of N processes; needs --chunk or a chunk "
+                   "template, and pip install 'volskin[dask]'.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress and no summary; errors only.")
 def bake_command(source: Path, target: Path, rig_path, debug_colors, layout: str,
-                 chunk: int | None, skip_existing: bool, progress_mode: str,
+                 chunk: int | None, skip_existing: bool, scheduler: str | None,
+                 progress_mode: str,
                  report_path: Path | None, quiet: bool, debug: bool, **settings) -> None:
     """Bake SOURCE (USD or glTF) into a point cache TARGET (.usda, .usdc, .usd, .glb, .gltf).
 
@@ -328,7 +333,8 @@ def bake_command(source: Path, target: Path, rig_path, debug_colors, layout: str
     renamed into place only when the whole bake succeeded; SOURCE is never modified.
     """
     options = _run(lambda: _options(**settings, rig=rig_path, debug_colors=debug_colors,
-                                    layout=layout, chunk=chunk, skip_existing=skip_existing),
+                                    layout=layout, chunk=chunk, skip_existing=skip_existing,
+                                    scheduler=scheduler),
                    debug)
     to_stdout = report_path == Path("-")
     if report_path is not None and not to_stdout:

@@ -50,6 +50,12 @@ class Template:
             text += "-" + _frame_text(last, self.width)
         return self.folder / f"{self.head}{text}{self.tail}"
 
+    def path(self) -> Path:
+        """The template itself, as a bake's output names it."""
+        digits = "#" * self.width
+        return self.folder / f"{self.head}{digits}{'-' + digits if self.per_chunk else ''}" \
+            f"{self.tail}"
+
     def pattern(self) -> re.Pattern:
         frames = rf"(?P<first>{_FRAME})" + (rf"-(?P<last>{_FRAME})" if self.per_chunk else "")
         return re.compile(re.escape(self.head) + frames + re.escape(self.tail))

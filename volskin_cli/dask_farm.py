@@ -1,0 +1,93 @@
+"""Chunks baked on a ``dask.distributed`` cluster (``volskin bake --scheduler ADDRESS``).
+
+The client plans the chunks, makes the precompute once (a rig file beside the output, unless
+``--rig`` names one), and submits one task per chunk; each worker bakes its chunk into the
+shared output folder exactly as a local ``NAME.####-####.EXT`` task would (same values per
+frame), and the client stitches. A task that raises is retried (``RETRIES``), then reported
+naming its chunk. dask is an optional extra: ``pip install 'volskin[dask]'``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+from pathlib import Path
+
+from .errors import UsageError, VolskinError
+
+RETRIES = 2
+
+
+def _cluster(address: str):
+    """A client for ``address``: ``local`` / ``local:N`` start a LocalCluster of N processes."""
+    try:
+        import dask
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise UsageError(None, "--scheduler needs dask.distributed: pip install "
+                               "'volskin[dask]'") from None
+    dask.config.set({"logging.distributed": "error"})
+    if address == "local" or address.startswith("local:"):
+        count = address.partition(":")[2] or "2"
+        if not count.isdigit() or int(count) < 1:
+            raise UsageError(None, f"--scheduler {address}: expected local or local:N, N >= 1")
+        cluster = LocalCluster(n_workers=int(count), threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR)
+        return Client(cluster), cluster
+    return Client(address, timeout="30s"), None
+
+
+def bake_chunk(source: str, path: str, options) -> tuple[str, str | None, int, list]:
+    """One worker task: bake ``options.frames`` of ``source`` into the chunk ``path``.
+    Returns (path, error or None, exit code, mesh reports as dicts): volskin errors travel
+    as text, not as exceptions (theirs do not pickle)."""
+    from dataclasses import asdict
+
+    from .bake import bake
+
+    try:
+        report = bake(source, path, options)
+    except VolskinError as error:
+        return path, str(error), error.exit_code, []
+    return path, None, 0, [asdict(mesh) for mesh in report.meshes]
+
+
+def bake_on_cluster(address: str, source: Path, template: Path,
+                    plan: list[tuple[Path, tuple]], options, rig: Path | None, done) -> None:
+    """Bake every chunk of ``plan`` on the cluster at ``address``, each a bake of its frames to
+    the name ``template``; ``done(mesh reports)`` after each. The workers write the chunks
+    (atomically, as any output)."""
+    client, cluster = _cluster(address)
+    try:
+        task_options = replace(options, chunk=None, scheduler=None, rig=rig)
+        futures = {client.submit(bake_chunk, str(source), str(template),
+                                 replace(task_options, frames=frames), retries=RETRIES,
+                                 key=f"volskin-{Path(path).name}", pure=False): frames
+                   for path, frames in plan}
+        from distributed import as_completed
+
+        for future in as_completed(futures):
+            try:
+                _, error, code, meshes = future.result()
+            except Exception as failure:  # noqa: BLE001 - a worker lost or crashed: name it
+                raise _ChunkFailedError(future.key.removeprefix("volskin-"),
+                                   f"worker failed after {RETRIES} retries "
+                                   f"({type(failure).__name__}: {failure})") from None
+            if error is not None:
+                raise _error(future.key.removeprefix("volskin-"), error, code)
+            done(meshes)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+class _ChunkFailedError(VolskinError):
+    exit_code = 70
+
+
+def _error(name: str, message: str, code: int) -> VolskinError:
+    """The worker's error, as raised locally: one line naming the chunk, its exit code."""
+    error = VolskinError(None, f"chunk {name}: {message}")
+    error.exit_code = code
+    return error
