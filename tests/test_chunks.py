@@ -198,3 +198,37 @@ def test_bad_templates_and_chunk_options_are_usage_errors(tmp_path, cli):
     result = cli("bake", source, tmp_path / "o.glb", "--chunk", "3")
     assert result.returncode == 2
     assert not list(tmp_path.iterdir())
+
+
+def test_two_top_level_characters_get_a_clip_set_each(tmp_path, cli):
+    shutil.copy(SAMPLES / "elbow.usda", tmp_path / "elbow.usda")
+    source = tmp_path / "two.usda"
+    source.write_text("""#usda 1.0
+(
+    defaultPrim = "A"
+    endTimeCode = 24
+    metersPerUnit = 1
+    startTimeCode = 1
+    timeCodesPerSecond = 24
+    upAxis = "Y"
+)
+
+def "A" (prepend references = @./elbow.usda@</Character>) {}
+def "B" (prepend references = @./elbow.usda@</Character>)
+{
+    double3 xformOp:translate = (3, 0, 0)
+    uniform token[] xformOpOrder = ["xformOp:translate"]
+}
+""")
+    one = tmp_path / "one.usda"
+    assert cli("bake", source, one, "--frames", "1-9", "--method", "none", "-q").returncode == 0
+    out = tmp_path / "st.usda"
+    assert cli("bake", source, out, "--frames", "1-9", "--chunk", "4", "--layout", "over",
+               "--method", "none", "-q").returncode == 0
+    want, _ = sampled(one)
+    assert {key[0] for key in want} == {"/A/Arm", "/B/Arm"}
+    got, messages = sampled(out)
+    assert not messages
+    assert_same_bytes(want, values_at(out, want))
+    root = Sdf.Layer.FindOrOpen(str(out))
+    assert [list(root.GetPrimAtPath(p).GetInfo("clips")) for p in ("/A", "/B")] == [["A"], ["B"]]

@@ -19,7 +19,6 @@ from .farm import template_of
 from .formats import format_of, read_provenance, relative_path
 from .frames import format_frames, parse_frames
 
-LAYOUTS = ("flatten", "over")
 _SAME = ("version", "input_sha256", "settings")
 
 
@@ -44,6 +43,7 @@ def expand_chunks(names: Iterable[str | Path]) -> list[Path]:
 def stitch(target: str | Path, chunks: Iterable[str | Path], *, layout: str = "flatten") -> dict:
     """Stitch ``chunks`` into ``target`` (+ its topology, manifest and, with ``flatten``, base
     layers); return what was stitched (chunks, frames, files written)."""
+    from .bake import LAYOUTS, check_outputs
     from .formats.usd_clips import companion_paths, stitch_clips
 
     target = Path(target)
@@ -88,8 +88,6 @@ def stitch(target: str | Path, chunks: Iterable[str | Path], *, layout: str = "f
                                         "missing")
     chunk_paths = [path for path, _, _ in records]
     finals = companion_paths(target, base=layout == "flatten" and usd_source)
-    from .bake import check_outputs
-
     check_outputs(finals, [source, *chunk_paths])
     provenance = {**first, "frames": format_frames(seen), "layout": layout,
                   "input": relative_path(source, target.parent)}

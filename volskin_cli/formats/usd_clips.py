@@ -89,7 +89,7 @@ def stitch_clips(temporaries: list[Path], target: Path, chunks: list[Path], sour
         data = dict(layer.customLayerData)
         data.pop(PROVENANCE_KEY, None)
         layer.customLayerData = data
-    _more_clip_sets(root, prims)
+    _more_clip_sets(root, manifest, topology, chunks, prims)
     renamed = {str(scratch / final.name): final.name for final in finals}
     chunk_names = {str(c.resolve()): relative_path(c, target.parent) for c in chunks}
 
@@ -112,10 +112,16 @@ def stitch_clips(temporaries: list[Path], target: Path, chunks: list[Path], sour
     export_layer(root, temporaries[-1])
 
 
-def _more_clip_sets(root: Sdf.Layer, prims: list[Sdf.Path]) -> None:
-    """One clip set per further top-level clip prim, the first one's clips at its own path."""
+def _more_clip_sets(root: Sdf.Layer, manifest: Sdf.Layer, topology: Sdf.Layer,
+                    chunks: list[Path], prims: list[Sdf.Path]) -> None:
+    """One clip set per further top-level clip prim, the first one's clips at its own path;
+    the manifest (StitchClips makes it for the first prim only) gets each one's attributes."""
     if len(prims) == 1:
         return
+    for index, prim in enumerate(prims[1:]):  # StitchClipsManifest saves: a scratch file
+        more = Sdf.Layer.CreateNew(str(Path(manifest.realPath).with_name(f"m{index}.usda")))
+        UsdUtils.StitchClipsManifest(more, topology, [str(c.resolve()) for c in chunks], prim)
+        Sdf.CopySpec(more, prim, manifest, prim)
     first = root.GetPrimAtPath(prims[0])
     clips = dict(first.GetInfo("clips"))
     settings = dict(clips.pop("default"))

@@ -3,16 +3,18 @@
 The cache layer holds ``over`` specs at the baked prims' paths with only what the bake made:
 time-sampled ``points``, ``normals`` and ``extent``, rigid ``xformOp:transform`` samples,
 refreshed ``extentsHint`` of models above them, and the overrides that stop the prims being
-skinned again and keep USD's validators quiet (SkelBindingAPI deleted, ``skel:`` properties
-blocked, SkelRoots above baked prims retyped to ``Xform``, their stale ``extent`` blocked,
-tangents blocked since they would not follow the points). The volskin primvars go in once, as
-defaults. Every USD output is that layer, laid out one of three ways (``WriteOptions``):
+skinned again: every ``skel:skeleton`` binding under a baked SkelRoot blocked, the root's stale
+``extent`` blocked, tangents blocked since they would not follow the points. The volskin
+primvars go in once, as defaults. Every USD output is that layer, laid out one of three ways
+(``WriteOptions``):
 
 - ``over``: the cache layer with the source as a relative sublayer (paths, variants, payloads
   and the source's own asset paths stay as published);
-- ``flatten``: the composition of the cache layer over the source, flattened, asset paths made
-  relative to the output's folder where the source had them relative (the stand-alone file
-  ``UsdSkel.BakeSkinning`` users expect); a glTF input's base is a fresh stage from the model;
+- ``flatten``: the composition of the cache layer over the source, flattened; baked SkelRoots
+  become ``Xform`` and lose SkelBindingAPI and ``skel:`` properties (``clean_flattened``), asset
+  paths are made relative to the output's folder where the source had them relative (the
+  stand-alone file ``UsdSkel.BakeSkinning`` users expect); a glTF input's base is a fresh stage
+  from the model;
 - ``clip``: the cache layer alone, for its own frames (start/end time codes = its first/last
   frame), no sublayer: a value clip for ``usd_clips.stitch``.
 
@@ -104,11 +106,10 @@ def read_provenance(path: Path) -> dict | None:
     if not isinstance(stored, dict):
         return None
     result = {}
-    for key, value in stored.items():
+    for key, value in stored.items():  # nested values were written as JSON text
         try:
-            result[key] = json.loads(value) if value[:1] in '[{"' or value in ("null",) \
-                else value
-        except (TypeError, json.JSONDecodeError):
+            result[key] = json.loads(value) if str(value)[:1] in "[{" else value
+        except json.JSONDecodeError:
             result[key] = value
     return result
 
@@ -136,7 +137,7 @@ def _cache_stage(baked: BakedScene) -> tuple[Usd.Stage, Sdf.Layer | None]:
                     cache.pseudoRoot.SetInfo(key, source.pseudoRoot.GetInfo(key))
             cache.subLayerPaths.append(source.identifier)
             stage = Usd.Stage.Open(cache, Usd.Stage.LoadAll)
-            _uninstance(stage, [cache.mesh.prim_path for cache in baked.meshes]
+            _uninstance(stage, [c.mesh.prim_path for c in baked.meshes]
                         + [rigid.prim_path for rigid in scene.rigid_prims])
             return stage, source
         except Tf.ErrorException as error:
