@@ -5,7 +5,8 @@ each as a fresh process whose peak RSS is read by a wrapper process
 (``resource.getrusage(RUSAGE_CHILDREN)``, which then has only that one child):
 
 - the reference: open the stage, ``UsdSkel.BakeSkinning``, ``Stage.Export`` to .usdc;
-- ``volskin bake IN OUT.usdc`` (one file) and ``volskin bake IN OUT.usdc --chunk N``.
+- ``volskin bake IN OUT.usdc`` (one file) and ``volskin bake IN OUT.usdc --chunk N``;
+- with ``--dask``, the chunked bake on a LocalCluster of 1 and 2 worker processes.
 
 Prints peak RSS and seconds per run, as ratios to the reference, and the growth of the chunked
 bake's peak RSS from the smallest to the largest frame count (goal: < 10 %), per method: plain
@@ -64,6 +65,9 @@ def main() -> None:
                         help="run the one-file bakes only up to N frames (default 480)")
     parser.add_argument("--reference-max", type=int, default=4800, metavar="N",
                         help="run the BakeSkinning reference only up to N frames")
+    parser.add_argument("--dask", action="store_true",
+                        help="also bake --chunk with --scheduler local:1 and local:2 (needs "
+                             "volskin[dask]; the peak is the largest process's)")
     args = parser.parse_args()
     counts = [int(x) for x in args.frames.split(",")]
     chunked: dict[str, list[tuple[int, int]]] = {"none": [], "local": []}
@@ -93,6 +97,14 @@ def main() -> None:
                       f"{_cost(run, reference)}", flush=True)
                 chunked[method].append((frames, run["peak_rss"]))
                 shutil.rmtree(out.parent)
+                for workers in (1, 2) if args.dask else ():
+                    out.parent.mkdir()
+                    run = measure([*bake, str(out), "--method", method, "--chunk",
+                                   str(args.chunk), "--scheduler", f"local:{workers}"])
+                    print(f"{frames:>5} frames: --chunk {args.chunk} --scheduler "
+                          f"local:{workers}, --method {method}: {_cost(run, reference)}",
+                          flush=True)
+                    shutil.rmtree(out.parent)
     for method, runs in chunked.items():
         if len(runs) > 1:
             growth = runs[-1][1] / runs[0][1] - 1

@@ -232,3 +232,38 @@ def "B" (prepend references = @./elbow.usda@</Character>)
     assert_same_bytes(want, values_at(out, want))
     root = Sdf.Layer.FindOrOpen(str(out))
     assert [list(root.GetPrimAtPath(p).GetInfo("clips")) for p in ("/A", "/B")] == [["A"], ["B"]]
+
+
+def test_frame_specs_recorded_read_back_as_the_frames():
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from volskin_cli.frames import format_frames, parse_frames
+
+    frame = st.one_of(st.integers(-50, 3000).map(float),
+                      st.integers(-5000, 30000).map(lambda n: n / 4.0),
+                      st.floats(-100, 100, allow_nan=False).map(lambda f: round(f, 9)))
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.sets(frame, min_size=1, max_size=60))
+    def roundtrip(frames):
+        assert parse_frames(format_frames(frames)) == tuple(sorted(frames))
+
+    roundtrip()
+
+
+@pytest.mark.parametrize("name,first,last,expected", [
+    ("out.####.usdc", 12.0, 12.0, "out.0012.usdc"),
+    ("out.####.usdc", 12.5, 12.5, "out.0012.5.usdc"),
+    ("out.####-####.usdc", 1001.0, 1048.0, "out.1001-1048.usdc"),
+    ("out.###.usda", -12.0, -12.0, "out.-12.usda"),
+])
+def test_template_names_follow_the_clip_template_convention(name, first, last, expected,
+                                                            tmp_path):
+    from volskin_cli.farm import template_of
+
+    template = template_of(tmp_path / name)
+    path = template.name(first, last)
+    assert path == tmp_path / expected
+    path.write_text("")
+    assert template.matches() == [path]

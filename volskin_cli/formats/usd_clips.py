@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pxr import Sdf, Tf, Usd, UsdUtils
+from pxr import Sdf, Tf, UsdUtils
 
 from ..errors import InputError, native_message
 from . import relative_path
@@ -23,6 +23,7 @@ from .usd_write import (
     PROVENANCE_KEY,
     clean_flattened,
     export_layer,
+    open_quietly,
     relative_asset_paths,
     set_provenance,
 )
@@ -141,7 +142,7 @@ def _flattened_base(topology: Sdf.Layer, source: Path | None, target: Path) -> S
     for key in source_layer.pseudoRoot.ListInfoKeys():
         if key not in ("subLayers", "subLayerOffsets", "customLayerData"):
             layer.pseudoRoot.SetInfo(key, source_layer.pseudoRoot.GetInfo(key))
-    stage = Usd.Stage.Open(layer, Usd.Stage.LoadAll)
+    stage = open_quietly(layer)
     flat = stage.Flatten(addSourceFileComment=False)
     skel_roots = {prim.GetPath() for prim in stage.Traverse()
                   if prim.GetTypeName() == "SkelRoot" and topology.GetPrimAtPath(prim.GetPath())}

@@ -136,7 +136,7 @@ def _cache_stage(baked: BakedScene) -> tuple[Usd.Stage, Sdf.Layer | None]:
                 if key not in _SKIP_INFO:
                     cache.pseudoRoot.SetInfo(key, source.pseudoRoot.GetInfo(key))
             cache.subLayerPaths.append(source.identifier)
-            stage = Usd.Stage.Open(cache, Usd.Stage.LoadAll)
+            stage = open_quietly(cache)
             _uninstance(stage, [c.mesh.prim_path for c in baked.meshes]
                         + [rigid.prim_path for rigid in scene.rigid_prims])
             return stage, source
@@ -146,6 +146,17 @@ def _cache_stage(baked: BakedScene) -> tuple[Usd.Stage, Sdf.Layer | None]:
     stage = Usd.Stage.CreateInMemory()
     _set_stage_info(stage, scene.stage)
     return stage, None
+
+
+def open_quietly(layer: Sdf.Layer) -> Usd.Stage:
+    """A stage on ``layer`` (a cache over the source), without USD's diagnostics: composing the
+    source again repeats what reading it already reported (missing layers), under the name of
+    an anonymous layer."""
+    quiet = UsdUtils.CoalescingDiagnosticDelegate()
+    try:
+        return Usd.Stage.Open(layer, Usd.Stage.LoadAll)
+    finally:
+        quiet.TakeUncoalescedDiagnostics()
 
 
 def _author_cache(stage: Usd.Stage, baked: BakedScene) -> tuple[set[Sdf.Path], list[str]]:
