@@ -30,6 +30,7 @@ from .model import RigidPrim, Scene
 
 _TEMPLATE = re.compile(r"^(?P<head>[^#]*?)(?P<first>#+)(?:-(?P<last>#+))?(?P<tail>[^#]*)$")
 _FRAME = r"-?\d+(?:\.\d+)?"
+_NOT_RECORDED = ("frames", "rig")
 _PER_FRAME_ARRAYS = ("skinning_xforms", "geom_bind", "skel_to_mesh", "root_motion",
                      "posed_rest_points", "posed_rest_normals")
 
@@ -173,12 +174,15 @@ def _file_sha256(path: Path) -> str:
 def provenance(scene: Scene, digest: str, settings: dict, target: Path, frames,
                layout: str) -> dict:
     """What every output records about how it was made: deterministic (no times, no host),
-    with the input named relative to the output's folder."""
+    with the input named relative to the output's folder. The frames are recorded on their
+    own; the rig is not (a rig that matches gives the same bytes, one that does not is
+    refused)."""
     from . import __version__
 
     return {"version": __version__, "input": relative_path(Path(scene.source), target.parent),
             "input_sha256": digest, "frames": format_frames(frames),
-            "settings": {k: v for k, v in settings.items() if k != "frames"}, "layout": layout}
+            "settings": {k: v for k, v in settings.items() if k not in _NOT_RECORDED},
+            "layout": layout}
 
 
 def same_bake(recorded: dict | None, expected: dict) -> bool:
