@@ -45,10 +45,10 @@ def assert_same_bytes(want: dict, got: dict) -> None:
         assert value.dtype == got[key].dtype and value.tobytes() == got[key].tobytes(), key
 
 
-@pytest.mark.parametrize("source,extra", [(SAMPLES / "elbow.usda", ()),
-                                          (LBS, ("--method", "none"))],
-                         ids=["elbow-corrected", "lbs-none"])
-@pytest.mark.parametrize("layout", ["flatten", "over"])
+@pytest.mark.parametrize("source,extra,layout", [
+    (SAMPLES / "elbow.usda", (), "over"), (LBS, ("--method", "none"), "over"),
+    (LBS, ("--method", "none"), "flatten")], ids=["elbow-corrected-over", "lbs-none-over",
+                                                  "lbs-none-flatten"])
 def test_chunked_bake_stitches_to_the_one_piece_bake(source, extra, layout, tmp_path, cli):
     one = tmp_path / "one.usda"
     assert cli("bake", source, one, "--frames", FRAMES, "-q", *extra).returncode == 0

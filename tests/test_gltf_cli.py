@@ -142,8 +142,17 @@ def test_glb_input_bakes_like_the_gltf(tmp_path):
             check=True)
     run_cli("bake", SKIN_01.with_suffix(".gltf"), tmp_path / "b.usda", "--method", "none",
             "--progress", "none", check=True)
-    a = (tmp_path / "a.usda").read_text()
-    assert a == (tmp_path / "b.usda").read_text() and "timeSamples" in a
+    a, b = (_without_provenance(tmp_path / name) for name in ("a.usda", "b.usda"))
+    assert a == b and "timeSamples" in a  # only the recorded input (name, hash) differs
+
+
+def _without_provenance(path) -> str:
+    from pxr import Sdf
+
+    layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    assert layer.customLayerData["volskin"]["input_sha256"]
+    layer.customLayerData = {}
+    return layer.ExportToString()
 
 
 def test_unknown_animation_is_an_error(tmp_path):

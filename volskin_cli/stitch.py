@@ -87,11 +87,12 @@ def stitch(target: str | Path, chunks: Iterable[str | Path], *, layout: str = "f
         raise InputMissingError(source, f"the input {first_path.name} was baked from is "
                                         "missing")
     chunk_paths = [path for path, _, _ in records]
-    finals = companion_paths(target, base=layout == "flatten" and usd_source)
+    flatten = layout == "flatten" and usd_source
+    finals = companion_paths(target, base=flatten)
     check_outputs(finals, [source, *chunk_paths])
     provenance = {**first, "frames": format_frames(seen), "layout": layout,
                   "input": relative_path(source, target.parent)}
     with atomic_outputs(finals) as temporaries:
         stitch_clips(temporaries, target, chunk_paths, source if usd_source else None,
-                     provenance)
+                     provenance, flatten=flatten)
     return {"chunks": len(chunk_paths), "frames": len(seen), "files": [str(p) for p in finals]}

@@ -64,12 +64,11 @@ def clip_prims(chunks: list[Path]) -> list[Sdf.Path]:
 
 
 def stitch_clips(temporaries: list[Path], target: Path, chunks: list[Path], source: Path | None,
-                 provenance: dict) -> None:
+                 provenance: dict, *, flatten: bool) -> None:
     """Write the stitched layers of ``chunks`` to ``temporaries`` (``companion_paths`` order)
     as they must read once published beside ``target``. ``source``: the USD input to sublayer
-    (None: a glTF input, the topology is the whole base); a base temporary in the list means a
-    flattened static base instead of the source."""
-    flatten = len(temporaries) == 4
+    (None: a glTF input, the topology is the whole base); ``flatten``: a flattened static base
+    (``temporaries[2]``) instead of the source."""
     scratch = temporaries[0].parent  # the private folder: StitchClips names files by the root
     finals = companion_paths(target, base=flatten)
     root_path = scratch / target.name
