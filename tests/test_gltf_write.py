@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import subprocess
 import sys
@@ -370,10 +371,9 @@ def test_provenance_is_recorded_and_deterministic(tmp_path):
     doc, _ = glb_chunks(first)
     provenance = doc["asset"]["extras"]["volskin"]
     assert provenance["version"] == volskin_cli.__version__
-    assert provenance["input"] == {"path": str(source),
-                                   "sha256": hashlib.sha256(source.read_bytes()).hexdigest()}
-    assert provenance["frames"] == [1.0, 2.0, 3.0, 4.0]
-    assert provenance["settings"]["frames"] == [1.0, 2.0, 3.0, 4.0]
+    assert provenance["input"] == os.path.relpath(source, tmp_path)
+    assert provenance["input_sha256"] == hashlib.sha256(source.read_bytes()).hexdigest()
+    assert volskin_cli.parse_frames(provenance["frames"]) == (1.0, 2.0, 3.0, 4.0)
     assert provenance["settings"]["gltf_layout"] == "cache"
     organic = json.loads(json.dumps(volskin_cli.load_settings(preset="organic").describe()))
     assert {k: provenance["settings"][k] for k in organic} == organic

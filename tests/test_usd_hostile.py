@@ -364,24 +364,39 @@ def test_decoding_bomb_is_refused_within_the_memory_cap(tmp_path):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux enforces RLIMIT_DATA")
-def test_input_over_the_memory_cap_names_the_file_and_the_cap(tmp_path, cli):
-    """A valid input under a cap too small to decode it: one line naming the file and how to
-    raise the cap, never a traceback; the numerical phase is not capped (OpenBLAS would spin
-    on a failed allocation), so the same bake under a sane cap succeeds."""
-    source = write_character(tmp_path / "arm.usda")
+def test_input_over_the_memory_cap_names_the_file_and_the_cap(tmp_path):
+    """A 600-byte glTF declaring 40M zero-filled points (under glTF's own decoded-bytes cap)
+    takes 1.3 GB to decode: under an 800 MiB cap it is one line naming the file and the cap,
+    and the process stays small."""
+    count = 40_000_000
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0, 1]}],
+           "nodes": [{"mesh": 0, "skin": 0}, {"name": "j"}], "skins": [{"joints": [1]}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "JOINTS_0": 1,
+                                                      "WEIGHTS_0": 2}}]}],
+           "accessors": [{"componentType": 5126, "count": count, "type": "VEC3",
+                          "min": [0, 0, 0], "max": [0, 0, 0]},
+                         {"componentType": 5121, "count": count, "type": "VEC4"},
+                         {"componentType": 5126, "count": count, "type": "VEC4"}]}
+    source = tmp_path / "zeros.gltf"
+    source.write_text(json.dumps(doc))
     out = tmp_path / "out.usdc"
-    result = cli("bake", source, out, "--max-memory", "1M")
-    assert_clean_failure(result, out, 65, f"{source}:", "more memory than the cap (1 MiB",
-                         "--max-memory")
-    cli("bake", source, out, "--max-memory", "2G", "--quiet", check=True)
-    assert out.exists()
+    result = subprocess.run(
+        [sys.executable, "-c", _PEAK_RSS, sys.executable, "-m", "volskin_cli", "bake", source,
+         out, "--max-memory", "800M"], capture_output=True, text=True, timeout=300)
+    assert_clean_failure(result, out, 65, f"{source}:",
+                         "more memory than the cap (800 MiB; --max-memory raises it)")
+    assert int(result.stdout.split()[-1]) < 800
 
 
-@pytest.mark.parametrize("size", ["1X", "-5G", "0", "G"])
-def test_malformed_memory_cap_is_a_usage_error(size, tmp_path, cli):
+@pytest.mark.parametrize("size, problem", [
+    ("1X", "not a size"), ("-5G", "not a size"), ("0", "not a size"), ("G", "not a size"),
+    ("256M", "below the 512 MiB a bake needs to run at all")])
+def test_malformed_memory_cap_is_a_usage_error(size, problem, tmp_path, cli):
+    """Under a cap below what the process holds before reading anything, every allocation
+    fails, and usd-core does not survive all of them: such caps are refused up front."""
     out = tmp_path / "out.usdc"
     result = cli("bake", SAMPLES / "elbow.usda", out, "--max-memory", size)
-    assert_clean_failure(result, out, 2, "--max-memory", "not a size")
+    assert_clean_failure(result, out, 2, "--max-memory", problem)
 
 
 def test_usd_default_frame_range_is_capped_without_building_it(tmp_path, cli):

@@ -18,7 +18,7 @@ _HOMES = {
     "BakeOptions": "bake", "bake": "bake", "prepare": "bake",
     "Settings": "config", "load_settings": "config",
     "ReadOptions": "formats", "read_scene": "formats",
-    "FrameSpecError": "frames", "parse_frames": "frames",
+    "FrameSpecError": "frames", "parse_frames": "frames", "stitch": "stitch",
     **{name: "errors" for name in (
         "ConfigError", "InputError", "InputMissingError", "OutputError", "RigError",
         "UnsupportedError", "UsageError", "VolskinError", "WriteError")},
@@ -28,7 +28,7 @@ __all__ = [
     "BakeOptions", "ConfigError", "FrameSpecError", "InputError", "InputMissingError",
     "OutputError", "ReadOptions", "RigError", "Settings", "UnsupportedError", "UsageError",
     "VolskinError", "WriteError", "bake", "load_settings", "parse_frames", "prepare",
-    "read_scene",
+    "read_scene", "stitch",
 ]
 
 if TYPE_CHECKING:
@@ -47,6 +47,7 @@ if TYPE_CHECKING:
     )
     from .formats import ReadOptions, read_scene
     from .frames import FrameSpecError, parse_frames
+    from .stitch import stitch
 
 
 class _Package(types.ModuleType):

@@ -19,6 +19,7 @@ import re
 from collections.abc import Iterator
 
 DEFAULT_SHARE = 0.8  # of physical memory: the default cap leaves room for the rest of the node
+MINIMUM = 512 << 20  # below what the process holds before any input, usd-core can crash
 _UNITS = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}
 
 
@@ -29,7 +30,10 @@ def parse_size(text: str) -> int | None:
     match = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([KMGT]?)(?:i?B)?\s*", text, re.I)
     if match is None or float(match[1]) <= 0:
         raise ValueError(f"{text!r} is not a size (e.g. 512M, 16G, or none)")
-    return int(float(match[1]) * _UNITS[match[2].upper()])
+    size = int(float(match[1]) * _UNITS[match[2].upper()])
+    if size < MINIMUM:
+        raise ValueError(f"{text!r} is below the {describe(MINIMUM)} a bake needs to run at all")
+    return size
 
 
 def physical_memory() -> int | None:

@@ -8,7 +8,6 @@ which frames are baked together (farm chunks give identical frames).
 from __future__ import annotations
 
 import fnmatch
-import hashlib
 import os
 import time
 from collections.abc import Callable, Iterable
@@ -20,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ._atomic import atomic_outputs
+from ._memory import MINIMUM as MINIMUM_MEMORY_CAP
 from ._memory import capped, describe
 from .config import Settings
 from .errors import (
@@ -30,11 +30,25 @@ from .errors import (
     UsageError,
     WriteError,
 )
+from .farm import (
+    Template,
+    bake_times,
+    chunk_plan,
+    chunk_template,
+    input_digest,
+    provenance,
+    same_bake,
+    slice_scene,
+    template_of,
+)
 from .formats import (
     ReadOptions,
+    WriteOptions,
     format_of,
     input_suffixes,
+    load_code,
     output_suffixes,
+    read_provenance,
     read_rig,
     read_scene,
     write_rig,
@@ -76,6 +90,7 @@ def frame_workers(requested: int | None = None) -> int:
 DEBUG_COLORS = ("regions", "gamma")
 GLTF_LAYOUTS = ("cache", "correctives")
 DEFAULT_CORRECTIVE_TOLERANCE = 1e-3
+LAYOUTS = ("flatten", "over")
 
 
 @dataclass(frozen=True)
@@ -98,6 +113,10 @@ class BakeOptions:
     corrective_tolerance: float = DEFAULT_CORRECTIVE_TOLERANCE
     keep_source_animation: bool = False  # glTF cache: keep the source's joints and clips
     prims: tuple[str, ...] = ()  # fnmatch patterns of prim paths to bake (empty: all)
+    layout: str = "flatten"  # USD output: flatten (stand-alone) | over (cache over the source)
+    chunk: int | None = None  # bake this many frames at a time into clip layers, then stitch
+    skip_existing: bool = False  # leave up-to-date outputs (same input, settings, version)
+    scheduler: str | None = None  # bake the chunks on this dask.distributed cluster
 
     def __post_init__(self) -> None:
         """Coerce what a caller may pass loosely, as the CLI parses it: a frame spec string,
@@ -120,6 +139,10 @@ class BakeOptions:
             except (TypeError, ValueError):
                 raise UsageError(None, f"frames = {self.frames!r}: expected a frame spec "
                                        "such as '1-10' or a sequence of numbers") from None
+        if self.max_memory is not None and not (isinstance(self.max_memory, int)
+                                                and self.max_memory >= MINIMUM_MEMORY_CAP):
+            raise UsageError(None, f"max_memory = {self.max_memory!r}: expected None or a "
+                                   f"number of bytes >= {MINIMUM_MEMORY_CAP}")
         if self.rig is not None:
             fix(self, "rig", Path(self.rig))
         if isinstance(self.prims, str):
@@ -173,6 +196,7 @@ def read_input(source: Path, options: BakeOptions) -> Scene:
         problem = "some are not finite"
     if problem:
         raise InputError(source, f"requested frames: {problem}")
+    load_code(source)
     try:
         with capped(options.max_memory):
             scene = read_scene(source, options.read_options())
@@ -342,13 +366,17 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
          progress: Progress | None = None) -> BakeReport:
     """Bake ``source`` into a point cache at ``target``; return what happened.
 
-    The output appears only when everything succeeded (temporary file + rename).
+    The output appears only when everything succeeded (temporary file + rename). A name
+    template target (``farm.template_of``) or ``options.chunk`` bakes chunk clip layers, a
+    chunk's frames at a time (memory stays flat in the frame count); with ``chunk`` and a
+    plain target they are then stitched into ``target``.
     """
     started = time.perf_counter()
     frame_workers(options.threads)  # a malformed thread count fails before any work
     source, target = Path(source), Path(target)
+    template = _check_farm_options(target, options)
     check_source(source)
-    format_of(target, for_writing=True)
+    fmt = format_of(target, for_writing=True)
     check_outputs(output_paths(target), [source])
     if options.gltf_layout != "cache" and not (
             format_of(source).name == format_of(target, for_writing=True).name == "gltf"):
@@ -356,47 +384,161 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
                                "glTF output (USD skeletons are not written to glTF)")
     scene = read_input(source, options)
     check_outputs(output_paths(target), scene.files)
+    if options.layout == "over" and scene.format != "usd":
+        raise UsageError(None, "--layout over lays the cache over a USD input; a glTF input "
+                               "has no USD asset to sublayer (use --layout flatten)")
     report = BakeReport(source=str(source), target=str(target), method=options.settings.method,
                         settings=options.describe(),
                         rigid_prims=[r.prim_path for r in scene.rigid_prims],
                         warnings=list(scene.warnings))
     report.warnings.extend(_ignored_options(scene, options))
-    if scene.rigid_prims and format_of(target, for_writing=True).name == "gltf":
+    if scene.rigid_prims and fmt.name == "gltf":
         report.warnings.append(f"{len(scene.rigid_prims)} rigidly bound prim(s) have no mesh "
                                "geometry and are not written to glTF")
     degenerate = degenerate_meshes(scene) if options.corrects else {}
     report.warnings.extend(f"{prim}: baked as skinned (uncorrected): {reason}"
                            for prim, reason in degenerate.items())
-    precomputes = _precomputes(scene, options, degenerate) if options.corrects else {}
-    report.warnings.extend(_flat_regions(precomputes))
+    digest = input_digest(scene)
     counter = _Counter(progress, sum(len(m.times) for m in scene.meshes))
-    caches = []
-    for mesh in scene.meshes:
-        cache, mesh_report = bake_mesh(mesh, options, precomputes.get(mesh.prim_path),
-                                       counter.step, source=source)
-        caches.append(cache)
-        mesh_report.uncorrected_reason = degenerate.get(mesh.prim_path)
-        report.meshes.append(mesh_report)
-    baked = BakedScene(scene=scene, meshes=tuple(caches), settings=options.describe(),
-                       provenance=provenance(source, scene, options))
-    with capped(options.max_memory):
-        written = write_baked(baked, target)
-    for mesh_report in report.meshes:
-        mesh_report.output = written.get(mesh_report.prim_path, {})
+    if template is None:
+        record = provenance(scene, digest, options.describe(), target, bake_times(scene),
+                            options.layout)
+        if options.skip_existing and same_bake(read_provenance(target), record):
+            report.warnings.append(f"{target}: up to date, left alone (--skip-existing)")
+        else:
+            precomputes = _checked_precomputes(scene, options, degenerate, report)
+            caches = _bake_meshes(scene, options, precomputes, degenerate, counter, report,
+                                  source)
+            baked = BakedScene(scene=scene, meshes=tuple(caches), settings=options.describe(),
+                               provenance=record)
+            warnings, outputs = write_baked(baked, target, options.layout, options.max_memory)
+            report.warnings.extend(warnings)
+            for mesh_report in report.meshes:
+                mesh_report.output = outputs.get(mesh_report.prim_path, {})
+    else:
+        _bake_chunks(scene, target, template, options, degenerate, digest, counter, report)
     report.seconds = time.perf_counter() - started
     return report
 
 
-def provenance(source: Path, scene: Scene, options: BakeOptions) -> dict:
-    """What made an output, recorded in it: deterministic (no clock, no host), so identical
-    inputs give identical bytes."""
-    from . import __version__
+def _bake_on_cluster(scene: Scene, template: Template, options: BakeOptions,
+                     degenerate: dict[str, str], todo: list, counter: _Counter,
+                     report: BakeReport) -> None:
+    """The chunks of ``todo`` baked by dask workers, the precompute shared through a rig file
+    (``options.rig``, or one written here first, beside the chunks)."""
+    from .dask_farm import bake_on_cluster
 
-    with open(source, "rb") as stream:
-        digest = hashlib.file_digest(stream, "sha256").hexdigest()
-    frames = sorted({float(t) for mesh in scene.meshes for t in mesh.times if np.isfinite(t)})
-    return {"version": __version__, "settings": options.describe(),
-            "input": {"path": str(source), "sha256": digest}, "frames": frames}
+    rig = options.rig
+    if rig is None and options.corrects and todo:
+        precomputes = _checked_precomputes(scene, options, degenerate, report)
+        if precomputes:
+            rig = template.folder / f"{template.head.rstrip('.') or 'chunks'}.rig"
+            with atomic_outputs([rig]) as (temporary,):
+                write_rig(temporary, precomputes)
+
+    def done(meshes: list[dict]) -> None:
+        entries = {entry.prim_path: entry for entry in report.meshes}
+        for data in meshes:
+            mesh = MeshReport(**data)
+            entry = entries.get(mesh.prim_path)
+            if entry is None:
+                report.meshes.append(mesh)
+            else:
+                entry.frames += mesh.frames
+                entry.per_frame.extend(mesh.per_frame)
+            for _ in range(mesh.frames):
+                counter.step()
+
+    bake_on_cluster(options.scheduler, scene.source, template.path(),
+                    [(p, f) for p, f, _ in todo], options, rig, done)
+
+
+def _check_farm_options(target: Path, options: BakeOptions) -> Template | None:
+    """The chunk template a bake writes to (None: one file), refusing what cannot work."""
+    if options.layout not in LAYOUTS:
+        raise UsageError(None, f"layout = {options.layout!r}: expected one of "
+                               f"{', '.join(LAYOUTS)}")
+    chunk = options.chunk
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int)
+                              or chunk < 1):
+        raise UsageError(None, f"chunk = {chunk!r}: expected a whole number >= 1")
+    template = template_of(target)
+    if template is None and chunk is not None:
+        template = chunk_template(target)
+    if options.scheduler is not None and template is None:
+        raise UsageError(None, "--scheduler bakes chunks: add --chunk N or name a chunk "
+                               "template (NAME.####-####.EXT)")
+    if template is not None and format_of(target, for_writing=True).name != "usd":
+        raise UsageError(None, f"{target.name}: chunks are USD value clips: name a .usd, "
+                               ".usda or .usdc output")
+    return template
+
+
+def _checked_precomputes(scene: Scene, options: BakeOptions, degenerate: dict[str, str],
+                         report: BakeReport) -> dict[str, Precomputed]:
+    precomputes = _precomputes(scene, options, degenerate) if options.corrects else {}
+    report.warnings.extend(_flat_regions(precomputes))
+    return precomputes
+
+
+def _bake_meshes(scene: Scene, options: BakeOptions, precomputes: dict[str, Precomputed],
+                 degenerate: dict[str, str], counter: _Counter, report: BakeReport,
+                 source: Path) -> list[MeshCache]:
+    """Bake every mesh of ``scene``; a prim already in ``report`` (an earlier chunk) gets
+    this chunk's frames added to its entry."""
+    caches = []
+    entries = {entry.prim_path: entry for entry in report.meshes}
+    for mesh in scene.meshes:
+        cache, mesh_report = bake_mesh(mesh, options, precomputes.get(mesh.prim_path),
+                                       counter.step, source=source)
+        caches.append(cache)
+        entry = entries.get(mesh.prim_path)
+        if entry is None:
+            mesh_report.uncorrected_reason = degenerate.get(mesh.prim_path)
+            report.meshes.append(mesh_report)
+        else:
+            entry.frames += mesh_report.frames
+            entry.per_frame.extend(mesh_report.per_frame)
+    return caches
+
+
+def _bake_chunks(scene: Scene, target: Path, template: Template, options: BakeOptions,
+                 degenerate: dict[str, str], digest: str, counter: _Counter,
+                 report: BakeReport) -> None:
+    """Bake, write and drop one chunk clip layer at a time (the precompute is made once, when
+    the first chunk needs it); with a plain ``target``, stitch them into it."""
+    plan = chunk_plan(scene, template, options.chunk)
+    check_outputs([path for path, _ in plan], scene.files)
+    settings = options.describe()
+    precomputes = None
+    kept = 0
+    todo = []
+    for path, frames in plan:
+        record = provenance(scene, digest, settings, path, frames, "clip")
+        if options.skip_existing and same_bake(read_provenance(path), record):
+            kept += 1
+        else:
+            todo.append((path, frames, record))
+    if options.scheduler is not None:
+        _bake_on_cluster(scene, template, options, degenerate, todo, counter, report)
+        todo = []
+    for path, frames, record in todo:
+        if precomputes is None:
+            precomputes = _checked_precomputes(scene, options, degenerate, report)
+        piece = slice_scene(scene, frames)
+        caches = _bake_meshes(piece, options, precomputes, degenerate, counter, report,
+                              scene.source)
+        baked = BakedScene(scene=piece, meshes=tuple(caches), settings=settings,
+                           provenance=record)
+        report.warnings.extend(write_baked(baked, path, "clip", options.max_memory)[0])
+        del caches, baked  # a chunk's frames leave memory before the next chunk's come
+    if kept:
+        report.warnings.append(f"{kept} of {len(plan)} chunk(s) up to date, left alone "
+                               "(--skip-existing)")
+    if template_of(target) is None:
+        from .stitch import stitch
+
+        stitch(target, [path for path, _ in plan], layout=options.layout)
 
 
 def _flat_regions(precomputes: dict[str, Precomputed]) -> list[str]:
@@ -440,20 +582,24 @@ def _ignored_options(scene: Scene, options: BakeOptions) -> list[str]:
     return warnings
 
 
-def write_baked(baked: BakedScene, target: Path) -> dict[str, dict]:
-    """Publish ``baked`` at ``target`` atomically (the writer sees a temporary path); return
-    per prim what the writer chose (``--gltf-layout correctives``: targets and error).
+def write_baked(baked: BakedScene, target: Path, layout: str = "flatten",
+                max_memory: int | None = None) -> tuple[list[str], dict[str, dict]]:
+    """Publish ``baked`` at ``target`` atomically (the writer sees a temporary path), holding
+    the memory cap meanwhile; return the writer's warnings and, per prim, what it chose
+    (``--gltf-layout correctives``: targets and error).
 
     A format of several files (a ``.gltf`` and its ``.bin``) publishes them itself, in an
     order that keeps them consistent.
     """
     fmt = format_of(target, for_writing=True)
+    load_code(target, for_writing=True)
     try:
-        if fmt.publish is not None:
-            return fmt.publish(baked, target)
-        with atomic_outputs(output_paths(target)) as temporaries:
-            write_scene(baked, temporaries[-1], suffix_of=target)
-        return {}
+        with capped(max_memory):
+            if fmt.publish is not None:
+                return [], fmt.publish(baked, target)
+            with atomic_outputs(output_paths(target)) as temporaries:
+                return write_scene(baked, temporaries[-1], suffix_of=target,
+                                   options=WriteOptions(layout=layout, target=target)), {}
     except OSError as error:
         raise WriteError(target, f"cannot write ({error.strerror or error})") from None
 

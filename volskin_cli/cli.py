@@ -28,6 +28,7 @@ from .bake import (
     DEBUG_COLORS,
     DEFAULT_CORRECTIVE_TOLERANCE,
     GLTF_LAYOUTS,
+    LAYOUTS,
     BakeOptions,
     bake,
     check_outputs,
@@ -356,6 +357,22 @@ def _options(preset, config_path, method, skinning, normals, hold, direction, me
                    "stdout for render farms.")
 @click.option("--report", "report_path", type=click.Path(path_type=Path, dir_okay=False),
               metavar="FILE.json", help="Write a machine-readable JSON report ('-' for stdout).")
+@click.option("--layout", type=click.Choice(LAYOUTS), default="flatten", show_default=True,
+              help="USD output: flatten (a stand-alone file: the cache composed over the "
+                   "input, flattened) or over (a thin cache layer of overs with the input as a "
+                   "relative sublayer; USD input only).")
+@click.option("--chunk", type=click.IntRange(min=1), metavar="N",
+              help="Bake N frames at a time into chunk clip layers TARGET-STEM.####-####.EXT "
+                   "beside TARGET, then stitch them into TARGET (memory stays flat in the "
+                   "frame count). A template TARGET (NAME.####.EXT per frame, "
+                   "NAME.####-####.EXT per chunk) writes the chunks only.")
+@click.option("--skip-existing", is_flag=True,
+              help="Leave an output or chunk alone when it exists and records the same input "
+                   "bytes, settings and volskin version; otherwise bake it.")
+@click.option("--scheduler", metavar="ADDRESS",
+              help="Bake the chunks on a dask.distributed cluster: tcp://host:8786, or local "
+                   "/ local:N for a LocalCluster of N processes; needs --chunk or a chunk "
+                   "template, and pip install 'volskin[dask]'.")
 @click.option("--report-stable", is_flag=True,
               help="Leave out of the report what differs between identical runs (wall-clock "
                    "seconds; the target's folder), so golden reports compare equal.")
@@ -377,10 +394,12 @@ def _options(preset, config_path, method, skinning, normals, hold, direction, me
 @click.option("--keep-source-animation", is_flag=True,
               help="glTF cache from glTF: keep the source's joints and clips (after the cache's "
                    "animation 0, without channels that would move the cache).")
-def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mode: str,
-                 report_path: Path | None, report_stable: bool, fail_on: tuple[str, ...],
-                 quiet: bool, debug: bool, gltf_layout: str, corrective_tolerance: float,
-                 keep_source_animation: bool, **settings) -> None:
+def bake_command(source: Path, target: Path, rig_path, debug_colors, layout: str,
+                 chunk: int | None, skip_existing: bool, scheduler: str | None,
+                 progress_mode: str, report_path: Path | None, report_stable: bool,
+                 fail_on: tuple[str, ...], quiet: bool, debug: bool, gltf_layout: str,
+                 corrective_tolerance: float, keep_source_animation: bool,
+                 **settings) -> None:
     """Bake SOURCE (USD or glTF) into a point cache TARGET (.usda, .usdc, .usd, .glb, .gltf).
 
     Every frame is skinned with the native UsdSkel kernel, then corrected so that the body
@@ -391,7 +410,9 @@ def bake_command(source: Path, target: Path, rig_path, debug_colors, progress_mo
     options = _run(lambda: _options(**settings, rig=rig_path, debug_colors=debug_colors,
                                     gltf_layout=gltf_layout,
                                     corrective_tolerance=corrective_tolerance,
-                                    keep_source_animation=keep_source_animation), debug)
+                                    keep_source_animation=keep_source_animation,
+                                    layout=layout, chunk=chunk, skip_existing=skip_existing,
+                                    scheduler=scheduler), debug)
     to_stdout = report_path == Path("-")
     if report_path is not None and not to_stdout:
         _run(lambda: check_outputs([report_path], [source, *output_paths(target)]), debug)
@@ -525,7 +546,34 @@ def plan_command(source: Path, chunk: int, frames, prims, animation, fps, max_fr
             click.echo(spec)
 
 
+@cli.command(epilog=EXIT_CODES_HELP)
+@click.argument("target", type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("chunks", nargs=-1, required=True)
+@click.option("--layout", type=click.Choice(LAYOUTS), default="flatten", show_default=True,
+              help="The stitched stage's base: flatten (the input flattened once into "
+                   "TARGET-STEM.base.EXT) or over (the input itself, as a relative sublayer).")
+@click.option("--debug", is_flag=True, help="Show tracebacks for internal errors.")
+@click.option("-q", "--quiet", is_flag=True, help="No summary; errors only.")
+def stitch_command(target: Path, chunks: tuple[str, ...], layout: str, debug: bool,
+                   quiet: bool) -> None:
+    """Stitch chunk clip layers into TARGET with UsdUtils.StitchClips.
+
+    CHUNKS are files, globs ('shot.*.usdc') or a name template ('shot.####-####.usdc', one #
+    per digit). Writes TARGET (the clip-set root layer), TARGET-STEM.topology.EXT and
+    TARGET-STEM.manifest.EXT; every chunk must come from the same input, settings and volskin
+    version, with frames of its own.
+    """
+    from .stitch import stitch
+
+    done = _run(lambda: stitch(target, chunks, layout=layout), debug)
+    if not quiet:
+        _print_warnings(_take_warnings())
+        click.echo(f"volskin: stitched {done['chunks']} chunk(s), {done['frames']} frame(s) "
+                   f"-> {target}", err=True)
+
+
 cli.add_command(bake_command, name="bake")
+cli.add_command(stitch_command, name="stitch")
 cli.add_command(prepare_command, name="prepare")
 cli.add_command(preview_command, name="preview")
 cli.add_command(diff_command, name="diff")

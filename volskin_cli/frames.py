@@ -125,8 +125,11 @@ def _number(frame: float) -> str:
 
 def format_frames(frames) -> str:
     """A frame spec that ``parse_frames`` reads back as ``frames``: runs of one step become
-    ``a-b`` or ``a-bxk``, the rest single frames (to 9 decimals, as ``parse_frames`` rounds)."""
-    ordered = sorted(set(map(float, frames)))
+    ``a-b`` or ``a-bxk``, the rest single frames (to 9 decimals, as ``parse_frames`` rounds).
+    A static input's single default time (NaN) is ``static``."""
+    ordered = sorted({float(f) for f in frames if not math.isnan(float(f))})
+    if not ordered:
+        return "static"
     terms, i = [], 0
     while i < len(ordered):
         j = i

@@ -303,7 +303,8 @@ class MeshCache:
 
 @dataclass(frozen=True, eq=False)
 class BakedScene:
-    """The writer's input: the scene it came from plus a cache per mesh."""
+    """The writer's input: the scene it came from plus a cache per mesh, and the provenance
+    every output records (volskin version, settings, input and its hash, frames)."""
 
     scene: Scene
     meshes: tuple[MeshCache, ...]

@@ -41,6 +41,20 @@ class ReadOptions:
 
 
 @dataclass(frozen=True)
+class WriteOptions:
+    """How a writer lays its output out; formats ignore what does not apply to them.
+
+    ``layout``: USD: "flatten" (a stand-alone file), "over" (the cache layer over the source as
+    a relative sublayer) or "clip" (the cache layer alone for its own frames: a chunk).
+    ``target``: the final path the output is published at (relative paths are computed from
+    its folder, not from the temporary the writer writes).
+    """
+
+    layout: str = "flatten"
+    target: Path | None = None
+
+
+@dataclass(frozen=True)
 class Format:
     """A format's reader and its writer: ``write`` writes one file to a temporary path the
     pipeline then renames; ``publish`` instead writes and publishes the output's files itself,
@@ -50,8 +64,10 @@ class Format:
     read_suffixes: tuple[str, ...]
     write_suffixes: tuple[str, ...]
     read: Callable[[Path, ReadOptions], Scene]
-    write: Callable[[BakedScene, Path], None] | None = None
+    write: Callable[[BakedScene, Path, WriteOptions], list[str]] | None = None
     publish: Callable[[BakedScene, Path], dict[str, dict]] | None = None
+    reader_modules: tuple[str, ...] = ()  # what ``read`` imports, for ``load_code``
+    writer_modules: tuple[str, ...] = ()  # what ``write`` or ``publish`` imports
 
 
 _FORMATS: list[Format] = []
@@ -81,6 +97,17 @@ def format_of(path: Path, *, for_writing: bool = False) -> Format:
     raise InputError(path, f"unsupported input type (expected {', '.join(input_suffixes())})")
 
 
+def load_code(path: Path, *, for_writing: bool = False) -> None:
+    """Import the reader (or writer) of ``path``'s format now. Files are decoded and written
+    under a memory cap (``_memory``), and loading code there can fail in ways that name no
+    file (a native library that cannot be mapped is an ImportError)."""
+    import importlib
+
+    fmt = format_of(path, for_writing=for_writing)
+    for module in fmt.writer_modules if for_writing else fmt.reader_modules:
+        importlib.import_module(f".{module}", __name__)
+
+
 def read_scene(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
     """Read any supported input into the neutral model."""
     return format_of(path).read(path, options)
@@ -98,9 +125,11 @@ def read_times(path: Path, options: ReadOptions = ReadOptions()) -> dict[str, np
     return {prim.prim_path: prim.times for prim in (*scene.meshes, *scene.rigid_prims)}
 
 
-def write_scene(baked: BakedScene, path: Path, *, suffix_of: Path | None = None) -> None:
-    """Write ``baked`` to ``path`` with the writer chosen by ``suffix_of`` (default ``path``)."""
-    format_of(suffix_of or path, for_writing=True).write(baked, path)
+def write_scene(baked: BakedScene, path: Path, *, suffix_of: Path | None = None,
+                options: WriteOptions = WriteOptions()) -> list[str]:
+    """Write ``baked`` to ``path`` with the writer chosen by ``suffix_of`` (default ``path``);
+    return the writer's warnings."""
+    return format_of(suffix_of or path, for_writing=True).write(baked, path, options) or []
 
 
 def read_rig(path: Path):
@@ -123,14 +152,15 @@ def _read_usd(path: Path, options: ReadOptions) -> Scene:
                     allow_missing_layers=options.allow_missing_layers)
 
 
-def _write_usd(baked: BakedScene, path: Path) -> None:
+def _write_usd(baked: BakedScene, path: Path, options: WriteOptions) -> list[str]:
     from .usd_write import write_usd
 
-    write_usd(baked, path)
+    return write_usd(baked, path, options)
 
 
 register(Format("usd", (".usd", ".usda", ".usdc", ".usdz"), (".usd", ".usda", ".usdc"),
-                _read_usd, write=_write_usd))
+                _read_usd, write=_write_usd, reader_modules=("usd_read",),
+                writer_modules=("usd_write",)))
 
 
 def _read_gltf(path: Path, options: ReadOptions) -> Scene:
@@ -146,4 +176,25 @@ def _publish_gltf(baked: BakedScene, target: Path) -> dict[str, dict]:
 
 
 register(Format("gltf", (".gltf", ".glb"), (".gltf", ".glb"), _read_gltf,
-                publish=_publish_gltf))
+                publish=_publish_gltf, reader_modules=("gltf_read",),
+                writer_modules=("gltf_write", "gltf_correctives")))
+
+
+def relative_path(path: Path, folder: Path) -> str:
+    """``path`` relative to ``folder`` with forward slashes (as USD asset paths and provenance
+    record it), or absolute when no relative path exists (another drive)."""
+    import os
+
+    try:
+        return Path(os.path.relpath(Path(path).resolve(), Path(folder).resolve())).as_posix()
+    except ValueError:
+        return Path(path).resolve().as_posix()
+
+
+def read_provenance(path: Path) -> dict | None:
+    """The provenance a volskin USD output records, or None (not USD, unreadable, foreign)."""
+    if Path(path).suffix.lower() not in (".usd", ".usda", ".usdc"):
+        return None
+    from .usd_write import read_provenance as read
+
+    return read(path)
