@@ -21,8 +21,10 @@ def _face_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 def test_flips_are_counted_against_the_skinned_surface_and_fail_on_exits_3(tmp_path, cli):
     out, plain, report = tmp_path / "out.usdc", tmp_path / "plain.usdc", tmp_path / "r.json"
+    # --hold each (every joint zone exact) still flips faces on CesiumMan's walk; the default
+    # no longer does (README "How it looks"), so the check is shown something to see here.
     result = cli("bake", KHRONOS / "CesiumMan.gltf", out, "--progress", "none",
-                 "--report", report, "--fail-on", "flips")
+                 "--report", report, "--fail-on", "flips", "--hold", "each")
     # The surface under the correction, baked on its own: the hybrid kernel, uncorrected.
     assert cli("bake", KHRONOS / "CesiumMan.gltf", plain, "--method", "none",
                "--skinning", "hybrid", "-q").returncode == 0
@@ -35,7 +37,7 @@ def test_flips_are_counted_against_the_skinned_surface_and_fail_on_exits_3(tmp_p
         a, b = (np.array(m.GetPointsAttr().Get(time), np.float64) for m in (ours, skinned))
         flips += int(((_face_normals(a, triangles) * _face_normals(b, triangles)).sum(1)
                       < 0).sum())
-    assert flips > 0  # CesiumMan's walk flips a few faces: the check has something to see
+    assert flips > 0
     summary = json.loads(report.read_text())["summary"]
     assert summary["flipped_faces"] == flips
     assert 0 < summary["max_displacement_per_edge"]["ratio"] < 5
