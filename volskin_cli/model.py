@@ -74,6 +74,32 @@ class Placement:
             self.local_xforms, np.float64, (len(self.paths), -1, 4, 4), "local_xforms"))
 
 
+TEXCOORD = "texCoord"
+COLOR = "color"
+OPACITY = "opacity"
+PRIMVAR_ROLES = (TEXCOORD, COLOR, OPACITY)
+
+
+@dataclass(frozen=True, eq=False)
+class CornerPrimvar:
+    """A primvar a writer may carry (UVs, display colour or opacity), resolved to one value per
+    face corner (``face_vertex_indices`` order) whatever its interpolation and indexing, so a
+    writer whose attributes live per vertex can split points where corners disagree.
+
+    ``values`` (corners, C) float32; ``role``: one of ``PRIMVAR_ROLES``; ``name``: as authored.
+    """
+
+    name: str
+    role: str
+    values: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "values",
+                           _frozen(self.values, np.float32, (-1, -1), "values"))
+        if self.role not in PRIMVAR_ROLES:
+            raise ValueError(f"unknown primvar role {self.role!r}")
+
+
 @dataclass(frozen=True, eq=False)
 class SkinnedMesh:
     """One skinned point-based prim (mesh, curves or points) and its animation over ``times``.
@@ -106,6 +132,8 @@ class SkinnedMesh:
     - ``bind_shape`` (V, 3) float64 or None: the bind-pose shape in skeleton space when it is not
       ``rest_points · geom_bind`` (glTF with dequantization or scale folded into the IBMs).
     - ``placement``: the prim's ancestors and transforms (USD), or None.
+    - ``primvars``: the UVs and display colour/opacity per face corner (meshes), texture
+      coordinates in their reading order (``st`` first).
     """
 
     prim_path: str
@@ -131,6 +159,7 @@ class SkinnedMesh:
     source_ref: tuple = ()
     bind_shape: np.ndarray | None = None
     placement: Placement | None = None
+    primvars: tuple[CornerPrimvar, ...] = ()
 
     def __post_init__(self) -> None:
         v = len(self.rest_points)
@@ -223,6 +252,12 @@ def mesh_problem(mesh: SkinnedMesh) -> str | None:
         if bad.any():
             return (f"face_vertex_indices: {int(bad.sum())} indices outside "
                     f"0..{mesh.num_points - 1} (e.g. {int(indices[bad][0])})")
+        for primvar in mesh.primvars:
+            if len(primvar.values) != len(indices):
+                return (f"primvars:{primvar.name}: {len(primvar.values)} corner values for "
+                        f"{len(indices)} corners")
+            if not np.isfinite(primvar.values).all():
+                return f"primvars:{primvar.name}: values are not finite"
     elif mesh.kind == CURVES and int(counts.sum(dtype=np.int64)) != mesh.num_points:
         return (f"curve vertex counts add up to {int(counts.sum(dtype=np.int64))} for "
                 f"{mesh.num_points} points")

@@ -39,12 +39,13 @@ except ImportError:  # not POSIX: no folder lock (see _folder_lock)
 
 from .._atomic import atomic_outputs
 from ..errors import InputError
-from ..model import MESH, BakedScene, MeshCache
+from ..model import COLOR, MESH, TEXCOORD, BakedScene, MeshCache, SkinnedMesh
 from .gltf_builder import BufferBuilder, triangulate
 from .gltf_compact import compact
 from .gltf_correctives import write_correctives
 from .gltf_file import GltfFile
 from .gltf_placement import NodePlacement
+from .gltf_vertices import VertexSplit, split_vertices
 
 ANIMATION_NAME = "volskin"
 GAMMA_ATTRIBUTE = "_VOLSKIN_GAMMA"
@@ -436,13 +437,16 @@ def _add_cache_primitive(doc: dict, builder: BufferBuilder, cache: MeshCache, me
     """Append one cache primitive to ``mesh``: the base shape and a morph target per frame,
     in the node's own space (``to_local(points, normals, frame)``; None: as baked)."""
     source_mesh = cache.mesh
-    primitive = _primitive(doc, builder, cache)
+    split, looks = _corner_attributes(source_mesh)
+    source = slice(None) if split is None else split.source
+    primitive = _primitive(doc, builder, cache, None if split is None else split.corners)
     attributes = primitive["attributes"]
     with np.errstate(over="ignore", invalid="ignore"):
         base = np.asarray(source_mesh.rest_points if source_mesh.bind_shape is None
-                          else source_mesh.bind_shape, np.float64)
+                          else source_mesh.bind_shape, np.float64)[source]
     normals = _vertex_normals(cache)
-    base_normals = None if normals is None else np.asarray(source_mesh.normals, np.float64)
+    base_normals = None if normals is None else \
+        np.asarray(source_mesh.normals, np.float64)[source]
     if to_local is not None:
         base, base_normals = to_local(base, base_normals, None)
     base = base.astype(np.float32)
@@ -451,16 +455,18 @@ def _add_cache_primitive(doc: dict, builder: BufferBuilder, cache: MeshCache, me
     if base_normals is not None:
         base_normals = _unit(base_normals)
         attributes["NORMAL"] = builder.add_accessor(base_normals, target="vertex")
+    for name, values in looks.items():
+        attributes[name] = builder.add_accessor(values, target="vertex")
     if cache.point_gamma is not None:
         attributes[GAMMA_ATTRIBUTE] = builder.add_accessor(
-            np.asarray(cache.point_gamma, np.float32), target="vertex")
+            np.asarray(cache.point_gamma, np.float32)[source], target="vertex")
     if cache.point_colors is not None:
         attributes["COLOR_0"] = builder.add_accessor(
-            np.clip(np.asarray(cache.point_colors, np.float32), 0, 1), target="vertex")
+            np.clip(np.asarray(cache.point_colors, np.float32)[source], 0, 1), target="vertex")
     targets = []
     for frame in range(len(cache.points)):
-        points = cache.points[frame]
-        frame_normals = None if normals is None else normals[frame]
+        points = cache.points[frame][source]
+        frame_normals = None if normals is None else normals[frame][source]
         if to_local is not None:
             with np.errstate(over="ignore", invalid="ignore"):
                 points, frame_normals = to_local(points.astype(np.float64), frame_normals,
@@ -511,8 +517,41 @@ def _check_finite(source: Path, cache: MeshCache, frame: int | None,
                              "was written)", prim=cache.mesh.prim_path)
 
 
-def _primitive(doc: dict, builder: BufferBuilder, cache: MeshCache) -> dict:
-    """The output primitive: the source's (minus skinning and morphs) or built from topology."""
+def _corner_attributes(mesh: SkinnedMesh) -> tuple[VertexSplit | None, dict[str, np.ndarray]]:
+    """The vertex split the mesh's corner primvars need (None: one vertex per point) and the
+    glTF attributes they become: texture coordinates as ``TEXCOORD_n`` with v flipped (glTF's
+    origin is the image's top left, USD's its bottom left), displayColor and displayOpacity as
+    ``COLOR_0`` (RGB, or RGBA with the opacity; white where only the opacity is authored)."""
+    if not mesh.primvars or mesh.kind != MESH:
+        return None, {}
+    split = split_vertices(mesh.num_points, mesh.face_vertex_indices,
+                           np.hstack([p.values for p in mesh.primvars]))
+    columns, start = {}, 0
+    for primvar in mesh.primvars:
+        width = primvar.values.shape[1]
+        columns[primvar.name, primvar.role] = split.values[:, start:start + width]
+        start += width
+    attributes = {}
+    colour = np.ones((len(split.source), 3), np.float32)
+    opacity = None
+    for (_, role), values in columns.items():
+        if role == TEXCOORD:
+            texcoord = values.copy()
+            texcoord[:, 1] = 1 - texcoord[:, 1]
+            attributes[f"TEXCOORD_{len(attributes)}"] = texcoord
+        elif role == COLOR:
+            colour = np.clip(values, 0, 1)
+        else:
+            opacity = np.clip(values, 0, 1)
+    if any(role == COLOR for _, role in columns) or opacity is not None:
+        attributes["COLOR_0"] = colour if opacity is None else np.hstack([colour, opacity])
+    return split, attributes
+
+
+def _primitive(doc: dict, builder: BufferBuilder, cache: MeshCache,
+               corners: np.ndarray | None = None) -> dict:
+    """The output primitive: the source's (minus skinning and morphs) or built from topology
+    (``corners``: each face corner's output vertex, when the vertices were split)."""
     mesh = cache.mesh
     if mesh.source_ref and doc.get("meshes") and mesh.source_ref[1] < len(doc["meshes"]):
         _, mesh_index, k, _ = mesh.source_ref
@@ -523,7 +562,8 @@ def _primitive(doc: dict, builder: BufferBuilder, cache: MeshCache) -> dict:
                 "attributes": kept}
     if mesh.kind != MESH:
         return {"mode": 0, "attributes": {}}
-    indices = triangulate(mesh.face_vertex_counts, mesh.face_vertex_indices)
+    indices = triangulate(mesh.face_vertex_counts,
+                          mesh.face_vertex_indices if corners is None else corners)
     return {"mode": 4, "attributes": {},
             "indices": builder.add_accessor(indices.astype(np.uint32).ravel(), target="index")}
 

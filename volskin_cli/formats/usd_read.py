@@ -27,6 +27,7 @@ from ..model import (
     SkinnedMesh,
     StageInfo,
 )
+from .usd_primvars import read_corner_primvars
 
 PREDICATE = Usd.TraverseInstanceProxies()
 NORMAL_INTERPOLATIONS = (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying)
@@ -515,6 +516,8 @@ class _PrimReader:
             normals=normals, normals_interpolation=interpolation,
             posed_rest_normals=np.array(posed_normals) if posed_normals else None,
             placement=self._placement(),
+            primvars=() if kind != MESH else read_corner_primvars(
+                self.prim, counts, face_indices, num_points, first, self.error),
         )
 
     def _placement(self) -> Placement:

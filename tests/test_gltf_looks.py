@@ -1,0 +1,172 @@
+"""USD → glTF looks: UVs and display colours cross per corner, the point cache follows the split.
+
+References: usd-core's own ``Primvar.ComputeFlattened`` for the authored values,
+``UsdSkel.BakeSkinning`` for the points, the spec's TEXCOORD convention (origin top left:
+``(s, 1 − t)``), the glTF file read by the independent ``gltf_reference``, and the Khronos
+validator.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import OPENUSD, run_cli
+from gltf_reference import Reference, validator_errors
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+ARM = "/World/arm/Arm"
+
+
+def _arm_stage(path, author) -> Usd.Stage:
+    """skinnedArm referenced under /World/arm, with ``author(mesh)`` adding primvars over it."""
+    stage = Usd.Stage.CreateNew(str(path))
+    arm = stage.DefinePrim("/World/arm")
+    arm.GetReferences().AddReference(str(OPENUSD / "skinnedArm.usda"))
+    author(UsdGeom.Mesh(stage.GetPrimAtPath(ARM)))
+    stage.GetRootLayer().Save()
+    return stage
+
+
+def _corner_values(mesh: UsdGeom.Mesh, name: str) -> np.ndarray:
+    """(corners, C): the primvar per face corner, from usd-core's ComputeFlattened."""
+    primvar = UsdGeom.PrimvarsAPI(mesh).GetPrimvar(name)
+    flat = np.array(primvar.ComputeFlattened(), np.float64)
+    flat = flat.reshape(len(flat), -1)
+    counts = np.array(mesh.GetFaceVertexCountsAttr().Get())
+    indices = np.array(mesh.GetFaceVertexIndicesAttr().Get())
+    interpolation = primvar.GetInterpolation()
+    if interpolation == UsdGeom.Tokens.faceVarying:
+        return flat
+    if interpolation == UsdGeom.Tokens.uniform:
+        return np.repeat(flat, counts, axis=0)
+    if interpolation == UsdGeom.Tokens.constant:
+        return np.repeat(flat[:1], len(indices), axis=0)
+    return flat[indices]
+
+
+def _fan_corners(counts: np.ndarray) -> np.ndarray:
+    """(F', 3) corner numbers of each polygon's triangle fan from its first corner."""
+    rows, start = [], 0
+    for count in counts:
+        rows += [(start, start + j, start + j + 1) for j in range(1, count - 1)]
+        start += count
+    return np.array(rows)
+
+
+def _seamed(mesh: UsdGeom.Mesh) -> None:
+    """st faceVarying and indexed (each face its own unit square: seams at every edge),
+    vertex normals, a vertex-interpolated second UV set, displayColor per face (indexed),
+    constant opacity."""
+    counts = mesh.GetFaceVertexCountsAttr().Get()
+    api = UsdGeom.PrimvarsAPI(mesh)
+    square = [(0, 0), (1, 0), (1, 1), (0, 1)]
+    st_values = [Gf.Vec2f(0.1 * f + 0.05 * u, 0.5 * v) for f in range(len(counts))
+                 for u, v in square]
+    st = api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                           UsdGeom.Tokens.faceVarying)
+    st.Set(Vt.Vec2fArray(st_values))
+    st.SetIndices(Vt.IntArray(list(range(sum(counts)))))
+    points = len(mesh.GetPointsAttr().Get())
+    mesh.GetNormalsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(1, i / points, 0) for i in range(points)]))
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    uv2 = api.CreatePrimvar("uvDetail", Sdf.ValueTypeNames.TexCoord2fArray,
+                            UsdGeom.Tokens.vertex)
+    uv2.Set(Vt.Vec2fArray([Gf.Vec2f(i / points, 1 - i / points) for i in range(points)]))
+    colour = api.CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray,
+                               UsdGeom.Tokens.uniform)
+    colour.Set(Vt.Vec3fArray([Gf.Vec3f(1, 0, 0), Gf.Vec3f(0, 0.5, 1)]))
+    colour.SetIndices(Vt.IntArray([f % 2 for f in range(len(counts))]))
+    opacity = api.CreatePrimvar("displayOpacity", Sdf.ValueTypeNames.FloatArray,
+                                UsdGeom.Tokens.constant)
+    opacity.Set(Vt.FloatArray([0.25]))
+
+
+def test_uvs_and_colours_cross_per_corner_and_the_cache_follows_the_split(tmp_path):
+    """Every output triangle corner has its source corner's UVs (v flipped) and colour, and its
+    source point's BakeSkinning position at every frame; the split adds vertices only at seams;
+    the validator reports no errors."""
+    stage = _arm_stage(tmp_path / "shot.usda", _seamed)
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath(ARM))
+    counts = np.array(mesh.GetFaceVertexCountsAttr().Get())
+    indices = np.array(mesh.GetFaceVertexIndicesAttr().Get())
+    st, uv2 = _corner_values(mesh, "st"), _corner_values(mesh, "uvDetail")
+    colour = np.c_[_corner_values(mesh, "displayColor"),
+                   _corner_values(mesh, "displayOpacity")]
+
+    run_cli("bake", tmp_path / "shot.usda", tmp_path / "out.glb", "--method", "none",
+            "--progress", "none", "-q", check=True)
+    assert validator_errors(tmp_path / "out.glb") == []
+    out = Reference(tmp_path / "out.glb")
+    (primitive,) = out.gltf.meshes[0].primitives
+    attributes = primitive.attributes
+    triangles = out.accessor(primitive.indices).reshape(-1, 3).astype(int)
+    corners = _fan_corners(counts)
+    assert triangles.shape == corners.shape
+    vertex, corner = triangles.ravel(), corners.ravel()
+    np.testing.assert_array_equal(out.accessor(attributes.TEXCOORD_0)[vertex],
+                                  np.c_[st[corner, 0], 1 - st[corner, 1]].astype(np.float32))
+    np.testing.assert_array_equal(out.accessor(attributes.TEXCOORD_1)[vertex],
+                                  np.c_[uv2[corner, 0], 1 - uv2[corner, 1]].astype(np.float32))
+    np.testing.assert_array_equal(out.accessor(attributes.COLOR_0)[vertex],
+                                  colour[corner].astype(np.float32))
+    rest_normals = np.array(mesh.GetNormalsAttr().Get(), np.float64)[indices[corner]]
+    rest_normals /= np.linalg.norm(rest_normals, axis=1, keepdims=True)
+    np.testing.assert_allclose(out.accessor(attributes.NORMAL)[vertex], rest_normals,
+                               atol=1e-6)
+    # One vertex per distinct (point, st, colour): each face corner has its own st here.
+    assert out.gltf.accessors[attributes.POSITION].count == len(indices)
+
+    baked_layer = Sdf.Layer.CreateAnonymous(".usda")
+    baked_layer.TransferContent(stage.GetRootLayer())
+    baked = Usd.Stage.Open(baked_layer)
+    assert UsdSkel.BakeSkinning(baked.Traverse())
+    points_attr = UsdGeom.Mesh(baked.GetPrimAtPath(ARM)).GetPointsAttr()
+    times = points_attr.GetTimeSamples()
+    base = out.accessor(attributes.POSITION)
+    assert len(primitive.targets) == len(times)
+    for target, time in zip(primitive.targets, times):
+        shown = (base + out.accessor(target["POSITION"]))[vertex]
+        expected = np.array(points_attr.Get(time), np.float64)[indices[corner]]
+        np.testing.assert_allclose(shown, expected, rtol=0, atol=1e-5)
+
+
+def _vertex_st(mesh: UsdGeom.Mesh) -> None:
+    points = len(mesh.GetPointsAttr().Get())
+    api = UsdGeom.PrimvarsAPI(mesh)
+    api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex).Set(
+        Vt.Vec2fArray([Gf.Vec2f(i / points, 0.25) for i in range(points)]))
+
+
+def test_vertex_primvars_split_nothing(tmp_path):
+    """UVs per point need no extra vertex: the output keeps the source's point count."""
+    stage = _arm_stage(tmp_path / "shot.usda", _vertex_st)
+    points = len(UsdGeom.Mesh(stage.GetPrimAtPath(ARM)).GetPointsAttr().Get())
+    run_cli("bake", tmp_path / "shot.usda", tmp_path / "out.glb", "--method", "none",
+            "--progress", "none", "-q", check=True)
+    out = Reference(tmp_path / "out.glb")
+    attributes = out.gltf.meshes[0].primitives[0].attributes
+    assert out.gltf.accessors[attributes.POSITION].count == points
+    np.testing.assert_allclose(out.accessor(attributes.TEXCOORD_0)[:, 1], 0.75)
+
+
+@pytest.mark.parametrize("problem, expected", [
+    ("size", "primvars:st: 3 values for 40 faceVarying elements"),
+    ("index", "primvars:st: 1 indices outside 0..3"),
+])
+def test_a_malformed_uv_primvar_is_refused_naming_it(problem, expected, tmp_path):
+    def author(mesh):
+        st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+            "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+        if problem == "size":
+            st.Set(Vt.Vec2fArray([Gf.Vec2f(0, 0)] * 3))
+        else:
+            st.Set(Vt.Vec2fArray([Gf.Vec2f(0, 0)] * 4))
+            st.SetIndices(Vt.IntArray([0, 1, 2, 3] * 9 + [0, 1, 2, 4]))
+
+    _arm_stage(tmp_path / "shot.usda", author)
+    result = run_cli("bake", tmp_path / "shot.usda", tmp_path / "out.glb", "--progress",
+                     "none")
+    assert result.returncode == 65
+    assert result.stderr.strip().splitlines()[-1].endswith(expected)
+    assert ARM in result.stderr
+    assert not (tmp_path / "out.glb").exists()
