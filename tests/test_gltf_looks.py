@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import OPENUSD, run_cli
 from gltf_reference import Reference, validator_errors
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
 
 ARM = "/World/arm/Arm"
 
@@ -170,3 +170,133 @@ def test_a_malformed_uv_primvar_is_refused_naming_it(problem, expected, tmp_path
     assert result.stderr.strip().splitlines()[-1].endswith(expected)
     assert ARM in result.stderr
     assert not (tmp_path / "out.glb").exists()
+
+
+def _png(path, rgba) -> bytes:
+    """A 4×4 PNG of one colour, written by matplotlib; returns the file's bytes."""
+    import matplotlib.image
+
+    matplotlib.image.imsave(path, np.tile(np.asarray(rgba, float), (4, 4, 1)))
+    return path.read_bytes()
+
+
+def _texture(stage, material, name, file, st_input, **inputs) -> UsdShade.Shader:
+    texture = UsdShade.Shader.Define(stage, f"{material.GetPath()}/{name}")
+    texture.CreateIdAttr("UsdUVTexture")
+    texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(file)
+    texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_input)
+    for key, value in inputs.items():
+        kind = Sdf.ValueTypeNames.Float4 if key in ("scale", "bias") else \
+            Sdf.ValueTypeNames.Token
+        texture.CreateInput(key, kind).Set(value)
+    for output, kind in (("rgb", Sdf.ValueTypeNames.Float3), ("r", Sdf.ValueTypeNames.Float),
+                         ("g", Sdf.ValueTypeNames.Float), ("b", Sdf.ValueTypeNames.Float),
+                         ("a", Sdf.ValueTypeNames.Float)):
+        texture.CreateOutput(output, kind)
+    return texture
+
+
+def _looks_stage(tmp_path, separate_files: bool) -> tuple[Usd.Stage, dict[str, bytes]]:
+    """The seamed arm with a bound UsdPreviewSurface: every mappable input textured or set,
+    plus clearcoat (no glTF place); ``separate_files``: metallic and roughness in two images."""
+    files = {name: _png(tmp_path / f"{name}.png", rgba) for name, rgba in (
+        ("colour", (1, 0.5, 0, 0.5)), ("packed", (0, 0.3, 0.8, 1)), ("metal", (0, 0, 1, 1)),
+        ("normal", (0.5, 0.5, 1, 1)), ("ao", (0.7, 0.7, 0.7, 1)))}
+    stage = _arm_stage(tmp_path / "shot.usda", _seamed)
+    material = UsdShade.Material.Define(stage, "/World/Looks/skin")
+    surface = UsdShade.Shader.Define(stage, "/World/Looks/skin/surface")
+    surface.CreateIdAttr("UsdPreviewSurface")
+    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    frame = material.CreateInput("frame:stPrimvarName", Sdf.ValueTypeNames.Token)
+    frame.Set("st")
+    readers = {}
+    for varname in ("st", "uvDetail"):
+        reader = UsdShade.Shader.Define(stage, f"/World/Looks/skin/read_{varname}")
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        varname_input = reader.CreateInput("varname", Sdf.ValueTypeNames.Token)
+        if varname == "st":
+            varname_input.ConnectToSource(frame)
+        else:
+            varname_input.Set(varname)
+        readers[varname] = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    colour = _texture(stage, material, "colour", "./colour.png", readers["st"],
+                      wrapS="repeat", wrapT="mirror", scale=Gf.Vec4f(0.5, 0.5, 0.5, 1))
+    packed = _texture(stage, material, "packed", "./packed.png", readers["st"])
+    metal = _texture(stage, material, "metal", "./metal.png", readers["st"]) \
+        if separate_files else packed
+    normal = _texture(stage, material, "normal", "./normal.png", readers["uvDetail"],
+                      wrapS="clamp", wrapT="clamp", scale=Gf.Vec4f(2, 2, 2, 1),
+                      bias=Gf.Vec4f(-1, -1, -1, 0))
+    ao = _texture(stage, material, "ao", "./ao.png", readers["st"])
+    for name, kind, texture, output in (
+            ("diffuseColor", Sdf.ValueTypeNames.Color3f, colour, "rgb"),
+            ("opacity", Sdf.ValueTypeNames.Float, colour, "a"),
+            ("roughness", Sdf.ValueTypeNames.Float, packed, "g"),
+            ("metallic", Sdf.ValueTypeNames.Float, metal, "b"),
+            ("normal", Sdf.ValueTypeNames.Normal3f, normal, "rgb"),
+            ("occlusion", Sdf.ValueTypeNames.Float, ao, "r")):
+        surface.CreateInput(name, kind).ConnectToSource(texture.GetOutput(output))
+    surface.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.1, 0.2, 0.3))
+    surface.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.4)
+    surface.CreateInput("clearcoat", Sdf.ValueTypeNames.Float).Set(0.3)
+    prim = stage.GetPrimAtPath(ARM)
+    UsdShade.MaterialBindingAPI.Apply(prim).Bind(material)
+    stage.GetRootLayer().Save()
+    return stage, files
+
+
+def _image_bytes(out: Reference, texture_info) -> tuple[bytes, dict]:
+    texture = out.gltf.textures[texture_info.index]
+    image = out.gltf.images[texture.source]
+    view = out.gltf.bufferViews[image.bufferView]
+    data = out.blob(view.buffer)[view.byteOffset or 0:(view.byteOffset or 0) + view.byteLength]
+    return data, out.gltf.samplers[texture.sampler]
+
+
+@pytest.mark.parametrize("suffix", [".glb", ".gltf"])
+def test_a_bound_preview_surface_becomes_a_metallic_roughness_material(suffix, tmp_path):
+    """Every UsdPreviewSurface input glTF has a place for lands there (glTF 2.0 §materials):
+    the images are the texture files byte for byte, embedded; wrap modes, texture coordinate
+    sets, factors and the alpha mode as authored; clearcoat is named in one warning."""
+    _, files = _looks_stage(tmp_path, separate_files=False)
+    target = tmp_path / f"out{suffix}"
+    result = run_cli("bake", tmp_path / "shot.usda", target, "--method", "none", "--progress",
+                     "none", check=True)
+    warnings = [line for line in result.stderr.splitlines() if "material" in line]
+    assert warnings == ["volskin: warning: 1 material(s) use a UsdPreviewSurface input glTF "
+                        "has no place for: clearcoat"]
+    assert validator_errors(target) == []
+    out = Reference(target)
+    (primitive,) = out.gltf.meshes[0].primitives
+    material = out.gltf.materials[primitive.material]
+    assert material.name == "skin"
+    pbr = material.pbrMetallicRoughness
+    assert pbr.baseColorFactor == [0.5, 0.5, 0.5, 1.0]
+    assert (pbr.metallicFactor, pbr.roughnessFactor) == (1.0, 1.0)
+    assert (material.alphaMode, material.alphaCutoff) == ("MASK", pytest.approx(0.4))
+    assert material.emissiveFactor == pytest.approx([0.1, 0.2, 0.3])
+    repeat, mirror, clamp = 10497, 33648, 33071
+    for info, name, texcoord, wraps in (
+            (pbr.baseColorTexture, "colour", 0, (repeat, mirror)),
+            (pbr.metallicRoughnessTexture, "packed", 0, (repeat, repeat)),
+            (material.normalTexture, "normal", 1, (clamp, clamp)),
+            (material.occlusionTexture, "ao", 0, (repeat, repeat))):
+        data, sampler = _image_bytes(out, info)
+        assert data == files[name]
+        assert (sampler.wrapS, sampler.wrapT) == wraps
+        assert (info.texCoord or 0) == texcoord
+    assert (material.normalTexture.scale or 1.0) == 1.0
+    assert not list(tmp_path.glob(".volskin.tmp-*"))
+
+
+def test_metallic_and_roughness_from_two_files_are_named_in_one_warning(tmp_path):
+    _looks_stage(tmp_path, separate_files=True)
+    result = run_cli("bake", tmp_path / "shot.usda", tmp_path / "out.glb", "--method", "none",
+                     "--progress", "none", check=True)
+    warnings = [line for line in result.stderr.splitlines() if "different files" in line]
+    assert len(warnings) == 1 and "packed.png + metal.png" in warnings[0]
+    out = Reference(tmp_path / "out.glb")
+    pbr = out.gltf.materials[0].pbrMetallicRoughness
+    assert _image_bytes(out, pbr.metallicRoughnessTexture)[0] == \
+        (tmp_path / "packed.png").read_bytes()
+    assert validator_errors(tmp_path / "out.glb") == []

@@ -101,6 +101,45 @@ class CornerPrimvar:
 
 
 @dataclass(frozen=True, eq=False)
+class TextureImage:
+    """An image file's bytes as read (never decoded), for a writer that embeds or copies it."""
+
+    name: str
+    mime_type: str
+    data: bytes
+
+
+@dataclass(frozen=True)
+class TextureRef:
+    """A texture lookup feeding one surface input: ``channels`` read from the image (``rgb``,
+    ``r``, ``g``, ``b``, ``a``, ``rgba``), times ``scale`` plus ``bias`` (RGBA), at the texture
+    coordinates of primvar ``texcoord`` (None: the first), wrapped per axis (``repeat``,
+    ``mirror``, ``clamp``, ``black``, ``useMetadata``)."""
+
+    image: TextureImage
+    channels: str = "rgb"
+    texcoord: str | None = None
+    wrap_s: str = "useMetadata"
+    wrap_t: str = "useMetadata"
+    scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+    bias: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class Surface:
+    """A bound physically based surface in UsdPreviewSurface's terms (the neutral vocabulary):
+    ``values`` input name → authored value (a tuple of floats), ``textures`` input name → the
+    texture that drives it; ``problems``: what a reader found it cannot describe (a shader that
+    is no UsdPreviewSurface, a node between input and texture, a missing file), one phrase each.
+    """
+
+    name: str
+    values: dict = field(default_factory=dict)
+    textures: dict = field(default_factory=dict)
+    problems: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
 class SkinnedMesh:
     """One skinned point-based prim (mesh, curves or points) and its animation over ``times``.
 
@@ -134,6 +173,7 @@ class SkinnedMesh:
     - ``placement``: the prim's ancestors and transforms (USD), or None.
     - ``primvars``: the UVs and display colour/opacity per face corner (meshes), texture
       coordinates in their reading order (``st`` first).
+    - ``surface``: the bound material's surface, or None.
     """
 
     prim_path: str
@@ -160,6 +200,7 @@ class SkinnedMesh:
     bind_shape: np.ndarray | None = None
     placement: Placement | None = None
     primvars: tuple[CornerPrimvar, ...] = ()
+    surface: Surface | None = None
 
     def __post_init__(self) -> None:
         v = len(self.rest_points)

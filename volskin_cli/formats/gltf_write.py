@@ -44,6 +44,7 @@ from .gltf_builder import BufferBuilder, triangulate
 from .gltf_compact import compact
 from .gltf_correctives import write_correctives
 from .gltf_file import GltfFile
+from .gltf_looks import MaterialWriter
 from .gltf_placement import NodePlacement
 from .gltf_vertices import VertexSplit, split_vertices
 
@@ -333,6 +334,7 @@ def _fresh_document(baked: BakedScene, builder: BufferBuilder, fps: float) -> di
     node_of: dict[str, int] = {}
     placed: list[tuple[int, str, np.ndarray]] = []
     mesh_nodes = []
+    looks = MaterialWriter(doc, builder)
     for cache in baked.meshes:
         placement = cache.mesh.placement
         paths = (cache.mesh.prim_path,) if placement is None else placement.paths
@@ -348,6 +350,9 @@ def _fresh_document(baked: BakedScene, builder: BufferBuilder, fps: float) -> di
         name = cache.mesh.prim_path.rsplit("/", 1)[-1]
         mesh = {"name": name, "primitives": []}
         _add_cache_primitive(doc, builder, cache, mesh, None, baked.scene.source)
+        material = looks.material(cache.mesh)
+        if material is not None:
+            mesh["primitives"][-1]["material"] = material
         _finish_cache_mesh(mesh, times, baked.settings, fps, offset)
         doc.setdefault("meshes", []).append(mesh)
         doc["nodes"][parent]["mesh"] = len(doc["meshes"]) - 1

@@ -27,6 +27,7 @@ from ..model import (
     SkinnedMesh,
     StageInfo,
 )
+from .usd_looks import read_surface
 from .usd_primvars import read_corner_primvars
 
 PREDICATE = Usd.TraverseInstanceProxies()
@@ -97,6 +98,7 @@ def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
     cache = UsdSkel.Cache()
     meshes: list[SkinnedMesh] = []
     rigid: list[RigidPrim] = []
+    images: dict = {}
     roots = []
     for prim in stage.Traverse(PREDICATE):  # an iterative walk: safe at any depth
         if prim.GetPath().pathElementCount > MAX_PRIM_DEPTH:
@@ -118,7 +120,7 @@ def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
                     rigid.append(reader.read_rigid())
                 elif reader.is_point_based() and (skinning_query.HasJointInfluences()
                                                   or skinning_query.HasBlendShapes()):
-                    meshes.append(reader.read_points())
+                    meshes.append(reader.read_points(images))
                 else:
                     continue
                 baked.add(skinning_query.GetPrim().GetPath())
@@ -444,7 +446,9 @@ class _PrimReader:
                          local_xforms=np.array(locals_))
 
     # -- point-based prims ------------------------------------------------------------------
-    def read_points(self) -> SkinnedMesh:
+    def read_points(self, images: dict) -> SkinnedMesh:
+        """The prim as a ``SkinnedMesh``; ``images``: texture files read so far, shared
+        between prims."""
         point_based = UsdGeom.PointBased(self.prim)
         method = str(self.query.GetSkinningMethod())
         if method not in SKINNING_METHODS:
@@ -518,6 +522,7 @@ class _PrimReader:
             placement=self._placement(),
             primvars=() if kind != MESH else read_corner_primvars(
                 self.prim, counts, face_indices, num_points, first, self.error),
+            surface=read_surface(self.prim, images),
         )
 
     def _placement(self) -> Placement:
