@@ -132,7 +132,8 @@ class Reference:
         animated = self.channel(animation, node_index, "weights", t)
         if animated is not None:
             return np.asarray(animated, np.float64)
-        return np.asarray(node.weights or mesh.weights or [0.0] * count, np.float64)
+        return np.asarray(getattr(node, "weights", None) or mesh.weights or [0.0] * count,
+                          np.float64)
 
     def morphed_positions(self, node_index: int, primitive: int, t: float, *,
                           animation: int = 0) -> np.ndarray:

@@ -300,3 +300,101 @@ def test_metallic_and_roughness_from_two_files_are_named_in_one_warning(tmp_path
     assert _image_bytes(out, pbr.metallicRoughnessTexture)[0] == \
         (tmp_path / "packed.png").read_bytes()
     assert validator_errors(tmp_path / "out.glb") == []
+
+
+def _box(stage, path) -> UsdGeom.Mesh:
+    box = UsdGeom.Mesh.Define(stage, path)
+    box.CreatePointsAttr([Gf.Vec3f(x, y, z) for x in (0, 1) for y in (0, 1) for z in (0, 1)])
+    box.CreateFaceVertexCountsAttr([4] * 6)
+    box.CreateFaceVertexIndicesAttr([0, 1, 3, 2, 4, 6, 7, 5, 0, 4, 5, 1, 2, 3, 7, 6, 0, 2, 6,
+                                     4, 1, 5, 7, 3])
+    return box
+
+
+def _scene(mesh: UsdGeom.Mesh) -> None:
+    """Beside the arm: a static box under an animated /World/props, with UVs and a material,
+    and a box bound rigidly to the Hand joint."""
+    stage = mesh.GetPrim().GetStage()
+    props = UsdGeom.Xform.Define(stage, "/World/props")
+    translate = props.AddTranslateOp()
+    translate.Set(Gf.Vec3d(0, 0, 0), 1)
+    translate.Set(Gf.Vec3d(3, 1, 0), 10)
+    box = _box(stage, "/World/props/box")
+    box.AddRotateYOp().Set(30.0)
+    UsdGeom.PrimvarsAPI(box).CreatePrimvar(
+        "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying).Set(
+        Vt.Vec2fArray([Gf.Vec2f(u, v) for _ in range(6) for u, v in
+                       ((0, 0), (1, 0), (1, 1), (0, 1))]))
+    material = UsdShade.Material.Define(stage, "/World/Looks/paint")
+    surface = UsdShade.Shader.Define(stage, "/World/Looks/paint/surface")
+    surface.CreateIdAttr("UsdPreviewSurface")
+    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.2, 0.4, 0.6))
+    surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.25)
+    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(box.GetPrim()).Bind(material)
+    watch = _box(stage, "/World/arm/Watch")
+    binding = UsdSkel.BindingAPI.Apply(watch.GetPrim())
+    binding.CreateSkeletonRel().SetTargets(["/World/arm/Skel"])
+    binding.CreateJointIndicesPrimvar(constant=True).Set([2])
+    binding.CreateJointWeightsPrimvar(constant=True).Set([1.0])
+
+
+def test_static_and_rigid_meshes_cross_as_placed_nodes(tmp_path):
+    """The static box and the rigidly bound box land where usd-core puts them at every frame
+    (ComputeLocalToWorldTransform; for the rigid one after UsdSkel.BakeSkinning), in metres;
+    the static one keeps its UVs and material; the validator reports no errors."""
+    stage = _arm_stage(tmp_path / "shot.usda", _scene)
+    result = run_cli("bake", tmp_path / "shot.usda", tmp_path / "out.glb", "--method", "none",
+                     "--progress", "none", check=True)
+    assert "warning" not in result.stderr
+    assert validator_errors(tmp_path / "out.glb") == []
+    out = Reference(tmp_path / "out.glb")
+    nodes = {node.name: i for i, node in enumerate(out.gltf.nodes)}
+    box = out.gltf.meshes[out.gltf.nodes[nodes["box"]].mesh]
+    material = out.gltf.materials[box.primitives[0].material]
+    assert material.pbrMetallicRoughness.baseColorFactor == pytest.approx([0.2, 0.4, 0.6, 1])
+    assert material.pbrMetallicRoughness.roughnessFactor == 0.25
+    assert box.primitives[0].attributes.TEXCOORD_0 is not None
+    baked_layer = Sdf.Layer.CreateAnonymous(".usda")
+    baked_layer.TransferContent(stage.GetRootLayer())
+    baked = Usd.Stage.Open(baked_layer)
+    assert UsdSkel.BakeSkinning(baked.Traverse())
+    metres = UsdGeom.GetStageMetersPerUnit(stage)
+    times = UsdGeom.Mesh(baked.GetPrimAtPath(ARM)).GetPointsAttr().GetTimeSamples()
+    assert len(times) >= 2
+    for name, path, source in (("box", "/World/props/box", stage),
+                               ("Watch", "/World/arm/Watch", baked)):
+        mesh = UsdGeom.Mesh(source.GetPrimAtPath(path))
+        points = np.array(mesh.GetPointsAttr().Get(), np.float64)
+        (primitive,) = out.gltf.meshes[out.gltf.nodes[nodes[name]].mesh].primitives
+        for time in times:
+            world = np.array(mesh.ComputeLocalToWorldTransform(time))
+            expected = (points @ world[:3, :3] + world[3, :3]) * metres
+            shown = out.world_positions(nodes[name], 0, (time - 1) / 24)
+            if primitive.attributes.TEXCOORD_0 is None:
+                np.testing.assert_allclose(shown, expected, atol=1e-6)
+            else:  # split at the UV seams: compare each vertex with its own point
+                for vertex in shown:
+                    assert np.abs(expected - vertex).max(axis=1).min() < 1e-6
+    moved = out.world_positions(nodes["Watch"], 0, (times[-1] - 1) / 24) - \
+        out.world_positions(nodes["Watch"], 0, 0)
+    assert np.abs(moved).max() > 1e-3  # the rigid box follows its joint
+
+
+def test_split_vertices_decode_to_the_same_bytes_in_farm_chunks(tmp_path):
+    """Issue 13 item 17 with seams: the split depends on topology and UVs only, so frames
+    1-4 and 5-10 baked apart decode to the bytes of one 1-10 bake."""
+    from test_gltf_write import spec_decoded_frames
+
+    _arm_stage(tmp_path / "shot.usda", _seamed)
+    whole, first, second = (tmp_path / f"{n}.glb" for n in ("whole", "first", "second"))
+    for target, frames in ((whole, "1-10"), (first, "1-4"), (second, "5-10")):
+        run_cli("bake", tmp_path / "shot.usda", target, "--frames", frames, "--progress",
+                "none", "-q", check=True)
+    whole_frames = spec_decoded_frames(whole)
+    chunked = spec_decoded_frames(first)
+    for name, frames in spec_decoded_frames(second).items():
+        chunked[name] = chunked[name] + frames
+    assert whole_frames.keys() == chunked.keys() and whole_frames
+    for name, frames in whole_frames.items():
+        assert len(frames) == 10 and frames == chunked[name], name

@@ -37,7 +37,7 @@ from .formats import (
     write_rig,
     write_scene,
 )
-from .formats.gltf_looks import looks_warnings
+from .formats.gltf_looks import gltf_scene_warnings
 from .frames import MAX_FRAMES, frame_cap_problem
 from .model import HYBRID, MESH, BakedScene, MeshCache, Scene, SkinnedMesh, mesh_problem
 from .report import BakeReport, MeshReport
@@ -274,11 +274,8 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
                         rigid_prims=[r.prim_path for r in scene.rigid_prims],
                         warnings=list(scene.warnings))
     report.warnings.extend(_ignored_options(scene, options))
-    if scene.rigid_prims and format_of(target, for_writing=True).name == "gltf":
-        report.warnings.append(f"{len(scene.rigid_prims)} rigidly bound prim(s) have no mesh "
-                               "geometry and are not written to glTF")
     if format_of(target, for_writing=True).name == "gltf":
-        report.warnings.extend(looks_warnings(scene.meshes))
+        report.warnings.extend(gltf_scene_warnings(scene))
     degenerate = degenerate_meshes(scene) if options.corrects else {}
     report.warnings.extend(f"{prim}: baked as skinned (uncorrected): {reason}"
                            for prim, reason in degenerate.items())

@@ -306,16 +306,48 @@ def mesh_problem(mesh: SkinnedMesh) -> str | None:
 
 
 @dataclass(frozen=True, eq=False)
+class StaticGeometry:
+    """A mesh's shape as authored, for a prim that only moves as a whole (rigidly bound or not
+    skinned at all): ``points`` (V, 3) float32, polygons, vertex normals or None, and the looks
+    (``SkinnedMesh.primvars``, ``SkinnedMesh.surface``)."""
+
+    points: np.ndarray
+    face_vertex_counts: np.ndarray
+    face_vertex_indices: np.ndarray
+    normals: np.ndarray | None = None
+    primvars: tuple[CornerPrimvar, ...] = ()
+    surface: Surface | None = None
+
+    def __post_init__(self) -> None:
+        fix = object.__setattr__
+        fix(self, "points", _frozen(self.points, np.float32, (-1, 3), "points"))
+        fix(self, "face_vertex_counts",
+            _frozen(self.face_vertex_counts, np.int32, (-1,), "face_vertex_counts"))
+        fix(self, "face_vertex_indices",
+            _frozen(self.face_vertex_indices, np.int32, (-1,), "face_vertex_indices"))
+        fix(self, "normals", _frozen(self.normals, np.float32, (len(self.points), 3), "normals"))
+
+    @property
+    def num_points(self) -> int:
+        return len(self.points)
+
+
+@dataclass(frozen=True, eq=False)
 class RigidPrim:
-    """A rigidly skinned prim (one influence set for the whole prim): it moves, never deforms.
+    """A prim that moves, never deforms: rigidly skinned (one influence set for the whole
+    prim), or, in ``Scene.static_prims``, not skinned at all.
 
     ``local_xforms`` (T, 4, 4): the prim's transform relative to its parent at each time,
-    the value a point cache authors on it (usdskel.md §4, "Rigid prims").
+    the value a point cache authors on it (usdskel.md §4, "Rigid prims"). ``placement``: its
+    ancestors and itself, the last with ``local_xforms`` (None: unknown); ``geometry``: its
+    mesh, when it is one.
     """
 
     prim_path: str
     times: np.ndarray
     local_xforms: np.ndarray
+    placement: Placement | None = None
+    geometry: StaticGeometry | None = None
 
     def __post_init__(self) -> None:
         t = len(self.times)
@@ -350,6 +382,7 @@ class Scene:
     # The reader's parsed, validated input (format-specific), for a writer that rewrites its
     # own format's input without reading the files a second time.
     source_data: object = None
+    static_prims: tuple[RigidPrim, ...] = ()  # unskinned meshes, for writers that carry them
 
 
 @dataclass(frozen=True, eq=False)

@@ -11,8 +11,9 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from ..model import TEXCOORD, SkinnedMesh, Surface, TextureImage, TextureRef
+from ..model import TEXCOORD, Scene, SkinnedMesh, StaticGeometry, Surface, TextureImage, TextureRef
 from .gltf_builder import BufferBuilder
+from .gltf_placement import placement_problem
 
 WRAPS = {"repeat": 10497, "mirror": 33648, "clamp": 33071, "useMetadata": 10497}
 # UsdPreviewSurface's own defaults where glTF's differ.
@@ -156,12 +157,12 @@ def gltf_material(surface: Surface, texcoords: list[str]) -> tuple[dict, list[tu
     return material, losses
 
 
-def texcoord_names(mesh: SkinnedMesh) -> list[str]:
+def texcoord_names(mesh: SkinnedMesh | StaticGeometry) -> list[str]:
     """The primvars the mesh's TEXCOORD_n hold, in order."""
     return [p.name for p in mesh.primvars if p.role == TEXCOORD]
 
 
-def looks_warnings(meshes: Iterable[SkinnedMesh]) -> list[str]:
+def looks_warnings(meshes: Iterable[SkinnedMesh | StaticGeometry]) -> list[str]:
     """One warning per kind of loss: how many materials, and which inputs or files."""
     kinds: dict[str, tuple[set, set]] = {}
     for mesh in meshes:
@@ -175,6 +176,26 @@ def looks_warnings(meshes: Iterable[SkinnedMesh]) -> list[str]:
             for kind, (materials, details) in kinds.items()]
 
 
+def gltf_scene_warnings(scene: Scene) -> list[str]:
+    """What a glTF output of ``scene`` leaves out: looks that do not map, rigid prims
+    without a mesh (nodes only) or without a placement (not written)."""
+    rigid = scene.rigid_prims
+    warnings = []
+    unplaced = [p for p in rigid if p.placement is None]
+    if unplaced:
+        warnings.append(f"{len(unplaced)} rigidly bound prim(s) are not written to glTF")
+    moving = [p for p in (*rigid, *scene.static_prims) if p.placement is not None]
+    for problem in filter(None, map(placement_problem, (p.placement for p in moving))):
+        warnings.append(f"{problem}; not written to glTF")
+    shapeless = [p for p in rigid if p.placement is not None and p.geometry is None
+                 and placement_problem(p.placement) is None]
+    if shapeless:
+        warnings.append(f"{len(shapeless)} rigidly bound prim(s) are not meshes: written to "
+                        "glTF as animated nodes without geometry")
+    geometry = [p.geometry for p in (*rigid, *scene.static_prims) if p.geometry is not None]
+    return warnings + looks_warnings([*scene.meshes, *geometry])
+
+
 class MaterialWriter:
     """Adds materials, textures, samplers and embedded images to a document, each once."""
 
@@ -185,7 +206,7 @@ class MaterialWriter:
         self._samplers: dict[tuple[int, int], int] = {}
         self._textures: dict[tuple[int, int], int] = {}
 
-    def material(self, mesh: SkinnedMesh) -> int | None:
+    def material(self, mesh: SkinnedMesh | StaticGeometry) -> int | None:
         """The index of the mesh's material (None: no surface bound)."""
         if mesh.surface is None:
             return None

@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..model import Placement
 from .gltf_accessors import AccessorReader
 from .gltf_animation import AnimationSampler, global_xforms, node_parents
 from .gltf_file import GltfFile
@@ -65,3 +66,31 @@ class NodePlacement:
             return local, turned
 
         return convert
+
+
+def animated_transform_problem(local: np.ndarray) -> str | None:
+    """Why glTF cannot animate the (T, 4, 4) local transforms as translation, rotation and
+    scale (a zero scale or a shear at some frame), or None."""
+    scale = max(float(np.abs(local).max()), 1.0)
+    if np.allclose(local, local[0], rtol=0, atol=1e-12 * scale):
+        return None
+    linear = local[:, :3, :3]
+    scales = np.linalg.norm(linear, axis=2)
+    if not (scales > 1e-12 * scale).all():
+        return "an animated transform has a zero scale: glTF cannot animate it"
+    rotations = linear / scales[:, :, None]
+    off = np.abs(rotations @ np.swapaxes(rotations, 1, 2) - np.eye(3)).max(axis=(1, 2))
+    if (off > 1e-6).any():
+        return ("an animated transform has a shear (at frame index "
+                f"{int(np.argmax(off > 1e-6))}): glTF animates translation, rotation and "
+                "scale only")
+    return None
+
+
+def placement_problem(placement: Placement) -> str | None:
+    """The first of the chain's transforms glTF cannot animate, as ``path: problem``."""
+    for path, local in zip(placement.paths, placement.local_xforms):
+        problem = animated_transform_problem(local)
+        if problem is not None:
+            return f"{path}: {problem}"
+    return None

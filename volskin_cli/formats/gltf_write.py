@@ -39,13 +39,21 @@ except ImportError:  # not POSIX: no folder lock (see _folder_lock)
 
 from .._atomic import atomic_outputs
 from ..errors import InputError
-from ..model import COLOR, MESH, TEXCOORD, BakedScene, MeshCache, SkinnedMesh
+from ..model import (
+    COLOR,
+    MESH,
+    TEXCOORD,
+    BakedScene,
+    CornerPrimvar,
+    MeshCache,
+    StaticGeometry,
+)
 from .gltf_builder import BufferBuilder, triangulate
 from .gltf_compact import compact
 from .gltf_correctives import write_correctives
 from .gltf_file import GltfFile
 from .gltf_looks import MaterialWriter
-from .gltf_placement import NodePlacement
+from .gltf_placement import NodePlacement, animated_transform_problem, placement_problem
 from .gltf_vertices import VertexSplit, split_vertices
 
 ANIMATION_NAME = "volskin"
@@ -325,19 +333,22 @@ def _fresh_document(baked: BakedScene, builder: BufferBuilder, fps: float) -> di
     doc = {"asset": {"version": "2.0", "generator": "volskin"}, "scene": 0,
            "scenes": [{"nodes": [0]}], "nodes": [root]}
     builder.bind(doc)
-    if not baked.meshes:
+    prims = [p for p in (*baked.scene.rigid_prims, *baked.scene.static_prims)
+             if p.placement is not None and placement_problem(p.placement) is None]
+    if not baked.meshes and not prims:
         return doc
-    times = baked.meshes[0].times
+    times = baked.meshes[0].times if baked.meshes else prims[0].times
     start = stage.start_time_code
     offset = start if start is not None and math.isfinite(start) else \
         _finite_times(times)[0]
     node_of: dict[str, int] = {}
-    placed: list[tuple[int, str, np.ndarray]] = []
+    placed: list[tuple[int, str, np.ndarray, np.ndarray]] = []
     mesh_nodes = []
     looks = MaterialWriter(doc, builder)
-    for cache in baked.meshes:
-        placement = cache.mesh.placement
-        paths = (cache.mesh.prim_path,) if placement is None else placement.paths
+
+    def chain(prim_path: str, placement, node_times: np.ndarray) -> int:
+        """The node of ``prim_path``, creating it and its ancestors' nodes as needed."""
+        paths = (prim_path,) if placement is None else placement.paths
         parent = 0
         for k, path in enumerate(paths):
             if path not in node_of:
@@ -345,8 +356,12 @@ def _fresh_document(baked: BakedScene, builder: BufferBuilder, fps: float) -> di
                 node_of[path] = len(doc["nodes"]) - 1
                 doc["nodes"][parent].setdefault("children", []).append(node_of[path])
                 if placement is not None:
-                    placed.append((node_of[path], path, placement.local_xforms[k]))
+                    placed.append((node_of[path], path, placement.local_xforms[k], node_times))
             parent = node_of[path]
+        return parent
+
+    for cache in baked.meshes:
+        parent = chain(cache.mesh.prim_path, cache.mesh.placement, times)
         name = cache.mesh.prim_path.rsplit("/", 1)[-1]
         mesh = {"name": name, "primitives": []}
         _add_cache_primitive(doc, builder, cache, mesh, None, baked.scene.source)
@@ -357,38 +372,80 @@ def _fresh_document(baked: BakedScene, builder: BufferBuilder, fps: float) -> di
         doc.setdefault("meshes", []).append(mesh)
         doc["nodes"][parent]["mesh"] = len(doc["meshes"]) - 1
         mesh_nodes.append(parent)
+    for prim in prims:
+        node = chain(prim.prim_path, prim.placement, prim.times)
+        primitive = None if prim.geometry is None else \
+            _static_primitive(builder, prim.geometry, looks)
+        if primitive is not None and "mesh" not in doc["nodes"][node]:
+            doc.setdefault("meshes", []).append(
+                {"name": prim.prim_path.rsplit("/", 1)[-1], "primitives": [primitive]})
+            doc["nodes"][node]["mesh"] = len(doc["meshes"]) - 1
     animation = _cache_animation(builder, times, fps, offset, mesh_nodes)
-    keys = animation["samplers"][0]["input"]
-    for node, path, local in placed:
-        _place_node(doc["nodes"], node, local, builder, animation, keys,
+    keys_of: dict[bytes, int] = {}
+    if mesh_nodes:
+        keys_of[times.tobytes()] = animation["samplers"][0]["input"]
+
+    def keys(node_times: np.ndarray) -> int:
+        if node_times.tobytes() not in keys_of:
+            seconds = ((_finite_times(node_times) - offset) / fps).astype(np.float32)
+            keys_of[node_times.tobytes()] = builder.add_accessor(seconds, bounds=True)
+        return keys_of[node_times.tobytes()]
+
+    for node, path, local, node_times in placed:
+        _place_node(doc["nodes"], node, local, builder, animation,
+                    lambda node_times=node_times: keys(node_times),
                     lambda problem, path=path: InputError(baked.scene.source, problem,
                                                           prim=path))
-    doc["animations"] = [animation]
+    if animation["channels"]:
+        doc["animations"] = [animation]
     return doc
 
 
+def _static_primitive(builder: BufferBuilder, geometry: StaticGeometry,
+                      looks: MaterialWriter) -> dict | None:
+    """A mesh that only moves as a whole, as authored (None when it has no triangle)."""
+    split, attributes_of_looks = _corner_attributes(
+        geometry.num_points, geometry.face_vertex_indices, geometry.primvars)
+    triangles = triangulate(geometry.face_vertex_counts, geometry.face_vertex_indices
+                            if split is None else split.corners)
+    if not len(triangles):
+        return None
+    source = slice(None) if split is None else split.source
+    attributes = {"POSITION": builder.add_accessor(geometry.points[source], target="vertex",
+                                                   bounds=True)}
+    if geometry.normals is not None:
+        attributes["NORMAL"] = builder.add_accessor(
+            _unit(np.asarray(geometry.normals, np.float64)[source]), target="vertex")
+    for name, values in attributes_of_looks.items():
+        attributes[name] = builder.add_accessor(values, target="vertex")
+    primitive = {"mode": 4, "attributes": attributes,
+                 "indices": builder.add_accessor(triangles.astype(np.uint32).ravel(),
+                                                 target="index")}
+    material = looks.material(geometry)
+    if material is not None:
+        primitive["material"] = material
+    return primitive
+
+
 def _place_node(nodes: list[dict], index: int, local: np.ndarray, builder: BufferBuilder,
-                animation: dict, keys: int, error) -> None:
+                animation: dict, keys, error) -> None:
     """Give node ``index`` the (T, 4, 4) local transforms: a matrix when they never change,
-    else translation, rotation and scale, the changing ones animated (LINEAR at the cache's
-    keys); ``error(problem)`` names the prim when glTF cannot animate the transform."""
+    else translation, rotation and scale, the changing ones animated (LINEAR at the key times
+    accessor ``keys()``); ``error(problem)`` names the prim when glTF cannot animate the
+    transform."""
     node = nodes[index]
     scale = max(float(np.abs(local).max()), 1.0)
     if np.allclose(local, local[0], rtol=0, atol=1e-12 * scale):
         if not np.allclose(local[0], np.eye(4), rtol=0, atol=1e-12):
             node["matrix"] = [float(v) for v in local[0].ravel()]
         return
+    problem = animated_transform_problem(local)
+    if problem is not None:
+        raise error(problem)
     linear = local[:, :3, :3]
     scales = np.linalg.norm(linear, axis=2)
     scales[:, 0] *= np.sign(np.linalg.det(linear))
-    if not (np.abs(scales) > 1e-12 * scale).all():
-        raise error("an animated transform has a zero scale: glTF cannot animate it")
     rotations = linear / scales[:, :, None]
-    off = np.abs(rotations @ np.swapaxes(rotations, 1, 2) - np.eye(3)).max(axis=(1, 2))
-    if (off > 1e-6).any():
-        raise error("an animated transform has a shear (at frame index "
-                    f"{int(np.argmax(off > 1e-6))}): glTF animates translation, rotation and "
-                    "scale only")
     parts = {"translation": local[:, 3, :3], "rotation": _quaternions(rotations),
              "scale": scales}
     defaults = {"translation": [0, 0, 0], "rotation": [0, 0, 0, 1], "scale": [1, 1, 1]}
@@ -397,7 +454,7 @@ def _place_node(nodes: list[dict], index: int, local: np.ndarray, builder: Buffe
             if not np.allclose(values[0], defaults[path], rtol=0, atol=1e-12):
                 node[path] = [float(v) for v in values[0]]
             continue
-        animation["samplers"].append({"input": keys, "interpolation": "LINEAR",
+        animation["samplers"].append({"input": keys(), "interpolation": "LINEAR",
                                       "output": builder.add_accessor(values.astype(np.float32))})
         animation["channels"].append({"sampler": len(animation["samplers"]) - 1,
                                       "target": {"node": index, "path": path}})
@@ -442,7 +499,8 @@ def _add_cache_primitive(doc: dict, builder: BufferBuilder, cache: MeshCache, me
     """Append one cache primitive to ``mesh``: the base shape and a morph target per frame,
     in the node's own space (``to_local(points, normals, frame)``; None: as baked)."""
     source_mesh = cache.mesh
-    split, looks = _corner_attributes(source_mesh)
+    split, looks = _corner_attributes(source_mesh.num_points, source_mesh.face_vertex_indices,
+                                      source_mesh.primvars if source_mesh.kind == MESH else ())
     source = slice(None) if split is None else split.source
     primitive = _primitive(doc, builder, cache, None if split is None else split.corners)
     attributes = primitive["attributes"]
@@ -522,17 +580,18 @@ def _check_finite(source: Path, cache: MeshCache, frame: int | None,
                              "was written)", prim=cache.mesh.prim_path)
 
 
-def _corner_attributes(mesh: SkinnedMesh) -> tuple[VertexSplit | None, dict[str, np.ndarray]]:
+def _corner_attributes(num_points: int, face_indices: np.ndarray,
+                       primvars: tuple[CornerPrimvar, ...]
+                       ) -> tuple[VertexSplit | None, dict[str, np.ndarray]]:
     """The vertex split the mesh's corner primvars need (None: one vertex per point) and the
     glTF attributes they become: texture coordinates as ``TEXCOORD_n`` with v flipped (glTF's
     origin is the image's top left, USD's its bottom left), displayColor and displayOpacity as
     ``COLOR_0`` (RGB, or RGBA with the opacity; white where only the opacity is authored)."""
-    if not mesh.primvars or mesh.kind != MESH:
+    if not primvars:
         return None, {}
-    split = split_vertices(mesh.num_points, mesh.face_vertex_indices,
-                           np.hstack([p.values for p in mesh.primvars]))
+    split = split_vertices(num_points, face_indices, np.hstack([p.values for p in primvars]))
     columns, start = {}, 0
-    for primvar in mesh.primvars:
+    for primvar in primvars:
         width = primvar.values.shape[1]
         columns[primvar.name, primvar.role] = split.values[:, start:start + width]
         start += width

@@ -8,6 +8,7 @@ what a USD renderer would look up.
 
 from __future__ import annotations
 
+import os
 from pathlib import PurePosixPath
 
 from pxr import Ar, Sdf, Usd, UsdShade
@@ -120,6 +121,9 @@ def _image(asset: Sdf.AssetPath, images: dict[str, TextureImage], problems: list
     suffix = PurePosixPath(name.rstrip("]")).suffix.lower()
     if suffix not in MIME_TYPES:
         problems.append(f"{input_name}: texture {name} is not PNG or JPEG")
+        return None
+    if os.path.exists(resolved) and not os.path.isfile(resolved):  # a FIFO or device
+        problems.append(f"{input_name}: texture file {asset.path} is not a regular file")
         return None
     stream = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved))
     if stream is None or stream.GetSize() > MAX_IMAGE_BYTES:

@@ -29,6 +29,7 @@ from ..model import (
 )
 from .usd_looks import read_surface
 from .usd_primvars import read_corner_primvars
+from .usd_static import placement_of, read_geometry, read_static_prims
 
 PREDICATE = Usd.TraverseInstanceProxies()
 NORMAL_INTERPOLATIONS = (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying)
@@ -69,7 +70,8 @@ def read_usd(path: Path, *, frames: Sequence[float] | None = None,
     warnings = _check_composition(path, stage, allow_missing_layers)
     try:
         info = _stage_info(path, stage)
-        meshes, rigid = _read_skinned(path, stage, frames, max_frames)
+        meshes, rigid, static, static_warnings = _read_skinned(path, stage, frames,
+                                                               max_frames)
         files = tuple(Path(layer.realPath) for layer in stage.GetUsedLayers() if layer.realPath)
     except Tf.ErrorException as error:
         raise InputError(path, f"USD error while reading ({native_message(error)})") from None
@@ -77,7 +79,8 @@ def read_usd(path: Path, *, frames: Sequence[float] | None = None,
         raise InputError(path, "nothing to bake: no skinned prim under a SkelRoot")
     return Scene(
         source=path, format="usd", meshes=tuple(meshes), rigid_prims=tuple(rigid),
-        stage=info, files=files, warnings=tuple(warnings),
+        stage=info, files=files, warnings=tuple(warnings + static_warnings),
+        static_prims=tuple(static),
     )
 
 
@@ -94,11 +97,14 @@ def _check_composition(path: Path, stage: Usd.Stage, allow_missing: bool) -> lis
 
 
 def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
-                  max_frames: int) -> tuple[list[SkinnedMesh], list[RigidPrim]]:
+                  max_frames: int):
+    """The skinned and rigid prims under every SkelRoot, then every other mesh (placed at the
+    first prim's times) and warnings for meshes left out."""
     cache = UsdSkel.Cache()
     meshes: list[SkinnedMesh] = []
     rigid: list[RigidPrim] = []
     images: dict = {}
+    skinned: set[Sdf.Path] = set()
     roots = []
     for prim in stage.Traverse(PREDICATE):  # an iterative walk: safe at any depth
         if prim.GetPath().pathElementCount > MAX_PRIM_DEPTH:
@@ -117,7 +123,7 @@ def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
                 reader = _PrimReader(path, stage, binding.GetSkeleton().GetPrim(), skel_query,
                                      skinning_query, frames, max_frames)
                 if skinning_query.HasJointInfluences() and skinning_query.IsRigidlyDeformed():
-                    rigid.append(reader.read_rigid())
+                    rigid.append(reader.read_rigid(images))
                 elif reader.is_point_based() and (skinning_query.HasJointInfluences()
                                                   or skinning_query.HasBlendShapes()):
                     meshes.append(reader.read_points(images))
@@ -125,7 +131,11 @@ def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
                     continue
                 baked.add(skinning_query.GetPrim().GetPath())
         _check_unbaked(path, root.GetPrim(), baked)
-    return meshes, rigid
+        skinned |= baked
+    first = meshes[0] if meshes else rigid[0] if rigid else None
+    static, warnings = ([], []) if first is None else read_static_prims(
+        path, stage, PREDICATE, skinned, first.times, images)
+    return meshes, rigid, static, warnings
 
 
 def _check_unbaked(path: Path, root: Usd.Prim, baked: set[Sdf.Path]) -> None:
@@ -429,7 +439,9 @@ class _PrimReader:
         return world
 
     # -- rigid prims ------------------------------------------------------------------------
-    def read_rigid(self) -> RigidPrim:
+    def read_rigid(self, images: dict) -> RigidPrim:
+        """The prim's transforms; its mesh (if it is one) and placement for writers that
+        rebuild the scene (``images``: texture files read so far)."""
         locals_ = []
         for time in self.sample_times:
             xforms, _ = self._skinning_xforms(time)
@@ -442,8 +454,15 @@ class _PrimReader:
             parent_world = (self._world(xf_cache, parent, invertible=True)
                             if parent and not parent.IsPseudoRoot() else Gf.Matrix4d(1))
             locals_.append(_matrix(skinned * skel_world * parent_world.GetInverse()))
+        placement = self._placement()
+        chain = placement.local_xforms.copy()
+        chain[-1] = locals_
+        geometry = read_geometry(self.path, self.prim, self.sample_times[0], images) \
+            if self.prim.IsA(UsdGeom.Mesh) else None
         return RigidPrim(prim_path=self.prim_path, times=self.times,
-                         local_xforms=np.array(locals_))
+                         local_xforms=np.array(locals_),
+                         placement=Placement(paths=placement.paths, local_xforms=chain),
+                         geometry=geometry)
 
     # -- point-based prims ------------------------------------------------------------------
     def read_points(self, images: dict) -> SkinnedMesh:
@@ -526,21 +545,7 @@ class _PrimReader:
         )
 
     def _placement(self) -> Placement:
-        """The prim and its ancestors (up to the root, or to the nearest one that resets the
-        transform stack), each with its local transform at every sample time."""
-        chain = []
-        for prim in _ancestors(self.prim):
-            chain.append(prim)
-            if prim.IsA(UsdGeom.Xformable) and UsdGeom.Xformable(prim).GetResetXformStack():
-                break
-        locals_ = np.empty((len(chain), len(self.sample_times), 4, 4))
-        for t, time in enumerate(self.sample_times):
-            xf_cache = UsdGeom.XformCache(time)
-            for k, prim in enumerate(chain):
-                locals_[k, t] = _matrix(xf_cache.GetLocalTransformation(prim)[0]) \
-                    if prim.IsA(UsdGeom.Xformable) else np.eye(4)
-        return Placement(paths=tuple(str(p.GetPath()) for p in reversed(chain)),
-                         local_xforms=locals_[::-1])
+        return placement_of(self.prim, self.sample_times)
 
     def _influences(self, num_points: int, time: Usd.TimeCode) -> tuple[np.ndarray, np.ndarray]:
         """(V, K) indices and weights; K = 0 for prims deformed by blend shapes only."""

@@ -1,0 +1,97 @@
+"""Read what moves only as a whole: prim placements, and the meshes no skeleton deforms.
+
+A glTF output rebuilds the scene around the baked characters, so it needs the unskinned
+meshes too (props, sets), each with its ancestors' transforms at the bake's times, and the
+geometry of rigidly bound meshes. A malformed unskinned mesh is left out with a warning: it
+never stops the bake of the characters.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from pxr import Sdf, Usd, UsdGeom
+
+from ..errors import InputError
+from ..model import Placement, RigidPrim, StaticGeometry
+from .usd_looks import read_surface
+from .usd_primvars import read_corner_primvars
+
+VERTEX_NORMALS = (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying)
+
+
+def placement_of(prim: Usd.Prim, times: list[Usd.TimeCode]) -> Placement:
+    """The prim and its ancestors (up to the root, or to the nearest one that resets the
+    transform stack), each with its local transform at every time."""
+    chain = []
+    while prim and not prim.IsPseudoRoot():
+        chain.append(prim)
+        if prim.IsA(UsdGeom.Xformable) and UsdGeom.Xformable(prim).GetResetXformStack():
+            break
+        prim = prim.GetParent()
+    locals_ = np.empty((len(chain), len(times), 4, 4))
+    for t, time in enumerate(times):
+        xf_cache = UsdGeom.XformCache(time)
+        for k, link in enumerate(chain):
+            locals_[k, t] = np.array(xf_cache.GetLocalTransformation(link)[0]) \
+                if link.IsA(UsdGeom.Xformable) else np.eye(4)
+    return Placement(paths=tuple(str(p.GetPath()) for p in reversed(chain)),
+                     local_xforms=locals_[::-1])
+
+
+def read_geometry(path: Path, prim: Usd.Prim, time: Usd.TimeCode,
+                  images: dict) -> StaticGeometry:
+    """The mesh at ``time``: points, polygons, vertex normals, UVs, colours, material."""
+    def error(problem: str) -> InputError:
+        return InputError(path, problem, prim=str(prim.GetPath()))
+
+    mesh = UsdGeom.Mesh(prim)
+    points = np.array(mesh.GetPointsAttr().Get(time) or [], np.float32).reshape(-1, 3)
+    counts = np.array(mesh.GetFaceVertexCountsAttr().Get(time) or [], np.int32)
+    indices = np.array(mesh.GetFaceVertexIndicesAttr().Get(time) or [], np.int32)
+    if not np.isfinite(points).all():
+        raise error("points are not finite")
+    if (counts < 0).any() or counts.sum(dtype=np.int64) != len(indices):
+        raise error("faceVertexCounts do not add up to faceVertexIndices")
+    if ((indices < 0) | (indices >= len(points))).any():
+        raise error("faceVertexIndices refer to points that do not exist")
+    normals = None
+    if mesh.GetNormalsInterpolation() in VERTEX_NORMALS:
+        authored = mesh.GetNormalsAttr().Get(time)
+        if authored is not None and len(authored) == len(points):
+            normals = np.array(authored, np.float32)
+            if not np.isfinite(normals).all():
+                normals = None
+    return StaticGeometry(
+        points=points, face_vertex_counts=counts, face_vertex_indices=indices,
+        normals=normals,
+        primvars=read_corner_primvars(prim, counts, indices, len(points), time, error),
+        surface=read_surface(prim, images))
+
+
+def read_static_prims(path: Path, stage: Usd.Stage, predicate, skinned: set[Sdf.Path],
+                      times: np.ndarray, images: dict) -> tuple[list[RigidPrim], list[str]]:
+    """Every renderable mesh that is not skinned, placed at ``times``; warnings for the ones
+    left out."""
+    samples = [Usd.TimeCode(float(t)) for t in times]
+    prims, warnings = [], []
+    for prim in stage.Traverse(predicate):
+        if not prim.IsA(UsdGeom.Mesh) or prim.GetPath() in skinned:
+            continue
+        imageable = UsdGeom.Imageable(prim)
+        if imageable.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
+            continue
+        try:
+            geometry = read_geometry(path, prim, samples[0], images)
+        except InputError as problem:
+            warnings.append(f"{prim.GetPath()}: not written to glTF: {problem.problem}")
+            continue
+        placement = placement_of(prim, samples)
+        if not np.isfinite(placement.local_xforms).all():
+            warnings.append(f"{prim.GetPath()}: not written to glTF: xformOps are not finite")
+            continue
+        prims.append(RigidPrim(prim_path=str(prim.GetPath()), times=times,
+                               local_xforms=placement.local_xforms[-1], placement=placement,
+                               geometry=geometry))
+    return prims, warnings
