@@ -398,3 +398,67 @@ def test_split_vertices_decode_to_the_same_bytes_in_farm_chunks(tmp_path):
     assert whole_frames.keys() == chunked.keys() and whole_frames
     for name, frames in whole_frames.items():
         assert len(frames) == 10 and frames == chunked[name], name
+
+
+def _cameras_and_lights(mesh: UsdGeom.Mesh) -> None:
+    from pxr import UsdLux
+
+    stage = mesh.GetPrim().GetStage()
+    camera = UsdGeom.Camera.Define(stage, "/World/shot/cam")
+    camera.AddTranslateOp().Set(Gf.Vec3d(0, 100, 500))
+    camera.CreateFocalLengthAttr(50)
+    camera.CreateHorizontalApertureAttr(36)
+    camera.CreateVerticalApertureAttr(24)
+    camera.CreateClippingRangeAttr(Gf.Vec2f(1, 1000))
+    ortho = UsdGeom.Camera.Define(stage, "/World/shot/top")
+    ortho.CreateProjectionAttr(UsdGeom.Tokens.orthographic)
+    ortho.CreateHorizontalApertureAttr(200)
+    ortho.CreateVerticalApertureAttr(100)
+    UsdLux.DistantLight.Define(stage, "/World/lights/sun").CreateIntensityAttr(3)
+    spot = UsdLux.SphereLight.Define(stage, "/World/lights/spot")
+    spot.CreateColorAttr(Gf.Vec3f(1, 0.5, 0.25))
+    spot.CreateIntensityAttr(2)
+    spot.CreateExposureAttr(1)
+    shaping = UsdLux.ShapingAPI.Apply(spot.GetPrim())
+    shaping.CreateShapingConeAngleAttr(30)
+    shaping.CreateShapingConeSoftnessAttr(0.5)
+    UsdLux.RectLight.Define(stage, "/World/lights/panel")
+
+
+def test_cameras_and_lights_cross_where_gltf_has_them(tmp_path):
+    """USD cameras become glTF cameras (yfov = 2·atan(vertical aperture / 2·focal length),
+    clipping in metres, orthographic magnifications = half the apertures) on nodes placed like
+    the prims; distant and sphere lights (shaped: spot) become KHR_lights_punctual lights;
+    a rect light is named in one warning."""
+    import math
+
+    stage = _arm_stage(tmp_path / "shot.usda", _cameras_and_lights)
+    result = run_cli("bake", tmp_path / "shot.usda", tmp_path / "out.glb", "--method", "none",
+                     "--progress", "none", check=True)
+    assert [line for line in result.stderr.splitlines() if "warning" in line] == [
+        "volskin: warning: 1 light(s) of a kind KHR_lights_punctual lacks (it has directional, "
+        "point and spot) are not written: RectLight"]
+    assert validator_errors(tmp_path / "out.glb") == []
+    out = Reference(tmp_path / "out.glb")
+    metres = UsdGeom.GetStageMetersPerUnit(stage)
+    nodes = {node.name: node for node in out.gltf.nodes}
+    assert "panel" not in nodes
+    perspective = out.gltf.cameras[nodes["cam"].camera]
+    assert perspective.type == "perspective"
+    assert perspective.perspective.yfov == pytest.approx(2 * math.atan(24 / 100))
+    assert perspective.perspective.aspectRatio == pytest.approx(1.5)
+    assert (perspective.perspective.znear, perspective.perspective.zfar) == \
+        pytest.approx((1 * metres, 1000 * metres))
+    top = out.gltf.cameras[nodes["top"].camera]
+    assert (top.orthographic.xmag, top.orthographic.ymag) == pytest.approx((10 * metres,
+                                                                            5 * metres))
+    index = {node.name: i for i, node in enumerate(out.gltf.nodes)}
+    world = out.global_(index["cam"], 0, 0.0)
+    assert world[:3, 3] == pytest.approx(np.array([0, 100, 500]) * metres)
+    lights = out.gltf.extensions["KHR_lights_punctual"]["lights"]
+    sun = lights[nodes["sun"].extensions["KHR_lights_punctual"]["light"]]
+    assert (sun["type"], sun["intensity"]) == ("directional", 3)
+    spot = lights[nodes["spot"].extensions["KHR_lights_punctual"]["light"]]
+    assert (spot["type"], spot["intensity"], spot["color"]) == ("spot", 4, [1, 0.5, 0.25])
+    assert spot["spot"]["outerConeAngle"] == pytest.approx(math.radians(30))
+    assert spot["spot"]["innerConeAngle"] == pytest.approx(math.radians(15))

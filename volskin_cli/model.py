@@ -332,6 +332,32 @@ class StaticGeometry:
         return len(self.points)
 
 
+@dataclass(frozen=True)
+class Camera:
+    """A camera looking down its −Z, +Y up: ``projection`` ``perspective`` (``vertical_fov``
+    in radians) or ``orthographic`` (``half_height``, scene units); ``aspect`` width over
+    height; clipping planes in scene units."""
+
+    projection: str
+    aspect: float
+    near: float
+    far: float
+    vertical_fov: float = 0.0
+    half_height: float = 0.0
+
+
+@dataclass(frozen=True)
+class Light:
+    """A light in its prim's space, shining down −Z where it has a direction: ``kind`` the
+    source's type (``DistantLight``, ``SphereLight``, ...); ``intensity`` with exposure applied;
+    ``cone`` (outer, inner) half-angles in radians for a shaped (spot) light, else None."""
+
+    kind: str
+    color: tuple[float, float, float]
+    intensity: float
+    cone: tuple[float, float] | None = None
+
+
 @dataclass(frozen=True, eq=False)
 class RigidPrim:
     """A prim that moves, never deforms: rigidly skinned (one influence set for the whole
@@ -339,8 +365,8 @@ class RigidPrim:
 
     ``local_xforms`` (T, 4, 4): the prim's transform relative to its parent at each time,
     the value a point cache authors on it (usdskel.md §4, "Rigid prims"). ``placement``: its
-    ancestors and itself, the last with ``local_xforms`` (None: unknown); ``geometry``: its
-    mesh, when it is one.
+    ancestors and itself, the last with ``local_xforms`` (None: unknown); ``geometry``,
+    ``camera``, ``light``: what it is, when it is a mesh, a camera or a light.
     """
 
     prim_path: str
@@ -348,6 +374,8 @@ class RigidPrim:
     local_xforms: np.ndarray
     placement: Placement | None = None
     geometry: StaticGeometry | None = None
+    camera: Camera | None = None
+    light: Light | None = None
 
     def __post_init__(self) -> None:
         t = len(self.times)
@@ -382,7 +410,8 @@ class Scene:
     # The reader's parsed, validated input (format-specific), for a writer that rewrites its
     # own format's input without reading the files a second time.
     source_data: object = None
-    static_prims: tuple[RigidPrim, ...] = ()  # unskinned meshes, for writers that carry them
+    # Unskinned meshes, cameras and lights, for writers that rebuild the scene.
+    static_prims: tuple[RigidPrim, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)

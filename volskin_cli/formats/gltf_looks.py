@@ -1,4 +1,5 @@
-"""UsdPreviewSurface (the neutral ``Surface``) as glTF metallic-roughness materials.
+"""UsdPreviewSurface (the neutral ``Surface``) as glTF metallic-roughness materials; cameras
+and lights as glTF cameras and ``KHR_lights_punctual``.
 
 The mapping is one function, ``gltf_material``, used both to write materials and to name what
 does not map (``looks_warnings``: one warning per kind of loss, counting the materials), so the
@@ -8,10 +9,21 @@ chunk, a .gltf's .bin), so a published output never depends on files beside it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from ..model import TEXCOORD, Scene, SkinnedMesh, StaticGeometry, Surface, TextureImage, TextureRef
+from ..model import (
+    TEXCOORD,
+    Camera,
+    Light,
+    Scene,
+    SkinnedMesh,
+    StaticGeometry,
+    Surface,
+    TextureImage,
+    TextureRef,
+)
 from .gltf_builder import BufferBuilder
 from .gltf_placement import placement_problem
 
@@ -176,6 +188,38 @@ def looks_warnings(meshes: Iterable[SkinnedMesh | StaticGeometry]) -> list[str]:
             for kind, (materials, details) in kinds.items()]
 
 
+GLTF_LIGHTS = {"DistantLight": "directional", "SphereLight": "point"}
+LIGHTS_EXTENSION = "KHR_lights_punctual"
+
+
+def gltf_camera(camera: Camera, meters_per_unit: float) -> dict:
+    """A glTF camera; clipping planes in metres (the stage's units converted)."""
+    near = max(camera.near * meters_per_unit, 1e-6)
+    far = camera.far * meters_per_unit
+    if camera.projection == "orthographic":
+        ymag = camera.half_height * meters_per_unit
+        return {"type": "orthographic", "orthographic": {
+            "xmag": ymag * camera.aspect, "ymag": ymag, "znear": near,
+            "zfar": far if math.isfinite(far) and far > near else near * 1e6}}
+    perspective = {"yfov": camera.vertical_fov, "aspectRatio": camera.aspect, "znear": near}
+    if math.isfinite(far) and far > near:
+        perspective["zfar"] = far
+    return {"type": "perspective", "perspective": perspective}
+
+
+def gltf_light(light: Light) -> dict:
+    """A ``KHR_lights_punctual`` light: a distant light is directional, a sphere light a
+    point light, or a spot light when shaped by a cone (glTF needs inner < outer ≤ π/2)."""
+    result = {"type": GLTF_LIGHTS[light.kind], "intensity": max(light.intensity, 0.0),
+              "color": [min(max(c, 0.0), 1.0) for c in light.color]}
+    if light.cone is not None and result["type"] == "point":
+        outer = min(light.cone[0], math.pi / 2)
+        result["type"] = "spot"
+        result["spot"] = {"outerConeAngle": outer,
+                          "innerConeAngle": max(min(light.cone[1], outer * (1 - 1e-6)), 0.0)}
+    return result
+
+
 def gltf_scene_warnings(scene: Scene) -> list[str]:
     """What a glTF output of ``scene`` leaves out: looks that do not map, rigid prims
     without a mesh (nodes only) or without a placement (not written)."""
@@ -192,6 +236,12 @@ def gltf_scene_warnings(scene: Scene) -> list[str]:
     if shapeless:
         warnings.append(f"{len(shapeless)} rigidly bound prim(s) are not meshes: written to "
                         "glTF as animated nodes without geometry")
+    lacking = sorted({p.light.kind for p in scene.static_prims
+                      if p.light is not None and p.light.kind not in GLTF_LIGHTS})
+    if lacking:
+        count = sum(p.light is not None and p.light.kind in lacking for p in scene.static_prims)
+        warnings.append(f"{count} light(s) of a kind KHR_lights_punctual lacks (it has "
+                        f"directional, point and spot) are not written: {', '.join(lacking)}")
     geometry = [p.geometry for p in (*rigid, *scene.static_prims) if p.geometry is not None]
     return warnings + looks_warnings([*scene.meshes, *geometry])
 

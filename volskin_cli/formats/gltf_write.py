@@ -52,7 +52,7 @@ from .gltf_builder import BufferBuilder, triangulate
 from .gltf_compact import compact
 from .gltf_correctives import write_correctives
 from .gltf_file import GltfFile
-from .gltf_looks import MaterialWriter
+from .gltf_looks import GLTF_LIGHTS, LIGHTS_EXTENSION, MaterialWriter, gltf_camera, gltf_light
 from .gltf_placement import NodePlacement, animated_transform_problem, placement_problem
 from .gltf_vertices import VertexSplit, split_vertices
 
@@ -334,7 +334,8 @@ def _fresh_document(baked: BakedScene, builder: BufferBuilder, fps: float) -> di
            "scenes": [{"nodes": [0]}], "nodes": [root]}
     builder.bind(doc)
     prims = [p for p in (*baked.scene.rigid_prims, *baked.scene.static_prims)
-             if p.placement is not None and placement_problem(p.placement) is None]
+             if p.placement is not None and placement_problem(p.placement) is None
+             and (p.light is None or p.light.kind in GLTF_LIGHTS)]
     if not baked.meshes and not prims:
         return doc
     times = baked.meshes[0].times if baked.meshes else prims[0].times
@@ -380,6 +381,16 @@ def _fresh_document(baked: BakedScene, builder: BufferBuilder, fps: float) -> di
             doc.setdefault("meshes", []).append(
                 {"name": prim.prim_path.rsplit("/", 1)[-1], "primitives": [primitive]})
             doc["nodes"][node]["mesh"] = len(doc["meshes"]) - 1
+        if prim.camera is not None:
+            doc.setdefault("cameras", []).append(gltf_camera(prim.camera,
+                                                             stage.meters_per_unit))
+            doc["nodes"][node]["camera"] = len(doc["cameras"]) - 1
+        if prim.light is not None:
+            lights = doc.setdefault("extensions", {}).setdefault(
+                LIGHTS_EXTENSION, {}).setdefault("lights", [])
+            lights.append(gltf_light(prim.light))
+            doc["nodes"][node]["extensions"] = {LIGHTS_EXTENSION: {"light": len(lights) - 1}}
+            doc["extensionsUsed"] = [LIGHTS_EXTENSION]
     animation = _cache_animation(builder, times, fps, offset, mesh_nodes)
     keys_of: dict[bytes, int] = {}
     if mesh_nodes:

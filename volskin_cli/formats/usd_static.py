@@ -8,13 +8,14 @@ never stops the bake of the characters.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Usd, UsdGeom
+from pxr import Sdf, Usd, UsdGeom, UsdLux
 
 from ..errors import InputError
-from ..model import Placement, RigidPrim, StaticGeometry
+from ..model import Camera, Light, Placement, RigidPrim, StaticGeometry
 from .usd_looks import read_surface
 from .usd_primvars import read_corner_primvars
 
@@ -72,20 +73,28 @@ def read_geometry(path: Path, prim: Usd.Prim, time: Usd.TimeCode,
 
 def read_static_prims(path: Path, stage: Usd.Stage, predicate, skinned: set[Sdf.Path],
                       times: np.ndarray, images: dict) -> tuple[list[RigidPrim], list[str]]:
-    """Every renderable mesh that is not skinned, placed at ``times``; warnings for the ones
-    left out."""
+    """Every renderable mesh that is not skinned, every camera and light, placed at
+    ``times``; warnings for the ones left out."""
     samples = [Usd.TimeCode(float(t)) for t in times]
     prims, warnings = [], []
     for prim in stage.Traverse(predicate):
-        if not prim.IsA(UsdGeom.Mesh) or prim.GetPath() in skinned:
+        if prim.GetPath() in skinned:
             continue
-        imageable = UsdGeom.Imageable(prim)
-        if imageable.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
-            continue
-        try:
-            geometry = read_geometry(path, prim, samples[0], images)
-        except InputError as problem:
-            warnings.append(f"{prim.GetPath()}: not written to glTF: {problem.problem}")
+        what = {}
+        if prim.IsA(UsdGeom.Mesh):
+            if UsdGeom.Imageable(prim).ComputePurpose() in (UsdGeom.Tokens.guide,
+                                                            UsdGeom.Tokens.proxy):
+                continue
+            try:
+                what["geometry"] = read_geometry(path, prim, samples[0], images)
+            except InputError as problem:
+                warnings.append(f"{prim.GetPath()}: not written to glTF: {problem.problem}")
+                continue
+        elif prim.IsA(UsdGeom.Camera):
+            what["camera"] = _camera(UsdGeom.Camera(prim), samples[0])
+        elif prim.HasAPI(UsdLux.LightAPI):
+            what["light"] = _light(prim, samples[0])
+        else:
             continue
         placement = placement_of(prim, samples)
         if not np.isfinite(placement.local_xforms).all():
@@ -93,5 +102,35 @@ def read_static_prims(path: Path, stage: Usd.Stage, predicate, skinned: set[Sdf.
             continue
         prims.append(RigidPrim(prim_path=str(prim.GetPath()), times=times,
                                local_xforms=placement.local_xforms[-1], placement=placement,
-                               geometry=geometry))
+                               **what))
     return prims, warnings
+
+
+def _camera(camera: UsdGeom.Camera, time: Usd.TimeCode) -> Camera:
+    """The camera at ``time`` (apertures and focal length in tenths of a scene unit)."""
+    gf = camera.GetCamera(time)
+    near, far = gf.clippingRange.min, gf.clippingRange.max
+    aspect = gf.horizontalAperture / gf.verticalAperture if gf.verticalAperture else 1.0
+    if gf.projection == gf.Orthographic:
+        return Camera(projection="orthographic", aspect=aspect, near=near, far=far,
+                      half_height=gf.verticalAperture / 20)
+    return Camera(projection="perspective", aspect=aspect, near=near, far=far,
+                  vertical_fov=2 * math.atan2(gf.verticalAperture, 2 * gf.focalLength))
+
+
+def _light(prim: Usd.Prim, time: Usd.TimeCode) -> Light:
+    """The light's type, colour, intensity × 2^exposure and, when shaped, its cone."""
+    light = UsdLux.LightAPI(prim)
+    color = tuple(float(c) for c in (light.GetColorAttr().Get(time) or (1, 1, 1)))
+    intensity = float(light.GetIntensityAttr().Get(time) or 0.0) * \
+        2.0 ** float(light.GetExposureAttr().Get(time) or 0.0)
+    cone = None
+    if prim.HasAPI(UsdLux.ShapingAPI):
+        shaping = UsdLux.ShapingAPI(prim)
+        angle = shaping.GetShapingConeAngleAttr().Get(time)
+        if angle is not None and angle < 90:
+            outer = math.radians(float(angle))
+            softness = min(max(float(shaping.GetShapingConeSoftnessAttr().Get(time) or 0), 0),
+                           1)
+            cone = (outer, outer * (1 - softness))
+    return Light(kind=prim.GetTypeName(), color=color, intensity=intensity, cone=cone)
