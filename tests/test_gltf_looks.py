@@ -149,6 +149,23 @@ def test_vertex_primvars_split_nothing(tmp_path):
     np.testing.assert_allclose(out.accessor(attributes.TEXCOORD_0)[:, 1], 0.75)
 
 
+def test_primvars_of_other_shapes_are_left_alone(tmp_path):
+    """A single (not array) texCoord and 3-component texture coordinates have no glTF
+    TEXCOORD: baked without them."""
+    def author(mesh):
+        api = UsdGeom.PrimvarsAPI(mesh)
+        api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2f,
+                          UsdGeom.Tokens.constant).Set(Gf.Vec2f(0.5, 0.5))
+        api.CreatePrimvar("uvw", Sdf.ValueTypeNames.TexCoord3fArray,
+                          UsdGeom.Tokens.constant).Set([Gf.Vec3f(0, 0, 0)])
+
+    _arm_stage(tmp_path / "shot.usda", author)
+    run_cli("bake", tmp_path / "shot.usda", tmp_path / "out.glb", "--progress", "none", "-q",
+            check=True)
+    assert Reference(tmp_path / "out.glb").gltf.meshes[0].primitives[0].attributes \
+        .TEXCOORD_0 is None
+
+
 @pytest.mark.parametrize("problem, expected", [
     ("size", "primvars:st: 3 values for 40 faceVarying elements"),
     ("index", "primvars:st: 1 indices outside 0..3"),

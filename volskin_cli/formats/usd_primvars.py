@@ -28,12 +28,15 @@ def read_corner_primvars(prim: Usd.Prim, counts: np.ndarray, face_indices: np.nd
     found = []
     for primvar in UsdGeom.PrimvarsAPI(prim).GetPrimvarsWithValues():
         role = _role(primvar)
-        if role is None or primvar.GetElementSize() != 1:
+        if role is None or primvar.GetElementSize() != 1 or not primvar.GetTypeName().isArray:
             continue
         values = primvar.Get(time)
         if values is None:
             continue
-        values = np.array(values, np.float32).reshape(len(values), -1)
+        try:
+            values = np.array(values, np.float32).reshape(len(values), -1)
+        except (TypeError, ValueError):  # a hand-written layer gave it a non-numeric type
+            continue
         if values.shape[1] != _WIDTH[role]:
             continue
         name = primvar.GetPrimvarName()
