@@ -54,6 +54,7 @@ from .formats import (
     write_rig,
     write_scene,
 )
+from .formats.gltf_looks import gltf_scene_warnings
 from .frames import (
     MAX_FRAMES,
     STAGE,
@@ -186,7 +187,7 @@ def output_paths(target: Path) -> list[Path]:
     return [target]
 
 
-def read_input(source: Path, options: BakeOptions) -> Scene:
+def read_input(source: Path, options: BakeOptions, *, scene_looks: bool = False) -> Scene:
     """Read ``source``, refusing what no format may hand on: more frames than the cap, or a
     mesh or rigid prim that is not valid input (``model.mesh_problem``). Requested frames
     are counted before anything is read."""
@@ -199,7 +200,7 @@ def read_input(source: Path, options: BakeOptions) -> Scene:
     load_code(source)
     try:
         with capped(options.max_memory):
-            scene = read_scene(source, options.read_options())
+            scene = read_scene(source, replace(options.read_options(), scene_looks=scene_looks))
     except MemoryError:
         raise InputError(source, "decoding it takes more memory than the cap "
                                  f"({describe(options.max_memory)}; --max-memory raises it)"
@@ -382,7 +383,7 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
             format_of(source).name == format_of(target, for_writing=True).name == "gltf"):
         raise UsageError(None, f"--gltf-layout {options.gltf_layout} needs a glTF input and a "
                                "glTF output (USD skeletons are not written to glTF)")
-    scene = read_input(source, options)
+    scene = read_input(source, options, scene_looks=fmt.name == "gltf")
     check_outputs(output_paths(target), scene.files)
     if options.layout == "over" and scene.format != "usd":
         raise UsageError(None, "--layout over lays the cache over a USD input; a glTF input "
@@ -392,9 +393,8 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
                         rigid_prims=[r.prim_path for r in scene.rigid_prims],
                         warnings=list(scene.warnings))
     report.warnings.extend(_ignored_options(scene, options))
-    if scene.rigid_prims and fmt.name == "gltf":
-        report.warnings.append(f"{len(scene.rigid_prims)} rigidly bound prim(s) have no mesh "
-                               "geometry and are not written to glTF")
+    if fmt.name == "gltf":
+        report.warnings.extend(gltf_scene_warnings(scene))
     degenerate = degenerate_meshes(scene) if options.corrects else {}
     report.warnings.extend(f"{prim}: baked as skinned (uncorrected): {reason}"
                            for prim, reason in degenerate.items())

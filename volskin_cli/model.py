@@ -74,6 +74,71 @@ class Placement:
             self.local_xforms, np.float64, (len(self.paths), -1, 4, 4), "local_xforms"))
 
 
+TEXCOORD = "texCoord"
+COLOR = "color"
+OPACITY = "opacity"
+PRIMVAR_ROLES = (TEXCOORD, COLOR, OPACITY)
+
+
+@dataclass(frozen=True, eq=False)
+class CornerPrimvar:
+    """A primvar a writer may carry (UVs, display colour or opacity), resolved to one value per
+    face corner (``face_vertex_indices`` order) whatever its interpolation and indexing, so a
+    writer whose attributes live per vertex can split points where corners disagree.
+
+    ``values`` (corners, C) float32; ``role``: one of ``PRIMVAR_ROLES``; ``name``: as authored.
+    """
+
+    name: str
+    role: str
+    values: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "values",
+                           _frozen(self.values, np.float32, (-1, -1), "values"))
+        if self.role not in PRIMVAR_ROLES:
+            raise ValueError(f"unknown primvar role {self.role!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class TextureImage:
+    """An image file's bytes as read (never decoded), for a writer that embeds or copies it."""
+
+    name: str
+    mime_type: str
+    data: bytes
+
+
+@dataclass(frozen=True)
+class TextureRef:
+    """A texture lookup feeding one surface input: ``channels`` read from the image (``rgb``,
+    ``r``, ``g``, ``b``, ``a``, ``rgba``), times ``scale`` plus ``bias`` (RGBA), at the texture
+    coordinates of primvar ``texcoord`` (None: the first), wrapped per axis (``repeat``,
+    ``mirror``, ``clamp``, ``black``, ``useMetadata``)."""
+
+    image: TextureImage
+    channels: str = "rgb"
+    texcoord: str | None = None
+    wrap_s: str = "useMetadata"
+    wrap_t: str = "useMetadata"
+    scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+    bias: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class Surface:
+    """A bound physically based surface in UsdPreviewSurface's terms (the neutral vocabulary):
+    ``values`` input name → authored value (a tuple of floats), ``textures`` input name → the
+    texture that drives it; ``problems``: what a reader found it cannot describe (a shader that
+    is no UsdPreviewSurface, a node between input and texture, a missing file), one phrase each.
+    """
+
+    name: str
+    values: dict = field(default_factory=dict)
+    textures: dict = field(default_factory=dict)
+    problems: tuple[str, ...] = ()
+
+
 @dataclass(frozen=True, eq=False)
 class SkinnedMesh:
     """One skinned point-based prim (mesh, curves or points) and its animation over ``times``.
@@ -106,6 +171,9 @@ class SkinnedMesh:
     - ``bind_shape`` (V, 3) float64 or None: the bind-pose shape in skeleton space when it is not
       ``rest_points · geom_bind`` (glTF with dequantization or scale folded into the IBMs).
     - ``placement``: the prim's ancestors and transforms (USD), or None.
+    - ``primvars``: the UVs and display colour/opacity per face corner (meshes), texture
+      coordinates in their reading order (``st`` first).
+    - ``surface``: the bound material's surface, or None.
     """
 
     prim_path: str
@@ -131,6 +199,8 @@ class SkinnedMesh:
     source_ref: tuple = ()
     bind_shape: np.ndarray | None = None
     placement: Placement | None = None
+    primvars: tuple[CornerPrimvar, ...] = ()
+    surface: Surface | None = None
 
     def __post_init__(self) -> None:
         v = len(self.rest_points)
@@ -223,6 +293,12 @@ def mesh_problem(mesh: SkinnedMesh) -> str | None:
         if bad.any():
             return (f"face_vertex_indices: {int(bad.sum())} indices outside "
                     f"0..{mesh.num_points - 1} (e.g. {int(indices[bad][0])})")
+        for primvar in mesh.primvars:
+            if len(primvar.values) != len(indices):
+                return (f"primvars:{primvar.name}: {len(primvar.values)} corner values for "
+                        f"{len(indices)} corners")
+            if not np.isfinite(primvar.values).all():
+                return f"primvars:{primvar.name}: values are not finite"
     elif mesh.kind == CURVES and int(counts.sum(dtype=np.int64)) != mesh.num_points:
         return (f"curve vertex counts add up to {int(counts.sum(dtype=np.int64))} for "
                 f"{mesh.num_points} points")
@@ -230,16 +306,76 @@ def mesh_problem(mesh: SkinnedMesh) -> str | None:
 
 
 @dataclass(frozen=True, eq=False)
+class StaticGeometry:
+    """A mesh's shape as authored, for a prim that only moves as a whole (rigidly bound or not
+    skinned at all): ``points`` (V, 3) float32, polygons, vertex normals or None, and the looks
+    (``SkinnedMesh.primvars``, ``SkinnedMesh.surface``)."""
+
+    points: np.ndarray
+    face_vertex_counts: np.ndarray
+    face_vertex_indices: np.ndarray
+    normals: np.ndarray | None = None
+    primvars: tuple[CornerPrimvar, ...] = ()
+    surface: Surface | None = None
+
+    def __post_init__(self) -> None:
+        fix = object.__setattr__
+        fix(self, "points", _frozen(self.points, np.float32, (-1, 3), "points"))
+        fix(self, "face_vertex_counts",
+            _frozen(self.face_vertex_counts, np.int32, (-1,), "face_vertex_counts"))
+        fix(self, "face_vertex_indices",
+            _frozen(self.face_vertex_indices, np.int32, (-1,), "face_vertex_indices"))
+        fix(self, "normals", _frozen(self.normals, np.float32, (len(self.points), 3), "normals"))
+
+    @property
+    def num_points(self) -> int:
+        return len(self.points)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A camera looking down its −Z, +Y up: ``projection`` ``perspective`` (``vertical_fov``
+    in radians) or ``orthographic`` (``half_height``, scene units); ``aspect`` width over
+    height; clipping planes in scene units."""
+
+    projection: str
+    aspect: float
+    near: float
+    far: float
+    vertical_fov: float = 0.0
+    half_height: float = 0.0
+
+
+@dataclass(frozen=True)
+class Light:
+    """A light in its prim's space, shining down −Z where it has a direction: ``kind`` the
+    source's type (``DistantLight``, ``SphereLight``, ...); ``intensity`` with exposure applied;
+    ``cone`` (outer, inner) half-angles in radians for a shaped (spot) light, else None."""
+
+    kind: str
+    color: tuple[float, float, float]
+    intensity: float
+    cone: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True, eq=False)
 class RigidPrim:
-    """A rigidly skinned prim (one influence set for the whole prim): it moves, never deforms.
+    """A prim that moves, never deforms: rigidly skinned (one influence set for the whole
+    prim), or, in ``Scene.static_prims``, not skinned at all.
 
     ``local_xforms`` (T, 4, 4): the prim's transform relative to its parent at each time,
-    the value a point cache authors on it (usdskel.md §4, "Rigid prims").
+    the value a point cache authors on it (usdskel.md §4, "Rigid prims"). ``placement``: its
+    ancestors and itself, the last with ``local_xforms`` (None: unknown); ``geometry``,
+    ``camera``, ``light``: what it is, when it is a mesh, a camera or a light.
     """
 
     prim_path: str
     times: np.ndarray
     local_xforms: np.ndarray
+    placement: Placement | None = None
+    geometry: StaticGeometry | None = None
+    camera: Camera | None = None
+    light: Light | None = None
 
     def __post_init__(self) -> None:
         t = len(self.times)
@@ -274,6 +410,8 @@ class Scene:
     # The reader's parsed, validated input (format-specific), for a writer that rewrites its
     # own format's input without reading the files a second time.
     source_data: object = None
+    # Unskinned meshes, cameras and lights, for writers that rebuild the scene.
+    static_prims: tuple[RigidPrim, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)

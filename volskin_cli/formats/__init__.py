@@ -29,6 +29,8 @@ class ReadOptions:
     bad input, refused before it is built.
     ``allow_missing_layers``: USD: bake despite unresolved sublayers, references or payloads.
     ``allow_outside_assets``: glTF URIs may name files outside the asset's folder.
+    ``scene_looks``: USD: also read what a writer that rebuilds the scene carries (primvars,
+    materials and their textures, unskinned meshes, cameras, lights); only glTF output does.
     """
 
     frames: tuple[float, ...] | str | None = None
@@ -38,6 +40,7 @@ class ReadOptions:
     max_frames: int = MAX_FRAMES
     allow_missing_layers: bool = False
     allow_outside_assets: bool = False
+    scene_looks: bool = False  # USD: also primvars, materials, unskinned meshes (for glTF)
 
 
 @dataclass(frozen=True)
@@ -149,7 +152,8 @@ def _read_usd(path: Path, options: ReadOptions) -> Scene:
     from .usd_read import read_usd
 
     return read_usd(path, frames=options.frames, max_frames=options.max_frames,
-                    allow_missing_layers=options.allow_missing_layers)
+                    allow_missing_layers=options.allow_missing_layers,
+                    scene_looks=options.scene_looks)
 
 
 def _write_usd(baked: BakedScene, path: Path, options: WriteOptions) -> list[str]:

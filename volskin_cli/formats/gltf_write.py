@@ -39,12 +39,22 @@ except ImportError:  # not POSIX: no folder lock (see _folder_lock)
 
 from .._atomic import atomic_outputs
 from ..errors import InputError
-from ..model import MESH, BakedScene, MeshCache
+from ..model import (
+    COLOR,
+    MESH,
+    TEXCOORD,
+    BakedScene,
+    CornerPrimvar,
+    MeshCache,
+    StaticGeometry,
+)
 from .gltf_builder import BufferBuilder, triangulate
 from .gltf_compact import compact
 from .gltf_correctives import write_correctives
 from .gltf_file import GltfFile
-from .gltf_placement import NodePlacement
+from .gltf_looks import GLTF_LIGHTS, LIGHTS_EXTENSION, MaterialWriter, gltf_camera, gltf_light
+from .gltf_placement import NodePlacement, animated_transform_problem, placement_problem
+from .gltf_vertices import VertexSplit, split_vertices
 
 ANIMATION_NAME = "volskin"
 GAMMA_ATTRIBUTE = "_VOLSKIN_GAMMA"
@@ -323,18 +333,23 @@ def _fresh_document(baked: BakedScene, builder: BufferBuilder, fps: float) -> di
     doc = {"asset": {"version": "2.0", "generator": "volskin"}, "scene": 0,
            "scenes": [{"nodes": [0]}], "nodes": [root]}
     builder.bind(doc)
-    if not baked.meshes:
+    prims = [p for p in (*baked.scene.rigid_prims, *baked.scene.static_prims)
+             if p.placement is not None and placement_problem(p.placement) is None
+             and (p.light is None or p.light.kind in GLTF_LIGHTS)]
+    if not baked.meshes and not prims:
         return doc
-    times = baked.meshes[0].times
+    times = baked.meshes[0].times if baked.meshes else prims[0].times
     start = stage.start_time_code
     offset = start if start is not None and math.isfinite(start) else \
         _finite_times(times)[0]
     node_of: dict[str, int] = {}
-    placed: list[tuple[int, str, np.ndarray]] = []
+    placed: list[tuple[int, str, np.ndarray, np.ndarray]] = []
     mesh_nodes = []
-    for cache in baked.meshes:
-        placement = cache.mesh.placement
-        paths = (cache.mesh.prim_path,) if placement is None else placement.paths
+    looks = MaterialWriter(doc, builder)
+
+    def chain(prim_path: str, placement, node_times: np.ndarray) -> int:
+        """The node of ``prim_path``, creating it and its ancestors' nodes as needed."""
+        paths = (prim_path,) if placement is None else placement.paths
         parent = 0
         for k, path in enumerate(paths):
             if path not in node_of:
@@ -342,47 +357,106 @@ def _fresh_document(baked: BakedScene, builder: BufferBuilder, fps: float) -> di
                 node_of[path] = len(doc["nodes"]) - 1
                 doc["nodes"][parent].setdefault("children", []).append(node_of[path])
                 if placement is not None:
-                    placed.append((node_of[path], path, placement.local_xforms[k]))
+                    placed.append((node_of[path], path, placement.local_xforms[k], node_times))
             parent = node_of[path]
+        return parent
+
+    for cache in baked.meshes:
+        parent = chain(cache.mesh.prim_path, cache.mesh.placement, times)
         name = cache.mesh.prim_path.rsplit("/", 1)[-1]
         mesh = {"name": name, "primitives": []}
         _add_cache_primitive(doc, builder, cache, mesh, None, baked.scene.source)
+        material = looks.material(cache.mesh)
+        if material is not None:
+            mesh["primitives"][-1]["material"] = material
         _finish_cache_mesh(mesh, times, baked.settings, fps, offset)
         doc.setdefault("meshes", []).append(mesh)
         doc["nodes"][parent]["mesh"] = len(doc["meshes"]) - 1
         mesh_nodes.append(parent)
+    for prim in prims:
+        node = chain(prim.prim_path, prim.placement, prim.times)
+        primitive = None if prim.geometry is None else \
+            _static_primitive(builder, prim.geometry, looks)
+        if primitive is not None and "mesh" not in doc["nodes"][node]:
+            doc.setdefault("meshes", []).append(
+                {"name": prim.prim_path.rsplit("/", 1)[-1], "primitives": [primitive]})
+            doc["nodes"][node]["mesh"] = len(doc["meshes"]) - 1
+        if prim.camera is not None:
+            doc.setdefault("cameras", []).append(gltf_camera(prim.camera,
+                                                             stage.meters_per_unit))
+            doc["nodes"][node]["camera"] = len(doc["cameras"]) - 1
+        if prim.light is not None:
+            lights = doc.setdefault("extensions", {}).setdefault(
+                LIGHTS_EXTENSION, {}).setdefault("lights", [])
+            lights.append(gltf_light(prim.light))
+            doc["nodes"][node]["extensions"] = {LIGHTS_EXTENSION: {"light": len(lights) - 1}}
+            doc["extensionsUsed"] = [LIGHTS_EXTENSION]
     animation = _cache_animation(builder, times, fps, offset, mesh_nodes)
-    keys = animation["samplers"][0]["input"]
-    for node, path, local in placed:
-        _place_node(doc["nodes"], node, local, builder, animation, keys,
+    keys_of: dict[bytes, int] = {}
+    if mesh_nodes:
+        keys_of[times.tobytes()] = animation["samplers"][0]["input"]
+
+    def keys(node_times: np.ndarray) -> int:
+        if node_times.tobytes() not in keys_of:
+            seconds = ((_finite_times(node_times) - offset) / fps).astype(np.float32)
+            keys_of[node_times.tobytes()] = builder.add_accessor(seconds, bounds=True)
+        return keys_of[node_times.tobytes()]
+
+    for node, path, local, node_times in placed:
+        _place_node(doc["nodes"], node, local, builder, animation,
+                    lambda node_times=node_times: keys(node_times),
                     lambda problem, path=path: InputError(baked.scene.source, problem,
                                                           prim=path))
-    doc["animations"] = [animation]
+    if animation["channels"]:
+        doc["animations"] = [animation]
     return doc
 
 
+def _static_primitive(builder: BufferBuilder, geometry: StaticGeometry,
+                      looks: MaterialWriter) -> dict | None:
+    """A mesh that only moves as a whole, as authored (None when it has no triangle)."""
+    split, attributes_of_looks = _corner_attributes(
+        geometry.num_points, geometry.face_vertex_indices, geometry.primvars)
+    triangles = triangulate(geometry.face_vertex_counts, geometry.face_vertex_indices
+                            if split is None else split.corners)
+    if not len(triangles):
+        return None
+    source = slice(None) if split is None else split.source
+    attributes = {"POSITION": builder.add_accessor(geometry.points[source], target="vertex",
+                                                   bounds=True)}
+    if geometry.normals is not None:
+        attributes["NORMAL"] = builder.add_accessor(
+            _unit(np.asarray(geometry.normals, np.float64)[source]), target="vertex")
+    for name, values in attributes_of_looks.items():
+        attributes[name] = builder.add_accessor(values, target="vertex")
+    primitive = {"mode": 4, "attributes": attributes,
+                 "indices": builder.add_accessor(triangles.astype(np.uint32).ravel(),
+                                                 target="index")}
+    material = looks.material(geometry)
+    if material is not None:
+        primitive["material"] = material
+    return primitive
+
+
 def _place_node(nodes: list[dict], index: int, local: np.ndarray, builder: BufferBuilder,
-                animation: dict, keys: int, error) -> None:
+                animation: dict, keys, error) -> None:
     """Give node ``index`` the (T, 4, 4) local transforms: a matrix when they never change,
-    else translation, rotation and scale, the changing ones animated (LINEAR at the cache's
-    keys); ``error(problem)`` names the prim when glTF cannot animate the transform."""
+    else translation, rotation and scale, the changing ones animated (LINEAR at the key times
+    accessor ``keys()``); ``error(problem)`` names the prim when glTF cannot animate the
+    transform."""
     node = nodes[index]
     scale = max(float(np.abs(local).max()), 1.0)
     if np.allclose(local, local[0], rtol=0, atol=1e-12 * scale):
         if not np.allclose(local[0], np.eye(4), rtol=0, atol=1e-12):
             node["matrix"] = [float(v) for v in local[0].ravel()]
         return
+    problem = animated_transform_problem(local)
+    if problem is not None:
+        raise error(problem)
     linear = local[:, :3, :3]
     scales = np.linalg.norm(linear, axis=2)
     scales[:, 0] *= np.sign(np.linalg.det(linear))
-    if not (np.abs(scales) > 1e-12 * scale).all():
-        raise error("an animated transform has a zero scale: glTF cannot animate it")
     rotations = linear / scales[:, :, None]
-    off = np.abs(rotations @ np.swapaxes(rotations, 1, 2) - np.eye(3)).max(axis=(1, 2))
-    if (off > 1e-6).any():
-        raise error("an animated transform has a shear (at frame index "
-                    f"{int(np.argmax(off > 1e-6))}): glTF animates translation, rotation and "
-                    "scale only")
     parts = {"translation": local[:, 3, :3], "rotation": _quaternions(rotations),
              "scale": scales}
     defaults = {"translation": [0, 0, 0], "rotation": [0, 0, 0, 1], "scale": [1, 1, 1]}
@@ -391,7 +465,7 @@ def _place_node(nodes: list[dict], index: int, local: np.ndarray, builder: Buffe
             if not np.allclose(values[0], defaults[path], rtol=0, atol=1e-12):
                 node[path] = [float(v) for v in values[0]]
             continue
-        animation["samplers"].append({"input": keys, "interpolation": "LINEAR",
+        animation["samplers"].append({"input": keys(), "interpolation": "LINEAR",
                                       "output": builder.add_accessor(values.astype(np.float32))})
         animation["channels"].append({"sampler": len(animation["samplers"]) - 1,
                                       "target": {"node": index, "path": path}})
@@ -436,13 +510,17 @@ def _add_cache_primitive(doc: dict, builder: BufferBuilder, cache: MeshCache, me
     """Append one cache primitive to ``mesh``: the base shape and a morph target per frame,
     in the node's own space (``to_local(points, normals, frame)``; None: as baked)."""
     source_mesh = cache.mesh
-    primitive = _primitive(doc, builder, cache)
+    split, looks = _corner_attributes(source_mesh.num_points, source_mesh.face_vertex_indices,
+                                      source_mesh.primvars if source_mesh.kind == MESH else ())
+    source = slice(None) if split is None else split.source
+    primitive = _primitive(doc, builder, cache, None if split is None else split.corners)
     attributes = primitive["attributes"]
     with np.errstate(over="ignore", invalid="ignore"):
         base = np.asarray(source_mesh.rest_points if source_mesh.bind_shape is None
-                          else source_mesh.bind_shape, np.float64)
+                          else source_mesh.bind_shape, np.float64)[source]
     normals = _vertex_normals(cache)
-    base_normals = None if normals is None else np.asarray(source_mesh.normals, np.float64)
+    base_normals = None if normals is None else \
+        np.asarray(source_mesh.normals, np.float64)[source]
     if to_local is not None:
         base, base_normals = to_local(base, base_normals, None)
     base = base.astype(np.float32)
@@ -451,16 +529,18 @@ def _add_cache_primitive(doc: dict, builder: BufferBuilder, cache: MeshCache, me
     if base_normals is not None:
         base_normals = _unit(base_normals)
         attributes["NORMAL"] = builder.add_accessor(base_normals, target="vertex")
+    for name, values in looks.items():
+        attributes[name] = builder.add_accessor(values, target="vertex")
     if cache.point_gamma is not None:
         attributes[GAMMA_ATTRIBUTE] = builder.add_accessor(
-            np.asarray(cache.point_gamma, np.float32), target="vertex")
+            np.asarray(cache.point_gamma, np.float32)[source], target="vertex")
     if cache.point_colors is not None:
         attributes["COLOR_0"] = builder.add_accessor(
-            np.clip(np.asarray(cache.point_colors, np.float32), 0, 1), target="vertex")
+            np.clip(np.asarray(cache.point_colors, np.float32)[source], 0, 1), target="vertex")
     targets = []
     for frame in range(len(cache.points)):
-        points = cache.points[frame]
-        frame_normals = None if normals is None else normals[frame]
+        points = cache.points[frame][source]
+        frame_normals = None if normals is None else normals[frame][source]
         if to_local is not None:
             with np.errstate(over="ignore", invalid="ignore"):
                 points, frame_normals = to_local(points.astype(np.float64), frame_normals,
@@ -511,8 +591,42 @@ def _check_finite(source: Path, cache: MeshCache, frame: int | None,
                              "was written)", prim=cache.mesh.prim_path)
 
 
-def _primitive(doc: dict, builder: BufferBuilder, cache: MeshCache) -> dict:
-    """The output primitive: the source's (minus skinning and morphs) or built from topology."""
+def _corner_attributes(num_points: int, face_indices: np.ndarray,
+                       primvars: tuple[CornerPrimvar, ...]
+                       ) -> tuple[VertexSplit | None, dict[str, np.ndarray]]:
+    """The vertex split the mesh's corner primvars need (None: one vertex per point) and the
+    glTF attributes they become: texture coordinates as ``TEXCOORD_n`` with v flipped (glTF's
+    origin is the image's top left, USD's its bottom left), displayColor and displayOpacity as
+    ``COLOR_0`` (RGB, or RGBA with the opacity; white where only the opacity is authored)."""
+    if not primvars:
+        return None, {}
+    split = split_vertices(num_points, face_indices, np.hstack([p.values for p in primvars]))
+    columns, start = {}, 0
+    for primvar in primvars:
+        width = primvar.values.shape[1]
+        columns[primvar.name, primvar.role] = split.values[:, start:start + width]
+        start += width
+    attributes = {}
+    colour = np.ones((len(split.source), 3), np.float32)
+    opacity = None
+    for (_, role), values in columns.items():
+        if role == TEXCOORD:
+            texcoord = values.copy()
+            texcoord[:, 1] = 1 - texcoord[:, 1]
+            attributes[f"TEXCOORD_{len(attributes)}"] = texcoord
+        elif role == COLOR:
+            colour = np.clip(values, 0, 1)
+        else:
+            opacity = np.clip(values, 0, 1)
+    if any(role == COLOR for _, role in columns) or opacity is not None:
+        attributes["COLOR_0"] = colour if opacity is None else np.hstack([colour, opacity])
+    return split, attributes
+
+
+def _primitive(doc: dict, builder: BufferBuilder, cache: MeshCache,
+               corners: np.ndarray | None = None) -> dict:
+    """The output primitive: the source's (minus skinning and morphs) or built from topology
+    (``corners``: each face corner's output vertex, when the vertices were split)."""
     mesh = cache.mesh
     if mesh.source_ref and doc.get("meshes") and mesh.source_ref[1] < len(doc["meshes"]):
         _, mesh_index, k, _ = mesh.source_ref
@@ -523,7 +637,8 @@ def _primitive(doc: dict, builder: BufferBuilder, cache: MeshCache) -> dict:
                 "attributes": kept}
     if mesh.kind != MESH:
         return {"mode": 0, "attributes": {}}
-    indices = triangulate(mesh.face_vertex_counts, mesh.face_vertex_indices)
+    indices = triangulate(mesh.face_vertex_counts,
+                          mesh.face_vertex_indices if corners is None else corners)
     return {"mode": 4, "attributes": {},
             "indices": builder.add_accessor(indices.astype(np.uint32).ravel(), target="index")}
 

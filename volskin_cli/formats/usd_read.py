@@ -27,6 +27,9 @@ from ..model import (
     SkinnedMesh,
     StageInfo,
 )
+from .usd_looks import read_surface
+from .usd_primvars import read_corner_primvars
+from .usd_static import placement_of, read_geometry, read_static_prims
 
 PREDICATE = Usd.TraverseInstanceProxies()
 NORMAL_INTERPOLATIONS = (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying)
@@ -54,7 +57,8 @@ def open_stage(path: Path) -> Usd.Stage:
 
 
 def read_usd(path: Path, *, frames: Sequence[float] | str | None = None,
-             max_frames: int = MAX_FRAMES, allow_missing_layers: bool = False) -> Scene:
+             max_frames: int = MAX_FRAMES, allow_missing_layers: bool = False,
+             scene_looks: bool = True) -> Scene:
     """Read every skinned prim under every SkelRoot of ``path``.
 
     ``frames``: time codes to sample; ``None`` uses the times ``UsdSkel.BakeSkinning`` bakes
@@ -69,7 +73,8 @@ def read_usd(path: Path, *, frames: Sequence[float] | str | None = None,
     frames = _requested_frames(path, stage, frames, max_frames)
     try:
         info = _stage_info(path, stage)
-        meshes, rigid = _read_skinned(path, stage, frames, max_frames)
+        meshes, rigid, static, static_warnings = _read_skinned(path, stage, frames,
+                                                               max_frames, scene_looks)
         files = tuple(Path(layer.realPath) for layer in stage.GetUsedLayers() if layer.realPath)
     except Tf.ErrorException as error:
         raise InputError(path, f"USD error while reading ({native_message(error)})") from None
@@ -77,7 +82,8 @@ def read_usd(path: Path, *, frames: Sequence[float] | str | None = None,
         raise InputError(path, "nothing to bake: no skinned prim under a SkelRoot")
     return Scene(
         source=path, format="usd", meshes=tuple(meshes), rigid_prims=tuple(rigid),
-        stage=info, files=files, warnings=tuple(warnings),
+        stage=info, files=files, warnings=tuple(warnings + static_warnings),
+        static_prims=tuple(static),
     )
 
 
@@ -117,9 +123,14 @@ def _skinning_targets(path: Path, stage: Usd.Stage):
 
 
 def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
-                  max_frames: int) -> tuple[list[SkinnedMesh], list[RigidPrim]]:
+                  max_frames: int, scene_looks: bool):
+    """The skinned and rigid prims under every SkelRoot, then (with ``scene_looks``, for
+    writers that rebuild the scene) their primvars and materials, every other mesh (placed at
+    the first prim's times) and warnings for meshes left out."""
     meshes: list[SkinnedMesh] = []
     rigid: list[RigidPrim] = []
+    images: dict | None = {} if scene_looks else None
+    skinned: set[Sdf.Path] = set()
     for root, targets in _skinning_targets(path, stage):
         baked: set[Sdf.Path] = set()
         for skel_prim, skel_query, skinning_query in targets:
@@ -127,14 +138,18 @@ def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
                                  max_frames)
             kind = reader.kind()
             if kind == "rigid":
-                rigid.append(reader.read_rigid())
+                rigid.append(reader.read_rigid(images))
             elif kind == "points":
-                meshes.append(reader.read_points())
+                meshes.append(reader.read_points(images))
             else:
                 continue
             baked.add(skinning_query.GetPrim().GetPath())
         _check_unbaked(path, root.GetPrim(), baked)
-    return meshes, rigid
+        skinned |= baked
+    first = meshes[0] if meshes else rigid[0] if rigid else None
+    static, warnings = ([], []) if first is None or images is None else read_static_prims(
+        path, stage, PREDICATE, skinned, first.times, images)
+    return meshes, rigid, static, warnings
 
 
 def read_usd_times(path: Path, *, frames: Sequence[float] | str | None = None,
@@ -484,7 +499,9 @@ class _PrimReader:
         return world
 
     # -- rigid prims ------------------------------------------------------------------------
-    def read_rigid(self) -> RigidPrim:
+    def read_rigid(self, images: dict | None) -> RigidPrim:
+        """The prim's transforms; its mesh (if it is one) and placement for writers that
+        rebuild the scene (``images``: texture files read so far; None: not wanted)."""
         locals_ = []
         for time in self.sample_times:
             xforms, _ = self._skinning_xforms(time)
@@ -497,11 +514,20 @@ class _PrimReader:
             parent_world = (self._world(xf_cache, parent, invertible=True)
                             if parent and not parent.IsPseudoRoot() else Gf.Matrix4d(1))
             locals_.append(_matrix(skinned * skel_world * parent_world.GetInverse()))
+        placement = self._placement()
+        chain = placement.local_xforms.copy()
+        chain[-1] = locals_
+        geometry = read_geometry(self.path, self.prim, self.sample_times[0], images) \
+            if images is not None and self.prim.IsA(UsdGeom.Mesh) else None
         return RigidPrim(prim_path=self.prim_path, times=self.times,
-                         local_xforms=np.array(locals_))
+                         local_xforms=np.array(locals_),
+                         placement=Placement(paths=placement.paths, local_xforms=chain),
+                         geometry=geometry)
 
     # -- point-based prims ------------------------------------------------------------------
-    def read_points(self) -> SkinnedMesh:
+    def read_points(self, images: dict | None) -> SkinnedMesh:
+        """The prim as a ``SkinnedMesh``; ``images``: texture files read so far, shared
+        between prims (None: primvars and materials are not wanted)."""
         point_based = UsdGeom.PointBased(self.prim)
         method = str(self.query.GetSkinningMethod())
         if method not in SKINNING_METHODS:
@@ -573,24 +599,13 @@ class _PrimReader:
             normals=normals, normals_interpolation=interpolation,
             posed_rest_normals=np.array(posed_normals) if posed_normals else None,
             placement=self._placement(),
+            primvars=() if kind != MESH or images is None else read_corner_primvars(
+                self.prim, counts, face_indices, num_points, first, self.error),
+            surface=None if images is None else read_surface(self.prim, images),
         )
 
     def _placement(self) -> Placement:
-        """The prim and its ancestors (up to the root, or to the nearest one that resets the
-        transform stack), each with its local transform at every sample time."""
-        chain = []
-        for prim in _ancestors(self.prim):
-            chain.append(prim)
-            if prim.IsA(UsdGeom.Xformable) and UsdGeom.Xformable(prim).GetResetXformStack():
-                break
-        locals_ = np.empty((len(chain), len(self.sample_times), 4, 4))
-        for t, time in enumerate(self.sample_times):
-            xf_cache = UsdGeom.XformCache(time)
-            for k, prim in enumerate(chain):
-                locals_[k, t] = _matrix(xf_cache.GetLocalTransformation(prim)[0]) \
-                    if prim.IsA(UsdGeom.Xformable) else np.eye(4)
-        return Placement(paths=tuple(str(p.GetPath()) for p in reversed(chain)),
-                         local_xforms=locals_[::-1])
+        return placement_of(self.prim, self.sample_times)
 
     def _influences(self, num_points: int, time: Usd.TimeCode) -> tuple[np.ndarray, np.ndarray]:
         """(V, K) indices and weights; K = 0 for prims deformed by blend shapes only."""
