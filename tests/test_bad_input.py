@@ -20,6 +20,26 @@ def assert_clean_failure(result, out, code: int, *needles: str) -> None:
     assert not [p for p in out.parent.iterdir() if ".tmp-" in p.name], "temporary file left"
 
 
+def zero_filled_rigged_simple(path):
+    """RiggedSimple with every bind-pose point at the origin (a mesh that encloses nothing)."""
+    import base64
+    import json
+
+    from conftest import KHRONOS
+
+    doc = json.loads((KHRONOS / "RiggedSimple.gltf").read_text())
+    accessor = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]
+    view = doc["bufferViews"][accessor["bufferView"]]
+    header, payload = doc["buffers"][view["buffer"]]["uri"].split(",", 1)
+    data = bytearray(base64.b64decode(payload))
+    start = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
+    data[start:start + 12 * accessor["count"]] = bytes(12 * accessor["count"])
+    doc["buffers"][view["buffer"]]["uri"] = f"{header},{base64.b64encode(data).decode()}"
+    accessor["min"], accessor["max"] = [0.0] * 3, [0.0] * 3
+    path.write_text(json.dumps(doc))
+    return path
+
+
 def edited_character(tmp_path, edit):
     """A generated elbow with one defect authored by ``edit(stage)``."""
     path = write_character(tmp_path / "broken.usda")
@@ -233,23 +253,9 @@ def test_zip_bomb_rig_entry_is_refused_before_reading(tmp_path, cli):
 def test_zero_filled_gltf_positions_bake_as_skinned(tmp_path, cli):
     """Degenerate geometry from any format takes the same path: a glTF whose POSITION is all
     zeros bakes as skinned, with one warning, identical to --method none."""
-    import base64
-    import json
-
-    from conftest import KHRONOS
     from pxr import Usd
 
-    doc = json.loads((KHRONOS / "RiggedSimple.gltf").read_text())
-    accessor = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]
-    view = doc["bufferViews"][accessor["bufferView"]]
-    header, payload = doc["buffers"][view["buffer"]]["uri"].split(",", 1)
-    data = bytearray(base64.b64decode(payload))
-    start = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
-    data[start:start + 12 * accessor["count"]] = bytes(12 * accessor["count"])
-    doc["buffers"][view["buffer"]]["uri"] = f"{header},{base64.b64encode(data).decode()}"
-    accessor["min"], accessor["max"] = [0.0] * 3, [0.0] * 3
-    source = tmp_path / "zeros.gltf"
-    source.write_text(json.dumps(doc))
+    source = zero_filled_rigged_simple(tmp_path / "zeros.gltf")
     corrected, plain = tmp_path / "corrected.usda", tmp_path / "plain.usda"
     result = cli("bake", source, corrected, "--progress", "none")
     assert result.returncode == 0, result.stderr

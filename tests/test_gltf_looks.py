@@ -403,20 +403,14 @@ def test_static_and_rigid_meshes_cross_as_placed_nodes(tmp_path):
 def test_split_vertices_decode_to_the_same_bytes_in_farm_chunks(tmp_path):
     """Issue 13 item 17 with seams: the split depends on topology and UVs only, so frames
     1-4 and 5-10 baked apart decode to the bytes of one 1-10 bake."""
-    from test_gltf_write import spec_decoded_frames
+    from test_gltf_write import assert_chunks_decode_as_the_whole
 
     _arm_stage(tmp_path / "shot.usda", _seamed)
     whole, first, second = (tmp_path / f"{n}.glb" for n in ("whole", "first", "second"))
     for target, frames in ((whole, "1-10"), (first, "1-4"), (second, "5-10")):
         run_cli("bake", tmp_path / "shot.usda", target, "--frames", frames, "--progress",
                 "none", "-q", check=True)
-    whole_frames = spec_decoded_frames(whole)
-    chunked = spec_decoded_frames(first)
-    for name, frames in spec_decoded_frames(second).items():
-        chunked[name] = chunked[name] + frames
-    assert whole_frames.keys() == chunked.keys() and whole_frames
-    for name, frames in whole_frames.items():
-        assert len(frames) == 10 and frames == chunked[name], name
+    assert_chunks_decode_as_the_whole(whole, first, second, frames=10)
 
 
 def _cameras_and_lights(mesh: UsdGeom.Mesh) -> None:

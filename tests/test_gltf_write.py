@@ -233,6 +233,17 @@ def test_usd_to_glb_keeps_counts_topology_and_positions(name, tmp_path):
     assert (root.matrix or np.eye(4).ravel().tolist()) == pytest.approx(expected_root)
 
 
+def assert_chunks_decode_as_the_whole(whole, first, second, *, frames: int) -> None:
+    """Two chunk bakes decode, frame by frame and byte for byte, as the one-piece bake."""
+    whole_frames = spec_decoded_frames(whole)
+    chunked = spec_decoded_frames(first)
+    for name, decoded in spec_decoded_frames(second).items():
+        chunked[name] = chunked[name] + decoded
+    assert whole_frames.keys() == chunked.keys() and whole_frames
+    for name, decoded in whole_frames.items():
+        assert len(decoded) == frames and decoded == chunked[name], name
+
+
 def spec_decoded_frames(path) -> dict[str, list[bytes]]:
     """{mesh name: per-frame float32 points as bytes}, decoded by the spec's morph formula
     (POSITION + Σ wᵢ·targetᵢ, float32, one-hot weights) from the GLB with struct and numpy."""
@@ -262,13 +273,7 @@ def test_chunks_decode_to_the_same_bytes_as_one_whole_bake(tmp_path):
     for target, frames in ((whole, "1-10"), (first, "1-5"), (second, "6-10")):
         run_cli("bake", source, target, "--frames", frames, "--progress", "none", "-q",
                 check=True)
-    whole_frames = spec_decoded_frames(whole)
-    chunked = spec_decoded_frames(first)
-    for name, frames in spec_decoded_frames(second).items():
-        chunked[name] = chunked[name] + frames
-    assert whole_frames.keys() == chunked.keys() and whole_frames
-    for name, frames in whole_frames.items():
-        assert len(frames) == 10 and frames == chunked[name], name
+    assert_chunks_decode_as_the_whole(whole, first, second, frames=10)
 
 
 def test_rebaking_a_gltf_replaces_the_pair_and_removes_the_stale_bin(tmp_path):

@@ -4,7 +4,6 @@ uncorrected meshes; ``--fail-on`` turns them into exit 3 with the output still w
 
 from __future__ import annotations
 
-import base64
 import json
 
 import numpy as np
@@ -55,17 +54,9 @@ def test_flips_are_counted_against_the_skinned_surface_and_fail_on_exits_3(tmp_p
 
 
 def test_fail_on_uncorrected_names_a_mesh_baked_as_skinned(tmp_path, cli):
-    doc = json.loads((KHRONOS / "RiggedSimple.gltf").read_text())
-    accessor = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]
-    view = doc["bufferViews"][accessor["bufferView"]]
-    header, payload = doc["buffers"][view["buffer"]]["uri"].split(",", 1)
-    data = bytearray(base64.b64decode(payload))
-    start = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
-    data[start:start + 12 * accessor["count"]] = bytes(12 * accessor["count"])  # all at 0
-    doc["buffers"][view["buffer"]]["uri"] = f"{header},{base64.b64encode(data).decode()}"
-    accessor["min"], accessor["max"] = [0.0] * 3, [0.0] * 3
-    source, out = tmp_path / "zeros.gltf", tmp_path / "out.usda"
-    source.write_text(json.dumps(doc))
+    from test_bad_input import zero_filled_rigged_simple
+
+    source, out = zero_filled_rigged_simple(tmp_path / "zeros.gltf"), tmp_path / "out.usda"
     result = cli("bake", source, out, "--progress", "none", "--fail-on", "uncorrected")
     assert result.returncode == 3, result.stderr
     assert out.is_file()
