@@ -81,3 +81,15 @@ def test_public_names_survive_their_modules_being_imported():
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                             check=True)
     assert result.stdout.split() == ["True", "volskin_cli.bake", "prepare"]
+
+
+def test_help_loads_no_usd_core():
+    """``volskin --help`` (and any command that skins nothing) leaves usd-core unloaded: its
+    import is about half a second, the cost of a whole small bake."""
+    probe = ("import sys\nfrom volskin_cli.cli import cli\n"
+             "try:\n    cli.main(['--help'], standalone_mode=False)\n"
+             "except SystemExit:\n    pass\n"
+             "print(sorted({'pxr', 'scipy', 'pygltflib'} & set(sys.modules)))\n")
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                            check=True)
+    assert result.stdout.splitlines()[-1] == "[]", result.stdout

@@ -64,7 +64,6 @@ from .frames import (
 )
 from .model import HYBRID, MESH, BakedScene, MeshCache, Scene, SkinnedMesh, mesh_problem
 from .report import BakeReport, MeshReport
-from .skinning import NativeSkinner, compute_extent
 
 if TYPE_CHECKING:
     from .regions import Precomputed
@@ -622,6 +621,8 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
     Last guard, whatever the format: a frame whose points, normals or extent are not finite
     (finite input that overflows) is refused, naming the prim and time, and nothing is written.
     """
+    from .skinning import NativeSkinner, compute_extent  # usd-core: only when frames are skinned
+
     if pre is not None:
         from .solver import correct_frame
 
