@@ -101,7 +101,9 @@ def main() -> None:
         mesh.face_vertex_counts, mesh.face_vertex_indices, pre.weld_map, mesh.normals,
         mesh.normals_interpolation == "faceVarying"))
     print(f"mesh: {mesh.num_points:,} points, {len(mesh.face_vertex_counts):,} faces, "
-          f"normals {'authored' if fans else 'none'}; precompute {precompute:.3f} s")
+          f"normals {'authored' if fans else 'none'}, skinning {skinner.method} "
+          f"(the default's hybrid: linear, dual quaternions where a pair twists, blended); "
+          f"precompute {precompute:.3f} s")
 
     passes: dict[str, list[float]] = {}
 
@@ -122,7 +124,7 @@ def main() -> None:
     profile = cProfile.Profile()
     # Frames across the clip, leaving out the rest pose (nothing to correct there).
     for frame in np.linspace(len(mesh.times) // 4, len(mesh.times) - 1, args.frames).astype(int):
-        skinned, reference = timed("native skinning (UsdSkel.SkinPoints)",
+        skinned, reference = timed("skinning (UsdSkel.SkinPoints)",
                                    lambda f=frame: skinner.skin_with_reference(f))
         base = timed("float32 -> float64", lambda s=skinned: s.astype(np.float64))
         bends = timed("joint bends", lambda f=frame: skinner.joint_bends(f))
@@ -146,8 +148,8 @@ def main() -> None:
         timed("finite checks", lambda o=out: np.isfinite(o).all())
 
     total = sum(statistics.median(v) for v in passes.values())
-    native = statistics.median(passes["native skinning (UsdSkel.SkinPoints)"])
-    print(f"\n| pass | ms per frame (median of {args.frames}) | share | × native skinning |")
+    native = statistics.median(passes["skinning (UsdSkel.SkinPoints)"])
+    print(f"\n| pass | ms per frame (median of {args.frames}) | share | × skinning |")
     print("|---|---|---|---|")
     for name, values in passes.items():
         ms = statistics.median(values)
