@@ -541,3 +541,17 @@ def test_skeleton_joints_of_an_unknown_type_are_bad_input(tmp_path, cli):
     out = tmp_path / "out.usda"
     assert_clean_failure(cli("bake", source, out), out, 65, f"{source}:",
                          "/Character/Skeleton: joints holds a UnregisteredValue value")
+
+
+def test_composition_errors_met_while_writing_name_the_input(tmp_path, cli):
+    """A relationship where the schema has an attribute composes with an error only when the
+    whole stage is flattened for the output (found by the atheris harness): bad input, 65."""
+    text = (SAMPLES / "elbow.usda").read_text()
+    source = tmp_path / "rel.usda"
+    source.write_text(text.replace("rel skel:animationSource = </Character/Skeleton/Anim>",
+                                   "rel primvars:skel:jointWeights = </Character/Skeleton/Anim>",
+                                   1))
+    assert source.read_text() != text
+    out = tmp_path / "out.usda"
+    assert_clean_failure(cli("bake", source, out), out, 65, f"{source}:",
+                         "USD error while reading", "is not an attribute")

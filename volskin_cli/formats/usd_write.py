@@ -47,17 +47,32 @@ def write_usd(baked: BakedScene, path: Path, options: WriteOptions = WriteOption
     """Write ``baked`` to ``path`` (format from the extension: .usda, .usdc, .usd = usdc) in
     ``options.layout``; return warnings for the user."""
     target = Path(options.target or path)
+    try:  # composing the source again may meet values its reading never touched
+        stage, layer, warnings = _laid_out(baked, options.layout, target)
+    except Tf.ErrorException as error:
+        raise InputError(baked.scene.source, "USD error while reading "
+                                             f"({native_message(error)})") from None
+    set_provenance(layer, baked.provenance)
+    export_layer(layer, path)
+    del stage  # it owns an in-memory root layer: alive until the export is done
+    return warnings
+
+
+def _laid_out(baked: BakedScene, layout: str,
+              target: Path) -> tuple[Usd.Stage, Sdf.Layer, list[str]]:
+    """The stage composing ``baked``'s cache, the layer to write in ``layout``, and warnings
+    for the user."""
     stage, source_layer = _cache_stage(baked)
     roots, warnings = _author_cache(stage, baked)
     cache = stage.GetRootLayer()
-    if source_layer is None or options.layout == "clip":
+    if source_layer is None or layout == "clip":
         cache.subLayerPaths.clear()
         layer = cache
-        if options.layout == "clip":
+        if layout == "clip":
             times = np.concatenate([c.times for c in baked.meshes]
                                    + [r.times for r in baked.scene.rigid_prims])
             layer.startTimeCode, layer.endTimeCode = float(times.min()), float(times.max())
-    elif options.layout == "over":
+    elif layout == "over":
         cache.subLayerPaths[:] = [relative_path(Path(source_layer.realPath), target.parent)]
         layer = cache
     else:
@@ -65,9 +80,7 @@ def write_usd(baked: BakedScene, path: Path, options: WriteOptions = WriteOption
         _drop_defaults(layer, cache)
         clean_flattened(layer, roots)
         relative_asset_paths(layer, stage, target.parent)
-    set_provenance(layer, baked.provenance)
-    export_layer(layer, path)
-    return warnings
+    return stage, layer, warnings
 
 
 def export_layer(layer: Sdf.Layer, path: Path) -> None:
