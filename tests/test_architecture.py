@@ -57,6 +57,12 @@ def test_ruff_clean():
     assert result.returncode == 0, result.stdout + result.stderr
 
 
+def _probe(code: str) -> str:
+    """What ``code`` prints in a fresh interpreter (what it imported is then its own doing)."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True).stdout
+
+
 def test_the_package_loads_its_api_on_first_use():
     """``import volskin_cli`` is free (the command line handles signals from its first
     moment), and every public name still resolves."""
@@ -64,12 +70,11 @@ def test_the_package_loads_its_api_on_first_use():
              "heavy = sorted({'numpy', 'pxr', 'click', 'pygltflib'} & set(sys.modules))\n"
              "names = [getattr(v, n).__name__ for n in v.__all__]\n"
              "print(heavy, len(names))")
-    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                            check=True)
+    printed = _probe(probe)
     import volskin_cli
 
-    assert result.stdout.split("]")[0] == "[", result.stdout
-    assert result.stdout.split()[-1] == str(len(volskin_cli.__all__))
+    assert printed.split("]")[0] == "[", printed
+    assert printed.split()[-1] == str(len(volskin_cli.__all__))
 
 
 def test_public_names_survive_their_modules_being_imported():
@@ -78,9 +83,7 @@ def test_public_names_survive_their_modules_being_imported():
     probe = ("import importlib, volskin_cli\nimportlib.import_module('volskin_cli.cli')\n"
              "from volskin_cli import bake, prepare\n"
              "print(callable(volskin_cli.bake), bake.__module__, prepare.__name__)")
-    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                            check=True)
-    assert result.stdout.split() == ["True", "volskin_cli.bake", "prepare"]
+    assert _probe(probe).split() == ["True", "volskin_cli.bake", "prepare"]
 
 
 def test_help_loads_no_usd_core():
@@ -90,6 +93,5 @@ def test_help_loads_no_usd_core():
              "try:\n    cli.main(['--help'], standalone_mode=False)\n"
              "except SystemExit:\n    pass\n"
              "print(sorted({'pxr', 'scipy', 'pygltflib'} & set(sys.modules)))\n")
-    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                            check=True)
-    assert result.stdout.splitlines()[-1] == "[]", result.stdout
+    printed = _probe(probe)
+    assert printed.splitlines()[-1] == "[]", printed
