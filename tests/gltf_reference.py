@@ -188,21 +188,6 @@ class Reference:
         return self.accessor(prim.attributes.WEIGHTS_0).sum(axis=1)
 
 
-def read_glb_cache(path: Path) -> dict:
-    """The point cache in a volskin .glb/.gltf: {mesh name: (T, V, 3) positions}, times."""
-    ref = Reference(path)
-    result = {}
-    for mesh in ref.gltf.meshes:
-        volskin = (mesh.extras or {}).get("volskin")
-        if volskin is None:
-            continue
-        prim = mesh.primitives[0]
-        base = ref.accessor(prim.attributes.POSITION)
-        frames = np.array([base + ref.accessor(t["POSITION"]) for t in prim.targets])
-        result[mesh.name] = frames
-    return result
-
-
 def glb_chunks(path: Path) -> tuple[dict, bytes]:
     """(JSON, BIN) of a GLB, read with struct alone."""
     data = Path(path).read_bytes()
