@@ -34,6 +34,10 @@ class Reference:
         self.path = Path(path)
         self.gltf = pygltflib.GLTF2().load(str(path))
         self._blobs: dict[int, bytes] = {}
+        self._accessors: dict[int, np.ndarray] = {}
+        self._globals: dict[tuple[int, int, float], np.ndarray] = {}
+        self._parents = {child: i for i, n in enumerate(self.gltf.nodes)
+                         for child in n.children or []}
 
     def blob(self, index: int) -> bytes:
         if index not in self._blobs:
@@ -49,6 +53,11 @@ class Reference:
 
     def accessor(self, index: int) -> np.ndarray:
         """(count, width) float64, normalized integers mapped to [0, 1] / [-1, 1]."""
+        if index not in self._accessors:
+            self._accessors[index] = self._decode(index)
+        return self._accessors[index].copy()
+
+    def _decode(self, index: int) -> np.ndarray:
         acc = self.gltf.accessors[index]
         dtype = np.dtype(_DTYPES[acc.componentType]).newbyteorder("<")
         width = _WIDTH[acc.type]
@@ -114,10 +123,13 @@ class Reference:
         return m_t @ m_r @ m_s
 
     def global_(self, node_index: int, animation: int, t: float) -> np.ndarray:
-        parent = next((i for i, n in enumerate(self.gltf.nodes)
-                       if node_index in (n.children or [])), None)
-        local = self.local(node_index, animation, t)
-        return local if parent is None else self.global_(parent, animation, t) @ local
+        key = (node_index, animation, t)
+        if key not in self._globals:
+            parent = self._parents.get(node_index)
+            local = self.local(node_index, animation, t)
+            self._globals[key] = (local if parent is None
+                                  else self.global_(parent, animation, t) @ local)
+        return self._globals[key].copy()
 
     # -- skinning ---------------------------------------------------------------------------
     def skinned_nodes(self) -> list[int]:

@@ -36,12 +36,13 @@ def test_corrected_glb_keeps_total_welded_volume(name, tmp_path):
     counts = np.full(len(triangles), 3)
     whole = np.zeros(len(triangles), int)
     target = region_volumes(rest, counts, triangles.ravel(), whole, welded)[0]
+    _, first = np.unique(welded, return_index=True)
+    representative = first[np.searchsorted(np.unique(welded), welded)]
+    assert np.any(representative != np.arange(len(rest)))  # the asset has seams to check
     for points in frames:
         volume = region_volumes(points, counts, triangles.ravel(), whole, welded)[0]
         assert abs(volume / target - 1) < 1e-5
-        for w in np.unique(welded[np.unique(welded, return_counts=True)[1][welded] > 1]):
-            group = points[welded == w]
-            assert np.all(group == group[0]), "a UV seam opened"
+        assert np.array_equal(points, points[representative]), "a UV seam opened"
     assert validator_errors(out) == []
 
 

@@ -129,15 +129,14 @@ def smooth_vertices(rest_points, rest_normals):
 
 def smooth_normals(points, counts, indices, groups):
     """Area-weighted normal of every point over the fan triangles of its smooth vertex."""
+    fans = [(polygon[0], polygon[k], polygon[k + 1])
+            for polygon in np.split(np.asarray(indices), np.cumsum(counts)[:-1])
+            for k in range(1, len(polygon) - 1)]
+    a, b, c = np.array(fans).T
+    n = np.cross(points[b] - points[a], points[c] - points[a])
     per_point = np.zeros_like(points)
-    offset = 0
-    for count in counts:
-        polygon = indices[offset:offset + count]
-        offset += count
-        for k in range(1, count - 1):
-            a, b, c = polygon[0], polygon[k], polygon[k + 1]
-            n = np.cross(points[b] - points[a], points[c] - points[a])
-            per_point[[a, b, c]] += n
+    for corner in (a, b, c):
+        np.add.at(per_point, corner, n)
     out = np.array([per_point[group].sum(axis=0) for group in groups])
     return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
 

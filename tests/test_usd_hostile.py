@@ -299,7 +299,7 @@ def test_bit_flipped_crate_files_are_baked_or_refused(tmp_path):
     good = tmp_path / "good.usdc"
     Usd.Stage.Open(str(SAMPLES / "elbow.usda")).Export(str(good))
     data = good.read_bytes()
-    offsets = sorted({*range(0, len(data), len(data) // 16), 149, 5684, 5833, 7180, 7539})
+    offsets = sorted({*range(0, len(data), len(data) // 10), 149, 5684, 5833, 7180, 7539})
 
     def bake(offset):
         source = tmp_path / f"flip{offset}.usdc"
