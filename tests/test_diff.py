@@ -60,7 +60,7 @@ def test_usd_and_gltf_of_one_bake_agree_within_float32(tmp_path, cli):
     result, data = _diff(cli, usd, glb, "--atol", "1e-5")
     assert result.returncode == 0, result.stdout
     (prim,) = data["prims"]
-    assert prim["prim_path"] == "/scene/node1/Cesium_Man_p0"
+    assert prim["prim_path"] == "/scene/node_0/mesh_1/Cesium_Man_p0"
     assert {"points", "normals", "extents"} <= prim["fields"].keys()
     assert prim["fields"]["points"]["max_error"] < 1e-5
     assert not prim["problems"]  # same times, same triangles

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 import pytest
 from conftest import ASSET_GENERATOR, KHRONOS, run_cli
 from gltf_reference import Reference
-from pxr import Usd, UsdGeom
+from pxr import Tf, Usd, UsdGeom
 
 SAMPLES = [KHRONOS / f"{name}.gltf" for name in
            ("RiggedSimple", "RiggedFigure", "CesiumMan", "SimpleSkin")] + [
@@ -19,16 +17,33 @@ FPS = 24.0
 
 
 def expected_prim_path(ref: Reference, node_index: int, primitive: int) -> str:
-    """The documented naming: /<scene>/<node name or nodeI>/<mesh name or meshM>_p<k>."""
-    names = [n.name or f"node{i}" for i, n in enumerate(ref.gltf.nodes)]
-    node_name = names[node_index]
-    if names.count(node_name) > 1:
-        node_name = f"{node_name}_{node_index}"
-    node = ref.gltf.nodes[node_index]
-    mesh_name = ref.gltf.meshes[node.mesh].name or f"mesh{node.mesh}"
+    """The documented naming: /<scene>/<ancestor>/.../<node>/<mesh>_p<k>, each name its glTF
+    name made an identifier or, unnamed, <type>_<index>, with _<index> where siblings clash."""
+    nodes = ref.gltf.nodes
+
+    def parent(index: int) -> int | None:
+        return next((i for i, n in enumerate(nodes) if index in (n.children or [])), None)
+
+    def label(index: int) -> str:
+        node = nodes[index]
+        if node.name:
+            return Tf.MakeValidIdentifier(node.name)
+        return f"{'mesh' if node.mesh is not None else 'node'}_{index}"
+
+    def name(index: int) -> str:
+        siblings = [i for i in range(len(nodes)) if parent(i) == parent(index)]
+        clash = [label(i) for i in siblings].count(label(index)) > 1
+        return f"{label(index)}_{index}" if clash else label(index)
+
+    chain, current = [], node_index
+    while current is not None:
+        chain.append(name(current))
+        current = parent(current)
+    mesh_index = nodes[node_index].mesh
+    mesh_name = ref.gltf.meshes[mesh_index].name or f"mesh_{mesh_index}"
     scene = ref.gltf.scenes[ref.gltf.scene or 0].name or "scene"
-    return "/" + "/".join(re.sub(r"\W", "_", part)
-                          for part in (scene, node_name, f"{mesh_name}_p{primitive}"))
+    return "/" + "/".join([Tf.MakeValidIdentifier(scene), *reversed(chain),
+                           Tf.MakeValidIdentifier(f"{mesh_name}_p{primitive}")])
 
 
 def bake_to_usd(sample, tmp_path, *args) -> Usd.Stage:

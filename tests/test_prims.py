@@ -72,6 +72,6 @@ def test_gltf_prims_are_selected_by_the_readers_names(tmp_path, cli):
     assert cli("bake", source, out, "--method", "none", "-q", "--report", report,
                "--prims", "/scene/*/Cesium_Man_p0").returncode == 0
     assert [m["prim_path"] for m in json.loads(report.read_text())["meshes"]] == [
-        "/scene/node1/Cesium_Man_p0"]
+        "/scene/node_0/mesh_1/Cesium_Man_p0"]
     result = cli("bake", source, out, "--method", "none", "--prims", "/Root/*")
-    assert result.returncode == 2 and "/scene/node1/Cesium_Man_p0" in result.stderr
+    assert result.returncode == 2 and "/scene/node_0/mesh_1/Cesium_Man_p0" in result.stderr

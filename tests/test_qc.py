@@ -10,7 +10,7 @@ import numpy as np
 from conftest import KHRONOS, SAMPLES
 from pxr import Usd, UsdGeom
 
-CESIUM_MESH = "/scene/node1/Cesium_Man_p0"
+CESIUM_MESH = "/scene/node_0/mesh_1/Cesium_Man_p0"
 
 
 def _face_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:

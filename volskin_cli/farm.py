@@ -143,6 +143,9 @@ def slice_scene(scene: Scene, frames: tuple) -> Scene:
         index = keep(mesh.times)
         arrays = {name: getattr(mesh, name)[index] for name in _PER_FRAME_ARRAYS
                   if getattr(mesh, name) is not None}
+        if mesh.placement is not None:  # its transforms are sampled at the prim's times
+            arrays["placement"] = replace(mesh.placement,
+                                          local_xforms=mesh.placement.local_xforms[:, index])
         meshes.append(replace(mesh, times=mesh.times[index], **arrays))
     rigid = [RigidPrim(prim_path=r.prim_path, times=r.times[keep(r.times)],
                        local_xforms=r.local_xforms[keep(r.times)]) for r in scene.rigid_prims]

@@ -64,10 +64,18 @@ class Placement:
     below any prim that resets the transform stack); ``local_xforms`` (N, T, 4, 4): each one's
     transform relative to the one before it at the prim's times, so that their product, innermost
     first, is the prim's local-to-world transform.
+
+    ``resets_xform_stack``: the prim ignores its ancestors' transforms (a skinned glTF mesh
+    ignores its node's), so its own transform alone is its local-to-world; the ancestors are
+    listed to keep the hierarchy (and place what else hangs from them). ``animated``: per path,
+    whether the source animates that transform (a writer keys it even over frames where it
+    holds still, so every chunk of a bake authors the same attributes); empty: unknown.
     """
 
     paths: tuple[str, ...]
     local_xforms: np.ndarray
+    resets_xform_stack: bool = False
+    animated: tuple[bool, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "local_xforms", _frozen(
@@ -170,7 +178,7 @@ class SkinnedMesh:
       own format's input.
     - ``bind_shape`` (V, 3) float64 or None: the bind-pose shape in skeleton space when it is not
       ``rest_points · geom_bind`` (glTF with dequantization or scale folded into the IBMs).
-    - ``placement``: the prim's ancestors and transforms (USD), or None.
+    - ``placement``: the prim's ancestors and transforms, or None.
     - ``primvars``: the UVs and display colour/opacity per face corner (meshes), texture
       coordinates in their reading order (``st`` first).
     - ``surface``: the bound material's surface, or None.

@@ -1,9 +1,10 @@
 """Read skinned glTF 2.0 (.gltf, .glb) into the neutral model (gltf.md §1, §4).
 
-One ``SkinnedMesh`` per (node with mesh and skin, primitive). Skinning transforms are
-``IBM_j · global_j(t)`` in Gf form (the spec's ``global_j · IBM_j`` in column form), the mesh
-node's own transform is ignored, and the output space is the scene's, so ``geom_bind`` and
-``skel_to_mesh`` are identity. Morph targets are applied before skinning into
+One ``SkinnedMesh`` per (node with mesh and skin, primitive), at a prim path that keeps the
+node hierarchy (``gltf_hierarchy``). Skinning transforms are ``IBM_j · global_j(t)`` in Gf form
+(the spec's ``global_j · IBM_j`` in column form), the mesh node's own transform is ignored, and
+the output space is the scene's, so ``geom_bind`` and ``skel_to_mesh`` are identity and the
+placement (the node's ancestors, for the hierarchy) resets the transform stack. Morph targets are applied before skinning into
 ``posed_rest_points``. Points and lines primitives enclose no volume and are skipped with a
 warning.
 """
@@ -24,6 +25,7 @@ from . import ReadOptions
 from .gltf_accessors import AccessorReader
 from .gltf_animation import AnimationSampler, global_xforms, node_parents
 from .gltf_file import GltfFile, load_gltf
+from .gltf_hierarchy import NodeHierarchy
 
 WEIGHT_SUM_TOLERANCE = 1e-4  # |Σw − 1| beyond this is an authoring problem, not float noise
 FRAME_TOLERANCE = 1e-3  # of a frame: float32 key times just short of a frame keep that frame
@@ -170,11 +172,7 @@ class _SceneReader:
         node_ids = list(range(len(nodes)))
         self.node_labels = unique_names([_label(n, f"node{i}") for i, n in enumerate(nodes)],
                                         node_ids)
-        scenes = gltf.items("scenes")
-        default = gltf.doc.get("scene", 0)
-        scene = scenes[default] if isinstance(default, int) and 0 <= default < len(scenes) \
-            else {}
-        self.root_label = _label(scene if isinstance(scene, dict) else {}, "scene")
+        self.hierarchy = NodeHierarchy(gltf, self.parents, sampler)
 
     def skin(self, index: int) -> _Skin:
         if index not in self.skins:
@@ -243,8 +241,7 @@ class _SceneReader:
         primitives = mesh["primitives"]
         result = []
         for k, primitive in enumerate(primitives):
-            prim_path = (f"/{self.root_label}/{self.node_labels[node_index]}/"
-                         f"{_label(mesh, f'mesh{mesh_index}')}_p{k}")
+            prim_path = self.hierarchy.primitive_path(node_index, mesh_index, k)
             mode = primitive.get("mode", TRIANGLES)
             if mode not in (TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN):
                 self.warnings.append(f"{prim_path}: skipped: primitive mode {mode} (points or "
@@ -307,7 +304,8 @@ class _SceneReader:
             root_motion=skin.skinning[:, skin.root], posed_rest_points=posed,
             normals=normals, normals_interpolation=None if normals is None else "vertex",
             posed_rest_normals=posed_normals, source_ref=(node_index, mesh_index, k, self.clip),
-            bind_shape=bind_shape)
+            bind_shape=bind_shape, placement=self.hierarchy.placement(
+                node_index, self.seconds, prim_path, resets_xform_stack=True))
 
     def _faces(self, primitive: dict, count: int, what: str) -> np.ndarray:
         """Flat triangle corner indices; strips and fans triangulated (gltf.md §2)."""

@@ -14,7 +14,7 @@ primvars go in once, as defaults. Every USD output is that layer, laid out one o
   become ``Xform`` and lose SkelBindingAPI and ``skel:`` properties (``clean_flattened``), asset
   paths are made relative to the output's folder where the source had them relative (the
   stand-alone file ``UsdSkel.BakeSkinning`` users expect); a glTF input's base is a fresh stage
-  from the model;
+  from the model, its hierarchy rebuilt from the placements (``usd_scene_write``);
 - ``clip``: the cache layer alone, for its own frames (start/end time codes = its first/last
   frame), no sublayer: a value clip for ``usd_clips.stitch``.
 
@@ -34,6 +34,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 from ..errors import InputError, native_message
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 from . import WriteOptions, relative_path
+from .usd_scene_write import define_ancestors, place, reset_stack
 
 REGION_PRIMVAR = "volskin:region"
 ZONE_PRIMVAR = "volskin:zone"
@@ -240,12 +241,13 @@ def _mesh_prim(stage: Usd.Stage, cache: MeshCache) -> Usd.Prim:
     if prim:
         return prim
     path = usd_prim_path(mesh.prim_path)
-    for ancestor in path.GetPrefixes()[:-1]:
-        if not stage.GetPrimAtPath(ancestor):
-            UsdGeom.Xform.Define(stage, ancestor)
-    if not stage.GetDefaultPrim():
-        stage.SetDefaultPrim(stage.GetPrimAtPath(path.GetPrefixes()[0]))
+    if mesh.placement is not None and mesh.placement.paths[-1] == str(path):
+        place(stage, mesh.placement, _time_codes(cache.times))
+    else:
+        define_ancestors(stage, path)
     usd_mesh = UsdGeom.Mesh.Define(stage, path)
+    if mesh.placement is not None:
+        reset_stack(usd_mesh.GetPrim(), mesh.placement)
     usd_mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(mesh.face_vertex_counts))
     usd_mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(mesh.face_vertex_indices))
     usd_mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
