@@ -73,5 +73,5 @@ def _animated_ops(xformable: UsdGeom.Xformable, local: np.ndarray,
     scale = xformable.AddScaleOp(UsdGeom.XformOp.PrecisionDouble)
     for k, time in enumerate(times):
         translate.Set(Gf.Vec3d(*translation[k]), time)
-        orient.Set(Gf.Matrix3d(*rotations[k].ravel()).ExtractRotationQuat(), time)
+        orient.Set(Gf.Matrix3d(*rotations[k].ravel()).ExtractRotation().GetQuat(), time)
         scale.Set(Gf.Vec3d(*scales[k]), time)

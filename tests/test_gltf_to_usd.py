@@ -1,0 +1,157 @@
+"""glTF input written to USD keeps where everything is: the node hierarchy as Xforms named after
+the nodes, their (animated) transforms, and the baked points where the glTF shows them.
+
+References: tests/gltf_reference.py (the spec's formulas, column vectors, scipy rotations) for
+glTF, usd-core's own ``ComputeLocalToWorldTransform`` for USD.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import run_cli
+from gltf_reference import Reference
+from pxr import Usd, UsdGeom
+from scipy.spatial.transform import Rotation
+
+FPS = 4.0
+TETRA = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
+TRIANGLES = np.array([0, 2, 1, 0, 1, 3, 0, 3, 2, 1, 2, 3], np.uint16)
+
+
+def _quat(axis: str, degrees: float) -> list[float]:
+    return Rotation.from_euler(axis, degrees, degrees=True).as_quat().tolist()
+
+
+def nested_file(folder: Path) -> Path:
+    """A skinned tetrahedron on an unnamed node, under a rotated and scaled "rotated" node,
+    under an animated "chars" (translation and rotation keyed over 1 s) that shares its name
+    with a root sibling; its joint, animated too, is a sibling of the mesh node."""
+    blobs = [TETRA.tobytes(), TRIANGLES.tobytes(),
+             np.zeros((4, 4), np.uint8).tobytes(),
+             np.tile(np.array([1, 0, 0, 0], np.float32), (4, 1)).tobytes(),
+             np.eye(4, dtype=np.float32).tobytes(),
+             np.array([0, 1], np.float32).tobytes(),
+             np.array([[0, 0, 0], [1, 2, 3]], np.float32).tobytes(),
+             np.array([_quat("y", 0), _quat("y", 90)], np.float32).tobytes(),
+             np.array([_quat("z", 0), _quat("z", 45)], np.float32).tobytes()]
+    views, offset = [], 0
+    for blob in blobs:
+        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(blob)})
+        offset += len(blob)
+    data = b"".join(blobs)
+
+    def accessor(view, component, count, kind, **extra):
+        return {"bufferView": view, "componentType": component, "count": count, "type": kind,
+                **extra}
+
+    doc = {
+        "asset": {"version": "2.0"},
+        "buffers": [{"byteLength": len(data), "uri": "data:application/octet-stream;base64,"
+                     + base64.b64encode(data).decode()}],
+        "bufferViews": views,
+        "accessors": [
+            accessor(0, 5126, 4, "VEC3", min=[0, 0, 0], max=[1, 1, 1]),
+            accessor(1, 5123, 12, "SCALAR"),
+            accessor(2, 5121, 4, "VEC4"),
+            accessor(3, 5126, 4, "VEC4"),
+            accessor(4, 5126, 1, "MAT4"),
+            accessor(5, 5126, 2, "SCALAR", min=[0], max=[1]),
+            accessor(6, 5126, 2, "VEC3"),
+            accessor(7, 5126, 2, "VEC4"),
+            accessor(8, 5126, 2, "VEC4"),
+        ],
+        "meshes": [{"name": "tetra", "primitives": [{"attributes": {
+            "POSITION": 0, "JOINTS_0": 2, "WEIGHTS_0": 3}, "indices": 1}]}],
+        "skins": [{"joints": [3], "inverseBindMatrices": 4}],
+        "nodes": [
+            {"name": "chars", "children": [1]},
+            {"name": "rotated", "rotation": _quat("x", 90), "scale": [2, 2, 2],
+             "translation": [0.5, 0, 0], "children": [2, 3]},
+            {"mesh": 0, "skin": 0},
+            {"name": "joint", "translation": [0, 1, 0]},
+            {"name": "chars"},
+        ],
+        "scenes": [{"nodes": [0, 4]}],
+        "animations": [{"samplers": [
+            {"input": 5, "output": 6}, {"input": 5, "output": 7}, {"input": 5, "output": 8}],
+            "channels": [
+                {"sampler": 0, "target": {"node": 0, "path": "translation"}},
+                {"sampler": 1, "target": {"node": 0, "path": "rotation"}},
+                {"sampler": 2, "target": {"node": 3, "path": "rotation"}}]}],
+    }
+    path = folder / "nested.gltf"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+MESH = "/scene/chars_0/rotated/mesh_2/tetra_p0"
+NODES = {0: "/scene/chars_0", 1: "/scene/chars_0/rotated", 2: "/scene/chars_0/rotated/mesh_2"}
+
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory) -> tuple[Reference, Path, Path]:
+    """The nested file, its one-piece USD bake and its bake in chunks of two frames."""
+    folder = tmp_path_factory.mktemp("nested")
+    source = nested_file(folder)
+    whole, chunked = folder / "whole.usda", folder / "chunked.usda"
+    for target, extra in ((whole, ()), (chunked, ("--chunk", "2"))):
+        run_cli("bake", source, target, "--method", "none", "--fps", str(FPS), "-q",
+                "--progress", "none", *extra, check=True)
+    return Reference(source), whole, chunked
+
+
+def world_points(stage: Usd.Stage, time: float) -> np.ndarray:
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath(MESH))
+    to_world = np.array(mesh.ComputeLocalToWorldTransform(time))
+    points = np.array(mesh.GetPointsAttr().Get(time), np.float64)
+    return points @ to_world[:3, :3] + to_world[3, :3]
+
+
+@pytest.mark.parametrize("which", ["whole", "chunked"])
+def test_nested_animated_nodes_land_where_gltf_shows_them(baked, which):
+    ref, whole, chunked = baked
+    stage = Usd.Stage.Open(str(whole if which == "whole" else chunked))
+    assert UsdGeom.GetStageUpAxis(stage) == "Y" and UsdGeom.GetStageMetersPerUnit(stage) == 1
+    assert stage.GetDefaultPrim().GetPath() == "/scene"
+    frames = UsdGeom.Mesh(stage.GetPrimAtPath(MESH)).GetPointsAttr().GetTimeSamples()
+    assert frames == [0.0, 1.0, 2.0, 3.0, 4.0]
+    for frame in frames:
+        seconds = frame / FPS
+        expected = ref.world_positions(2, 0, seconds)
+        np.testing.assert_allclose(world_points(stage, frame), expected, atol=1e-6)
+        for node, path in NODES.items():
+            usd = np.array(UsdGeom.Xformable(stage.GetPrimAtPath(path))
+                           .ComputeLocalToWorldTransform(frame))
+            np.testing.assert_allclose(usd.T, ref.global_(node, 0, seconds), atol=1e-9)
+    assert not stage.GetPrimAtPath("/scene/chars_4")  # holds nothing written
+    assert not stage.GetPrimAtPath("/scene/chars_0/rotated/joint")
+
+
+def test_node_transforms_are_xform_ops_keyed_where_animated(baked):
+    _, whole, _ = baked
+    stage = Usd.Stage.Open(str(whole))
+    chars = UsdGeom.Xformable(stage.GetPrimAtPath(NODES[0]))
+    assert [op.GetOpName() for op in chars.GetOrderedXformOps()] == [
+        "xformOp:translate", "xformOp:orient", "xformOp:scale"]
+    assert all(op.GetNumTimeSamples() == 5 for op in chars.GetOrderedXformOps())
+    rotated = UsdGeom.Xformable(stage.GetPrimAtPath(NODES[1]))
+    (op,) = rotated.GetOrderedXformOps()
+    assert op.GetOpName() == "xformOp:transform" and op.GetNumTimeSamples() == 0
+    mesh = UsdGeom.Xformable(stage.GetPrimAtPath(MESH))
+    assert mesh.GetResetXformStack()  # a skinned glTF mesh ignores its node's transform
+
+
+def test_chunks_give_the_one_piece_bake_bit_for_bit(baked):
+    _, whole, chunked = baked
+    one, parts = (Usd.Stage.Open(str(p)) for p in (whole, chunked))
+    for frame in range(5):
+        for path in (MESH, *NODES.values()):
+            for attr in one.GetPrimAtPath(path).GetAttributes():
+                if attr.GetNumTimeSamples():
+                    other = parts.GetPrimAtPath(path).GetAttribute(attr.GetName())
+                    assert attr.Get(frame) == other.Get(frame), (path, attr.GetName(), frame)
