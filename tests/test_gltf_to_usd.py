@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_cli
+from conftest import KHRONOS, run_cli
 from gltf_reference import Reference
 from pxr import Usd, UsdGeom
 from scipy.spatial.transform import Rotation
@@ -21,6 +21,10 @@ from scipy.spatial.transform import Rotation
 FPS = 4.0
 TETRA = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
 TRIANGLES = np.array([0, 2, 1, 0, 1, 3, 0, 3, 2, 1, 2, 3], np.uint16)
+UV0 = np.array([[0, 0], [1, 0], [0, 0.25], [0.5, 1]], np.float32)
+UV1 = np.array([[0.1, 0.2], [0.3, 0.4], [0.5, 0.6], [0.7, 0.8]], np.float32)
+RGBA = np.array([[255, 0, 0, 255], [0, 255, 0, 128], [0, 0, 255, 0], [10, 20, 30, 40]],
+                np.uint8)
 
 
 def _quat(axis: str, degrees: float) -> list[float]:
@@ -38,7 +42,8 @@ def nested_file(folder: Path) -> Path:
              np.array([0, 1], np.float32).tobytes(),
              np.array([[0, 0, 0], [1, 2, 3]], np.float32).tobytes(),
              np.array([_quat("y", 0), _quat("y", 90)], np.float32).tobytes(),
-             np.array([_quat("z", 0), _quat("z", 45)], np.float32).tobytes()]
+             np.array([_quat("z", 0), _quat("z", 45)], np.float32).tobytes(),
+             UV0.tobytes(), UV1.tobytes(), RGBA.tobytes()]
     views, offset = [], 0
     for blob in blobs:
         views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(blob)})
@@ -64,9 +69,13 @@ def nested_file(folder: Path) -> Path:
             accessor(6, 5126, 2, "VEC3"),
             accessor(7, 5126, 2, "VEC4"),
             accessor(8, 5126, 2, "VEC4"),
+            accessor(9, 5126, 4, "VEC2"),
+            accessor(10, 5126, 4, "VEC2"),
+            accessor(11, 5121, 4, "VEC4", normalized=True),
         ],
         "meshes": [{"name": "tetra", "primitives": [{"attributes": {
-            "POSITION": 0, "JOINTS_0": 2, "WEIGHTS_0": 3}, "indices": 1}]}],
+            "POSITION": 0, "JOINTS_0": 2, "WEIGHTS_0": 3, "TEXCOORD_0": 9, "TEXCOORD_1": 10,
+            "COLOR_0": 11}, "indices": 1}]}],
         "skins": [{"joints": [3], "inverseBindMatrices": 4}],
         "nodes": [
             {"name": "chars", "children": [1]},
@@ -155,3 +164,42 @@ def test_chunks_give_the_one_piece_bake_bit_for_bit(baked):
                 if attr.GetNumTimeSamples():
                     other = parts.GetPrimAtPath(path).GetAttribute(attr.GetName())
                     assert attr.Get(frame) == other.Get(frame), (path, attr.GetName(), frame)
+
+
+def _flattened(stage: Usd.Stage, name: str) -> tuple[np.ndarray, str, str]:
+    primvar = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(MESH)).GetPrimvar(name)
+    values = np.array(primvar.ComputeFlattened(), np.float64)
+    return values, str(primvar.GetInterpolation()), str(primvar.GetTypeName())
+
+
+def test_texcoords_and_colours_become_primvars(baked):
+    ref, whole, _ = baked
+    stage = Usd.Stage.Open(str(whole))
+    attributes = ref.gltf.meshes[0].primitives[0].attributes
+    for name, accessor in (("st", attributes.TEXCOORD_0), ("st1", attributes.TEXCOORD_1)):
+        values, interpolation, type_name = _flattened(stage, name)
+        uv = ref.accessor(accessor)
+        assert interpolation == "vertex" and type_name == "texCoord2f[]"
+        np.testing.assert_allclose(values, np.column_stack([uv[:, 0], 1 - uv[:, 1]]),
+                                   atol=1e-7)
+    rgba = ref.accessor(attributes.COLOR_0)
+    colour, interpolation, type_name = _flattened(stage, "displayColor")
+    assert interpolation == "vertex" and type_name == "color3f[]"
+    np.testing.assert_allclose(colour, rgba[:, :3], atol=1e-7)
+    opacity, interpolation, _ = _flattened(stage, "displayOpacity")
+    assert interpolation == "vertex"
+    np.testing.assert_allclose(opacity, rgba[:, 3], atol=1e-7)
+
+
+def test_cesium_man_keeps_its_uvs(tmp_path):
+    source = KHRONOS / "CesiumMan.gltf"
+    target = tmp_path / "out.usdc"
+    run_cli("bake", source, target, "--method", "none", "--frames", "0", "-q", "--progress",
+            "none", check=True)
+    ref = Reference(source)
+    stage = Usd.Stage.Open(str(target))
+    (prim,) = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+    primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar("st")
+    uv = ref.accessor(ref.gltf.meshes[0].primitives[0].attributes.TEXCOORD_0)
+    np.testing.assert_allclose(np.array(primvar.ComputeFlattened(), np.float64),
+                               np.column_stack([uv[:, 0], 1 - uv[:, 1]]), atol=1e-7)

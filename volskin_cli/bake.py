@@ -382,7 +382,7 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
             format_of(source).name == format_of(target, for_writing=True).name == "gltf"):
         raise UsageError(None, f"--gltf-layout {options.gltf_layout} needs a glTF input and a "
                                "glTF output (USD skeletons are not written to glTF)")
-    scene = read_input(source, options, scene_looks=fmt.name == "gltf")
+    scene = read_input(source, options, scene_looks=fmt.name != format_of(source).name)
     check_outputs(output_paths(target), scene.files)
     if options.layout == "over" and scene.format != "usd":
         raise UsageError(None, "--layout over lays the cache over a USD input; a glTF input "

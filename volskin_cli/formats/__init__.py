@@ -29,8 +29,8 @@ class ReadOptions:
     bad input, refused before it is built.
     ``allow_missing_layers``: USD: bake despite unresolved sublayers, references or payloads.
     ``allow_outside_assets``: glTF URIs may name files outside the asset's folder.
-    ``scene_looks``: USD: also read what a writer that rebuilds the scene carries (primvars,
-    materials and their textures, unskinned meshes, cameras, lights); only glTF output does.
+    ``scene_looks``: also read what a writer that rebuilds the scene in the other format carries
+    (primvars, materials and their textures, unskinned meshes, cameras, lights).
     """
 
     frames: tuple[float, ...] | str | None = None
@@ -40,7 +40,7 @@ class ReadOptions:
     max_frames: int = MAX_FRAMES
     allow_missing_layers: bool = False
     allow_outside_assets: bool = False
-    scene_looks: bool = False  # USD: also primvars, materials, unskinned meshes (for glTF)
+    scene_looks: bool = False  # also primvars, materials, unskinned meshes (other format)
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,17 @@ import numpy as np
 
 from ..errors import InputError
 from ..frames import STAGE, frame_cap_problem
-from ..model import LINEAR, MESH, Scene, SkinnedMesh, StageInfo
+from ..model import (
+    COLOR,
+    LINEAR,
+    MESH,
+    OPACITY,
+    TEXCOORD,
+    CornerPrimvar,
+    Scene,
+    SkinnedMesh,
+    StageInfo,
+)
 from . import ReadOptions
 from .gltf_accessors import AccessorReader
 from .gltf_animation import AnimationSampler, global_xforms, node_parents
@@ -276,6 +286,8 @@ class _SceneReader:
         weights = self._check_weight_sums(prim_path, weights)
         normals = (self._attribute(attributes, "NORMAL", what, count, 3)
                    if "NORMAL" in attributes else None)
+        primvars = self._primvars(attributes, faces, count, what) \
+            if self.options.scene_looks else ()
         posed, posed_normals = self._morph(primitive, node_index, mesh_index, points, normals,
                                            what)
         frames = len(self.frames)
@@ -305,7 +317,30 @@ class _SceneReader:
             normals=normals, normals_interpolation=None if normals is None else "vertex",
             posed_rest_normals=posed_normals, source_ref=(node_index, mesh_index, k, self.clip),
             bind_shape=bind_shape, placement=self.hierarchy.placement(
-                node_index, self.seconds, prim_path, resets_xform_stack=True))
+                node_index, self.seconds, prim_path, resets_xform_stack=True),
+            primvars=primvars)
+
+    def _primvars(self, attributes: dict, faces: np.ndarray, count: int,
+                  what: str) -> tuple[CornerPrimvar, ...]:
+        """Per corner: ``TEXCOORD_n`` as ``st``, ``st1``, … with v flipped back (t = 1 − v: a
+        glTF image's origin is its top left, USD's its bottom left), ``COLOR_0`` as
+        displayColor (+ displayOpacity from its alpha)."""
+        found = []
+        n = 0
+        while f"TEXCOORD_{n}" in attributes:
+            uv = self._attribute(attributes, f"TEXCOORD_{n}", what, count, 2)[faces]
+            found.append(CornerPrimvar(name="st" if n == 0 else f"st{n}", role=TEXCOORD,
+                                       values=np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])))
+            n += 1
+        if "COLOR_0" in attributes:
+            colour = self.accessors.read(attributes["COLOR_0"])
+            width = colour.shape[1] if colour.shape[1] in (3, 4) else 3
+            colour = self._attribute(attributes, "COLOR_0", what, count, width)[faces]
+            found.append(CornerPrimvar(name="displayColor", role=COLOR, values=colour[:, :3]))
+            if width == 4:
+                found.append(CornerPrimvar(name="displayOpacity", role=OPACITY,
+                                           values=colour[:, 3:]))
+        return tuple(found)
 
     def _faces(self, primitive: dict, count: int, what: str) -> np.ndarray:
         """Flat triangle corner indices; strips and fans triangulated (gltf.md §2)."""

@@ -34,6 +34,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 from ..errors import InputError, native_message
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 from . import WriteOptions, relative_path
+from .usd_looks_write import write_corner_primvars
 from .usd_scene_write import define_ancestors, place, reset_stack
 
 REGION_PRIMVAR = "volskin:region"
@@ -255,6 +256,9 @@ def _mesh_prim(stage: Usd.Stage, cache: MeshCache) -> Usd.Prim:
     if mesh.normals is not None:
         usd_mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(mesh.normals))
         usd_mesh.SetNormalsInterpolation(mesh.normals_interpolation)
+    write_corner_primvars(usd_mesh.GetPrim(), mesh.num_points, mesh.face_vertex_indices,
+                          mesh.primvars, skip=frozenset(
+                              () if cache.point_colors is None else ("displayColor",)))
     return usd_mesh.GetPrim()
 
 
