@@ -4,9 +4,10 @@ One ``SkinnedMesh`` per (node with mesh and skin, primitive), at a prim path tha
 node hierarchy (``gltf_hierarchy``). Skinning transforms are ``IBM_j · global_j(t)`` in Gf form
 (the spec's ``global_j · IBM_j`` in column form), the mesh node's own transform is ignored, and
 the output space is the scene's, so ``geom_bind`` and ``skel_to_mesh`` are identity and the
-placement (the node's ancestors, for the hierarchy) resets the transform stack. Morph targets are applied before skinning into
-``posed_rest_points``. Points and lines primitives enclose no volume and are skipped with a
-warning.
+placement (the node's ancestors, for the hierarchy) resets the transform stack. Morph
+targets are applied before skinning into ``posed_rest_points``. Points and lines primitives
+enclose no volume and are skipped with a warning. For an output in another format
+(``scene_looks``) the texture coordinates and colours are read too.
 """
 
 from __future__ import annotations
