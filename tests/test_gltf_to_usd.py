@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from conftest import KHRONOS, run_cli
 from gltf_reference import Reference
-from pxr import Usd, UsdGeom
+from pxr import Tf, Usd, UsdGeom, UsdShade
 from scipy.spatial.transform import Rotation
 
 FPS = 4.0
@@ -191,11 +191,12 @@ def test_texcoords_and_colours_become_primvars(baked):
     np.testing.assert_allclose(opacity, rgba[:, 3], atol=1e-7)
 
 
-def test_cesium_man_keeps_its_uvs(tmp_path):
+def test_cesium_man_keeps_its_uvs_and_material(tmp_path):
     source = KHRONOS / "CesiumMan.gltf"
     target = tmp_path / "out.usdc"
-    run_cli("bake", source, target, "--method", "none", "--frames", "0", "-q", "--progress",
-            "none", check=True)
+    result = run_cli("bake", source, target, "--method", "none", "--frames", "0", "--progress",
+                     "none", check=True)
+    assert "1 texture lookup(s) not carried to USD" in result.stderr
     ref = Reference(source)
     stage = Usd.Stage.Open(str(target))
     (prim,) = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
@@ -203,3 +204,13 @@ def test_cesium_man_keeps_its_uvs(tmp_path):
     uv = ref.accessor(ref.gltf.meshes[0].primitives[0].attributes.TEXCOORD_0)
     np.testing.assert_allclose(np.array(primvar.ComputeFlattened(), np.float64),
                                np.column_stack([uv[:, 0], 1 - uv[:, 1]]), atol=1e-7)
+    material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+    source_material = ref.gltf.materials[0]
+    assert material.GetPrim().GetName() == Tf.MakeValidIdentifier(source_material.name)
+    shader, _, _ = material.ComputeSurfaceSource()
+    assert shader.GetIdAttr().Get() == "UsdPreviewSurface"
+    pbr = source_material.pbrMetallicRoughness
+    assert shader.GetInput("metallic").Get() == pbr.metallicFactor
+    assert shader.GetInput("roughness").Get() == pbr.roughnessFactor
+    assert tuple(shader.GetInput("diffuseColor").Get()) == tuple(pbr.baseColorFactor[:3])
+    assert tuple(shader.GetInput("emissiveColor").Get()) == tuple(source_material.emissiveFactor)

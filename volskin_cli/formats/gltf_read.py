@@ -7,7 +7,7 @@ the output space is the scene's, so ``geom_bind`` and ``skel_to_mesh`` are ident
 placement (the node's ancestors, for the hierarchy) resets the transform stack. Morph
 targets are applied before skinning into ``posed_rest_points``. Points and lines primitives
 enclose no volume and are skipped with a warning. For an output in another format
-(``scene_looks``) the texture coordinates and colours are read too.
+(``scene_looks``) the texture coordinates, colours and materials are read too.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from .gltf_accessors import AccessorReader
 from .gltf_animation import AnimationSampler, global_xforms, node_parents
 from .gltf_file import GltfFile, load_gltf
 from .gltf_hierarchy import NodeHierarchy
+from .gltf_surface_read import SurfaceReader
 
 WEIGHT_SUM_TOLERANCE = 1e-4  # |Σw − 1| beyond this is an authoring problem, not float noise
 FRAME_TOLERANCE = 1e-3  # of a frame: float32 key times just short of a frame keep that frame
@@ -184,6 +185,7 @@ class _SceneReader:
         self.node_labels = unique_names([_label(n, f"node{i}") for i, n in enumerate(nodes)],
                                         node_ids)
         self.hierarchy = NodeHierarchy(gltf, self.parents, sampler)
+        self.surfaces = SurfaceReader(gltf)
 
     def skin(self, index: int) -> _Skin:
         if index not in self.skins:
@@ -287,8 +289,10 @@ class _SceneReader:
         weights = self._check_weight_sums(prim_path, weights)
         normals = (self._attribute(attributes, "NORMAL", what, count, 3)
                    if "NORMAL" in attributes else None)
-        primvars = self._primvars(attributes, faces, count, what) \
-            if self.options.scene_looks else ()
+        looks = self.options.scene_looks
+        primvars = self._primvars(attributes, faces, count, what) if looks else ()
+        surface = self.surfaces.surface(primitive["material"]) \
+            if looks and "material" in primitive else None
         posed, posed_normals = self._morph(primitive, node_index, mesh_index, points, normals,
                                            what)
         frames = len(self.frames)
@@ -319,7 +323,7 @@ class _SceneReader:
             posed_rest_normals=posed_normals, source_ref=(node_index, mesh_index, k, self.clip),
             bind_shape=bind_shape, placement=self.hierarchy.placement(
                 node_index, self.seconds, prim_path, resets_xform_stack=True),
-            primvars=primvars)
+            primvars=primvars, surface=surface)
 
     def _primvars(self, attributes: dict, faces: np.ndarray, count: int,
                   what: str) -> tuple[CornerPrimvar, ...]:

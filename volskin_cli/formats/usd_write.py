@@ -34,7 +34,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 from ..errors import InputError, native_message
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 from . import WriteOptions, relative_path
-from .usd_looks_write import write_corner_primvars
+from .usd_looks_write import SurfaceWriter, write_corner_primvars
 from .usd_scene_write import define_ancestors, place, reset_stack
 
 REGION_PRIMVAR = "volskin:region"
@@ -179,8 +179,9 @@ def _author_cache(stage: Usd.Stage, baked: BakedScene) -> tuple[set[Sdf.Path], l
     SkelRoots above baked prims and warnings."""
     roots: set[Sdf.Path] = set()
     tangents: list[tuple[str, str]] = []
+    surfaces = SurfaceWriter(stage)
     for cache in baked.meshes:
-        prim = _mesh_prim(stage, cache)
+        prim = _mesh_prim(stage, cache, surfaces)
         _write_points(prim, cache)
         _write_primvars(prim, cache)
         tangents.extend(_block_tangents(prim))
@@ -202,7 +203,7 @@ def _author_cache(stage: Usd.Stage, baked: BakedScene) -> tuple[set[Sdf.Path], l
     stage.GetSessionLayer().Clear()
     warnings = [f"{path}: {name} blocked (tangents do not follow the baked points)"
                 for path, name in tangents]
-    return roots, warnings
+    return roots, warnings + surfaces.warnings()
 
 
 def _uninstance(stage: Usd.Stage, prim_paths: list[str]) -> None:
@@ -235,7 +236,7 @@ def usd_prim_path(name: str) -> Sdf.Path:
     return Sdf.Path("/" + "/".join(parts))
 
 
-def _mesh_prim(stage: Usd.Stage, cache: MeshCache) -> Usd.Prim:
+def _mesh_prim(stage: Usd.Stage, cache: MeshCache, surfaces: SurfaceWriter) -> Usd.Prim:
     mesh = cache.mesh
     prim = stage.GetPrimAtPath(mesh.prim_path) if Sdf.Path.IsValidPathString(
         mesh.prim_path) else None
@@ -259,6 +260,8 @@ def _mesh_prim(stage: Usd.Stage, cache: MeshCache) -> Usd.Prim:
     write_corner_primvars(usd_mesh.GetPrim(), mesh.num_points, mesh.face_vertex_indices,
                           mesh.primvars, skip=frozenset(
                               () if cache.point_colors is None else ("displayColor",)))
+    if mesh.surface is not None:
+        surfaces.bind(usd_mesh.GetPrim(), mesh.surface)
     return usd_mesh.GetPrim()
 
 
