@@ -23,6 +23,8 @@ TETRA = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
 TRIANGLES = np.array([0, 2, 1, 0, 1, 3, 0, 3, 2, 1, 2, 3], np.uint16)
 UV0 = np.array([[0, 0], [1, 0], [0, 0.25], [0.5, 1]], np.float32)
 UV1 = np.array([[0.1, 0.2], [0.3, 0.4], [0.5, 0.6], [0.7, 0.8]], np.float32)
+ALBEDO = b"\x89PNG\r\n\x1a\n albedo bytes"  # copied, never decoded
+ORM = b"\x89PNG\r\n\x1a\n occlusion, roughness, metallic"
 RGBA = np.array([[255, 0, 0, 255], [0, 255, 0, 128], [0, 0, 255, 0], [10, 20, 30, 40]],
                 np.uint8)
 
@@ -75,7 +77,20 @@ def nested_file(folder: Path) -> Path:
         ],
         "meshes": [{"name": "tetra", "primitives": [{"attributes": {
             "POSITION": 0, "JOINTS_0": 2, "WEIGHTS_0": 3, "TEXCOORD_0": 9, "TEXCOORD_1": 10,
-            "COLOR_0": 11}, "indices": 1}]}],
+            "COLOR_0": 11}, "indices": 1, "material": 0}]}],
+        "materials": [{
+            "name": "skin", "alphaMode": "MASK", "alphaCutoff": 0.3,
+            "pbrMetallicRoughness": {
+                "baseColorFactor": [0.5, 0.6, 0.7, 0.8], "baseColorTexture": {"index": 0},
+                "metallicFactor": 0.3, "roughnessFactor": 0.4,
+                "metallicRoughnessTexture": {"index": 1, "texCoord": 1}},
+            "normalTexture": {"index": 1, "scale": 0.5},
+            "emissiveFactor": [0.1, 0.2, 0.3], "emissiveTexture": {"index": 0},
+            "occlusionTexture": {"index": 1, "strength": 0.25}}],
+        "textures": [{"source": 0, "sampler": 0}, {"source": 1}],
+        "samplers": [{"wrapS": 33648, "wrapT": 33071}],
+        "images": [{"name": "albedo", "uri": "data:image/png;base64,"
+                    + base64.b64encode(ALBEDO).decode()}, {"uri": "orm.png"}],
         "skins": [{"joints": [3], "inverseBindMatrices": 4}],
         "nodes": [
             {"name": "chars", "children": [1]},
@@ -95,6 +110,7 @@ def nested_file(folder: Path) -> Path:
     }
     path = folder / "nested.gltf"
     path.write_text(json.dumps(doc))
+    (folder / "orm.png").write_bytes(ORM)
     return path
 
 
@@ -194,9 +210,8 @@ def test_texcoords_and_colours_become_primvars(baked):
 def test_cesium_man_keeps_its_uvs_and_material(tmp_path):
     source = KHRONOS / "CesiumMan.gltf"
     target = tmp_path / "out.usdc"
-    result = run_cli("bake", source, target, "--method", "none", "--frames", "0", "--progress",
-                     "none", check=True)
-    assert "1 texture lookup(s) not carried to USD" in result.stderr
+    run_cli("bake", source, target, "--method", "none", "--frames", "0", "-q", "--progress",
+            "none", check=True)
     ref = Reference(source)
     stage = Usd.Stage.Open(str(target))
     (prim,) = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
@@ -214,3 +229,70 @@ def test_cesium_man_keeps_its_uvs_and_material(tmp_path):
     assert shader.GetInput("roughness").Get() == pbr.roughnessFactor
     assert tuple(shader.GetInput("diffuseColor").Get()) == tuple(pbr.baseColorFactor[:3])
     assert tuple(shader.GetInput("emissiveColor").Get()) == tuple(source_material.emissiveFactor)
+    texture, _, _ = _lookups(shader)["diffuseColor"]
+    embedded = base64.b64decode(ref.gltf.images[0].uri.split(",", 1)[1])
+    assert Path(texture.GetInput("file").Get().resolvedPath).read_bytes() == embedded
+    assert (tmp_path / "out.textures").is_dir()
+
+
+def _lookups(shader: UsdShade.Shader) -> dict[str, tuple]:
+    """Surface input → (UsdUVTexture shader, its output's name, the st reader's varname)."""
+    found = {}
+    for shader_input in shader.GetInputs():
+        source = shader_input.GetConnectedSources()[0]
+        if source:
+            node = UsdShade.Shader(source[0].source.GetPrim())
+            reader = UsdShade.Shader(node.GetInput("st").GetConnectedSources()[0][0]
+                                     .source.GetPrim())
+            assert node.GetIdAttr().Get() == "UsdUVTexture"
+            assert reader.GetIdAttr().Get() == "UsdPrimvarReader_float2"
+            found[shader_input.GetBaseName()] = (node, str(source[0].sourceName),
+                                                 reader.GetInput("varname").Get())
+    return found
+
+
+def test_materials_become_preview_surfaces_with_their_textures(baked):
+    ref, whole, _ = baked
+    stage = Usd.Stage.Open(str(whole))
+    material, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(MESH)).ComputeBoundMaterial()
+    assert material.GetPath() == "/scene/Looks/skin"
+    shader, _, _ = material.ComputeSurfaceSource()
+    value = {i.GetBaseName(): i.Get() for i in shader.GetInputs()}
+    assert value["opacityThreshold"] == pytest.approx(0.3)
+    assert value["opacity"] == pytest.approx(0.8)
+    lookups = _lookups(shader)
+    assert sorted(lookups) == ["diffuseColor", "emissiveColor", "metallic", "normal",
+                               "occlusion", "roughness"]
+    expected = {  # input: (channel, texCoord set, scale, bias, image bytes)
+        "diffuseColor": ("rgb", "st", (0.5, 0.6, 0.7, 1), None, ALBEDO),
+        "emissiveColor": ("rgb", "st", (0.1, 0.2, 0.3, 1), None, ALBEDO),
+        "metallic": ("b", "st1", (0.3,) * 4, None, ORM),
+        "roughness": ("g", "st1", (0.4,) * 4, None, ORM),
+        "normal": ("rgb", "st", (1, 1, 2, 1), (-0.5, -0.5, -1, 0), ORM),
+        "occlusion": ("r", "st", (0.25,) * 4, (0.75, 0.75, 0.75, 0), ORM)}
+    folder = whole.parent / "whole.textures"
+    for name, (channel, varname, scale, bias, data) in expected.items():
+        node, output, reader_varname = lookups[name]
+        assert (output, reader_varname) == (channel, varname), name
+        np.testing.assert_allclose(node.GetInput("scale").Get(), scale, rtol=1e-6)
+        if bias is not None:
+            np.testing.assert_allclose(node.GetInput("bias").Get(), bias, rtol=1e-6)
+        asset = node.GetInput("file").Get()
+        assert Path(asset.resolvedPath).parent == folder
+        assert Path(asset.resolvedPath).read_bytes() == data, name
+    albedo, orm = lookups["diffuseColor"][0], lookups["metallic"][0]
+    assert (albedo.GetInput("wrapS").Get(), albedo.GetInput("wrapT").Get()) == (
+        "mirror", "clamp")
+    assert orm.GetInput("wrapS").Get() == "repeat"
+    assert albedo.GetInput("sourceColorSpace").Get() == "sRGB"
+    assert orm.GetInput("sourceColorSpace").Get() == "raw"
+    assert sorted(p.name for p in folder.iterdir()) == ["albedo.png", "orm.png"]
+
+
+def test_chunks_carry_the_textures_too(baked):
+    _, _, chunked = baked
+    stage = Usd.Stage.Open(str(chunked))
+    material, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(MESH)).ComputeBoundMaterial()
+    shader, _, _ = material.ComputeSurfaceSource()
+    node, _, _ = _lookups(shader)["diffuseColor"]
+    assert Path(node.GetInput("file").Get().resolvedPath).read_bytes() == ALBEDO

@@ -11,6 +11,8 @@ not map (extensions, ``KHR_texture_transform``) is listed in the surface's ``pro
 
 from __future__ import annotations
 
+from urllib.parse import unquote
+
 from ..model import Surface, TextureImage, TextureRef
 from .gltf_file import GltfFile
 
@@ -102,6 +104,8 @@ class SurfaceReader:
                 mime = image.get("mimeType") or (uri[5:].split(";", 1)[0] if uri.startswith(
                     "data:") else MIME_TYPES.get("." + uri.rsplit(".", 1)[-1].lower(),
                                                  "image/png"))
-            self.images[index] = TextureImage(name=image.get("name") or f"image_{index}",
-                                              mime_type=mime, data=bytes(data))
+            name = image.get("name") or (
+                None if uri is None or uri.startswith("data:")
+                else unquote(uri).replace("\\", "/").rsplit("/", 1)[-1]) or f"image_{index}"
+            self.images[index] = TextureImage(name=name, mime_type=mime, data=bytes(data))
         return self.images[index]

@@ -34,7 +34,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 from ..errors import InputError, native_message
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 from . import WriteOptions, relative_path
-from .usd_looks_write import SurfaceWriter, write_corner_primvars
+from .usd_looks_write import SurfaceWriter, publish_beside, write_corner_primvars
 from .usd_scene_write import define_ancestors, place, reset_stack
 
 REGION_PRIMVAR = "volskin:region"
@@ -50,22 +50,24 @@ def write_usd(baked: BakedScene, path: Path, options: WriteOptions = WriteOption
     ``options.layout``; return warnings for the user."""
     target = Path(options.target or path)
     try:  # composing the source again may meet values its reading never touched
-        stage, layer, warnings = _laid_out(baked, options.layout, target)
+        stage, layer, warnings, files = _laid_out(baked, options.layout, target)
     except Tf.ErrorException as error:
         raise InputError(baked.scene.source, "USD error while reading "
                                              f"({native_message(error)})") from None
     set_provenance(layer, baked.provenance)
-    export_layer(layer, path)
+    with publish_beside(target.parent, files):
+        export_layer(layer, path)
     del stage  # it owns an in-memory root layer: alive until the export is done
     return warnings
 
 
-def _laid_out(baked: BakedScene, layout: str,
-              target: Path) -> tuple[Usd.Stage, Sdf.Layer, list[str]]:
-    """The stage composing ``baked``'s cache, the layer to write in ``layout``, and warnings
-    for the user."""
+def _laid_out(baked: BakedScene, layout: str, target: Path
+              ) -> tuple[Usd.Stage, Sdf.Layer, list[str], dict[str, bytes]]:
+    """The stage composing ``baked``'s cache, the layer to write in ``layout``, warnings for
+    the user and the files (texture images) to publish beside it, by relative path."""
     stage, source_layer = _cache_stage(baked)
-    roots, warnings = _author_cache(stage, baked)
+    surfaces = SurfaceWriter(stage, f"{target.stem}.textures")
+    roots, warnings = _author_cache(stage, baked, surfaces)
     cache = stage.GetRootLayer()
     if source_layer is None or layout == "clip":
         cache.subLayerPaths.clear()
@@ -82,7 +84,7 @@ def _laid_out(baked: BakedScene, layout: str,
         _drop_defaults(layer, cache)
         clean_flattened(layer, roots)
         relative_asset_paths(layer, stage, target.parent)
-    return stage, layer, warnings
+    return stage, layer, warnings, surfaces.files
 
 
 def export_layer(layer: Sdf.Layer, path: Path) -> None:
@@ -174,12 +176,12 @@ def open_quietly(layer: Sdf.Layer) -> Usd.Stage:
         quiet.TakeUncoalescedDiagnostics()
 
 
-def _author_cache(stage: Usd.Stage, baked: BakedScene) -> tuple[set[Sdf.Path], list[str]]:
+def _author_cache(stage: Usd.Stage, baked: BakedScene,
+                  surfaces: SurfaceWriter) -> tuple[set[Sdf.Path], list[str]]:
     """Author every baked value and override into ``stage``'s root layer; return the
     SkelRoots above baked prims and warnings."""
     roots: set[Sdf.Path] = set()
     tangents: list[tuple[str, str]] = []
-    surfaces = SurfaceWriter(stage)
     for cache in baked.meshes:
         prim = _mesh_prim(stage, cache, surfaces)
         _write_points(prim, cache)
