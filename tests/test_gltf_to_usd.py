@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from conftest import KHRONOS, run_cli
 from gltf_reference import Reference
-from pxr import Tf, Usd, UsdGeom, UsdShade
+from pxr import Tf, Usd, UsdGeom, UsdLux, UsdShade
 from scipy.spatial.transform import Rotation
 
 FPS = 4.0
@@ -93,14 +93,26 @@ def nested_file(folder: Path) -> Path:
                     + base64.b64encode(ALBEDO).decode()}, {"uri": "orm.png"}],
         "skins": [{"joints": [3], "inverseBindMatrices": 4}],
         "nodes": [
-            {"name": "chars", "children": [1]},
+            {"name": "chars", "children": [1, 6, 7]},
             {"name": "rotated", "rotation": _quat("x", 90), "scale": [2, 2, 2],
-             "translation": [0.5, 0, 0], "children": [2, 3]},
+             "translation": [0.5, 0, 0], "children": [2, 3, 5]},
             {"mesh": 0, "skin": 0},
             {"name": "joint", "translation": [0, 1, 0]},
             {"name": "chars"},
+            {"name": "prop", "mesh": 0, "translation": [0, 0, 2]},
+            {"camera": 0, "translation": [0, 1, 5]},
+            {"name": "lamp", "rotation": _quat("x", -90), "extensions": {
+                "KHR_lights_punctual": {"light": 0}}},
+            {"extensions": {"KHR_lights_punctual": {"light": 1}}},
         ],
-        "scenes": [{"nodes": [0, 4]}],
+        "scenes": [{"nodes": [0, 4, 8]}],
+        "cameras": [{"name": "cam", "type": "perspective", "perspective": {
+            "yfov": 0.7, "aspectRatio": 1.5, "znear": 0.1, "zfar": 100}}],
+        "extensionsUsed": ["KHR_lights_punctual"],
+        "extensions": {"KHR_lights_punctual": {"lights": [
+            {"type": "spot", "color": [1, 0.5, 0.25], "intensity": 30,
+             "spot": {"innerConeAngle": 0.2, "outerConeAngle": 0.5}},
+            {"type": "point", "intensity": 5, "range": 10}]}},
         "animations": [{"samplers": [
             {"input": 5, "output": 6}, {"input": 5, "output": 7}, {"input": 5, "output": 8}],
             "channels": [
@@ -296,3 +308,55 @@ def test_chunks_carry_the_textures_too(baked):
     shader, _, _ = material.ComputeSurfaceSource()
     node, _, _ = _lookups(shader)["diffuseColor"]
     assert Path(node.GetInput("file").Get().resolvedPath).read_bytes() == ALBEDO
+
+
+def test_what_does_not_map_is_named_once_per_kind(tmp_path):
+    source = nested_file(tmp_path)
+    doc = json.loads(source.read_text())
+    material = doc["materials"][0]
+    material["extensions"] = {"KHR_materials_clearcoat": {"clearcoatFactor": 1.0}}
+    for info in (material["pbrMetallicRoughness"]["baseColorTexture"],
+                 material["emissiveTexture"]):
+        info["extensions"] = {"KHR_texture_transform": {"scale": [2, 2]}}
+    source.write_text(json.dumps(doc))
+    result = run_cli("bake", source, tmp_path / "out.usda", "--method", "none", "--fps",
+                     str(FPS), "--progress", "none", check=True)
+    lines = [line for line in result.stderr.splitlines()
+             if "not carried to USD" in line and "light" not in line]
+    assert "light ranges not carried to USD (USD lights have none; the lights are written): " \
+        "1 (nodes[8])" in result.stderr
+    assert lines == [
+        "volskin: warning: KHR_texture_transform: not carried to USD (1 material(s))",
+        "volskin: warning: extension KHR_materials_clearcoat: not carried to USD "
+        "(1 material(s))"]
+
+
+def test_static_meshes_cameras_and_lights_go_across(baked):
+    ref, whole, _ = baked
+    stage = Usd.Stage.Open(str(whole))
+    prop = UsdGeom.Mesh(stage.GetPrimAtPath("/scene/chars_0/rotated/prop/tetra_p0"))
+    assert not prop.GetPointsAttr().GetNumTimeSamples()
+    for frame in range(5):
+        to_world = np.array(prop.ComputeLocalToWorldTransform(frame))
+        points = np.array(prop.GetPointsAttr().Get(), np.float64)
+        np.testing.assert_allclose(points @ to_world[:3, :3] + to_world[3, :3],
+                                   ref.world_positions(5, 0, frame / FPS), atol=1e-6)
+    material, _ = UsdShade.MaterialBindingAPI(prop.GetPrim()).ComputeBoundMaterial()
+    assert material.GetPath() == "/scene/Looks/skin"  # one material, shared
+    camera = UsdGeom.Camera(stage.GetPrimAtPath("/scene/chars_0/camera_6/cam"))
+    gf = camera.GetCamera(2)
+    assert 2 * np.arctan(gf.verticalAperture / (2 * gf.focalLength)) == pytest.approx(0.7)
+    assert gf.horizontalAperture / gf.verticalAperture == pytest.approx(1.5)
+    assert (gf.clippingRange.min, gf.clippingRange.max) == pytest.approx((0.1, 100))
+    np.testing.assert_allclose(np.array(camera.ComputeLocalToWorldTransform(2)).T,
+                               ref.global_(6, 0, 2 / FPS), atol=1e-9)
+    spot = stage.GetPrimAtPath("/scene/chars_0/lamp/light_0")
+    assert spot.GetTypeName() == "SphereLight" and spot.HasAPI(UsdLux.ShapingAPI)
+    assert spot.GetAttribute("treatAsPoint").Get()
+    assert spot.GetAttribute("inputs:intensity").Get() == 30
+    assert tuple(spot.GetAttribute("inputs:color").Get()) == (1, 0.5, 0.25)
+    shaping = UsdLux.ShapingAPI(spot)
+    assert shaping.GetShapingConeAngleAttr().Get() == pytest.approx(np.degrees(0.5))
+    assert shaping.GetShapingConeSoftnessAttr().Get() == pytest.approx(1 - 0.2 / 0.5)
+    point = stage.GetPrimAtPath("/scene/light_8/light_1")
+    assert point.GetTypeName() == "SphereLight" and not point.HasAPI(UsdLux.ShapingAPI)

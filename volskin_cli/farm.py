@@ -149,8 +149,16 @@ def slice_scene(scene: Scene, frames: tuple) -> Scene:
         meshes.append(replace(mesh, times=mesh.times[index], **arrays))
     rigid = [RigidPrim(prim_path=r.prim_path, times=r.times[keep(r.times)],
                        local_xforms=r.local_xforms[keep(r.times)]) for r in scene.rigid_prims]
+    static = []
+    for prim in scene.static_prims:  # placed at the chunk's times, like the meshes
+        index = keep(prim.times)
+        placement = None if prim.placement is None else replace(
+            prim.placement, local_xforms=prim.placement.local_xforms[:, index])
+        static.append(replace(prim, times=prim.times[index],
+                              local_xforms=prim.local_xforms[index], placement=placement))
     return replace(scene, meshes=tuple(m for m in meshes if len(m.times)),
-                   rigid_prims=tuple(r for r in rigid if len(r.times)))
+                   rigid_prims=tuple(r for r in rigid if len(r.times)),
+                   static_prims=tuple(static))
 
 
 def input_digest(scene: Scene) -> str:

@@ -3,8 +3,9 @@
 Every node becomes a prim named after it (``Tf.MakeValidIdentifier`` of its name) or, unnamed,
 after its type and index (``mesh_3``, ``camera_1``, ``light_2``, ``node_7``), under one root
 prim named after the scene. A primitive of a node's mesh is a child prim of that node,
-``<mesh>_p<k>``. Siblings whose names clash get ``_<node index>`` appended (a primitive keeps
-its name; a node gives way), so the names depend only on the file.
+``<mesh>_p<k>``, and so are its camera and light (named after them, else ``camera_<index>``,
+``light_<index>``). Siblings whose names clash get ``_<node index>`` appended (what a node
+holds keeps its name; a child node gives way), so the names depend only on the file.
 """
 
 from __future__ import annotations
@@ -36,6 +37,14 @@ def node_kind(node: dict) -> str:
     return "node"
 
 
+def file_lights(gltf: GltfFile) -> list:
+    """The file's ``KHR_lights_punctual`` lights (empty when absent or not a list)."""
+    extensions = gltf.doc.get("extensions")
+    block = extensions.get(LIGHTS) if isinstance(extensions, dict) else None
+    lights = block.get("lights") if isinstance(block, dict) else None
+    return lights if isinstance(lights, list) else []
+
+
 def primitive_name(mesh: dict, mesh_index: int, k: int) -> str:
     """The prim name of primitive ``k`` of ``mesh`` (``meshes[mesh_index]``)."""
     return Tf.MakeValidIdentifier(f"{_name(mesh, f'mesh_{mesh_index}')}_p{k}")
@@ -56,17 +65,42 @@ class NodeHierarchy:
         for index, parent in enumerate(parents):
             children.setdefault(int(parent), []).append(index)
         self.names: dict[int, str] = {}
+        self.leaves: dict[int, dict[str, str]] = {}
         for parent, kids in children.items():
-            taken = set()
-            if parent != -1 and "mesh" in nodes[parent]:
-                mesh_index = nodes[parent]["mesh"]
-                mesh = gltf.items("meshes")[mesh_index]
-                taken = {primitive_name(mesh, mesh_index, k)
-                         for k in range(len(mesh.get("primitives", [])))}
+            taken = set(self._leaves(parent).values()) if parent != -1 else set()
             self.names.update(_unique(
                 {kid: _name(nodes[kid], f"{node_kind(nodes[kid])}_{kid}") for kid in kids},
                 taken))
         self._paths: dict[int, str] = {}
+
+    def _leaves(self, node: int) -> dict[str, str]:
+        """The names of the prims a node holds itself: ``p<k>`` → its mesh's primitives,
+        ``camera``, ``light`` (a camera or light named after it, else its type and index)."""
+        if node not in self.leaves:
+            item = self.gltf.items("nodes")[node]
+            leaves = {}
+            if "mesh" in item:
+                mesh = self.gltf.items("meshes")[item["mesh"]]
+                leaves = {f"p{k}": primitive_name(mesh, item["mesh"], k)
+                          for k in range(len(mesh.get("primitives", [])))}
+            extensions = item.get("extensions")
+            light = extensions.get(LIGHTS) if isinstance(extensions, dict) else None
+            for kind, index, items in (
+                    ("camera", item.get("camera"), self.gltf.items("cameras")),
+                    ("light", light.get("light") if isinstance(light, dict) else None,
+                     file_lights(self.gltf))):
+                if isinstance(index, int) and 0 <= index < len(items):
+                    name = _name(items[index] if isinstance(items[index], dict) else {},
+                                 f"{kind}_{index}")
+                    while name in leaves.values():
+                        name += f"_{kind}"
+                    leaves[kind] = name
+            self.leaves[node] = leaves
+        return self.leaves[node]
+
+    def leaf_path(self, node: int, leaf: str) -> str:
+        """The path of a prim ``node`` holds (``_leaves``), e.g. ``leaf_path(3, "camera")``."""
+        return f"{self.path(node)}/{self._leaves(node)[leaf]}"
 
     def path(self, node: int) -> str:
         """The prim path of ``node`` (iterative: a chain of any depth)."""
@@ -79,9 +113,8 @@ class NodeHierarchy:
             above = self._paths[current] = f"{above}/{self.names[current]}"
         return above
 
-    def primitive_path(self, node: int, mesh_index: int, k: int) -> str:
-        mesh = self.gltf.items("meshes")[mesh_index]
-        return f"{self.path(node)}/{primitive_name(mesh, mesh_index, k)}"
+    def primitive_path(self, node: int, k: int) -> str:
+        return self.leaf_path(node, f"p{k}")
 
     def placement(self, node: int, seconds: np.ndarray, leaf: str | None = None, *,
                   resets_xform_stack: bool = False) -> Placement:

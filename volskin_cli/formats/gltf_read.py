@@ -28,15 +28,18 @@ from ..model import (
     OPACITY,
     TEXCOORD,
     CornerPrimvar,
+    RigidPrim,
     Scene,
     SkinnedMesh,
     StageInfo,
+    StaticGeometry,
 )
 from . import ReadOptions
 from .gltf_accessors import AccessorReader
 from .gltf_animation import AnimationSampler, global_xforms, node_parents
 from .gltf_file import GltfFile, load_gltf
-from .gltf_hierarchy import NodeHierarchy
+from .gltf_hierarchy import LIGHTS, NodeHierarchy, file_lights
+from .gltf_static_read import read_camera, read_light
 from .gltf_surface_read import SurfaceReader
 
 WEIGHT_SUM_TOLERANCE = 1e-4  # |Σw − 1| beyond this is an authoring problem, not float noise
@@ -76,12 +79,13 @@ def _read_gltf(path: Path, options: ReadOptions) -> Scene:
     if not meshes:
         raise gltf.error("nothing to bake: skinned meshes have no triangle primitives")
     _check_float_accessors(gltf, accessors)
+    static = reader.read_static() if options.scene_looks else ()
     stage = StageInfo(time_codes_per_second=options.fps, frames_per_second=options.fps,
                       start_time_code=float(frames[0]), end_time_code=float(frames[-1]),
                       up_axis="Y", meters_per_unit=1.0)
     return Scene(source=Path(path), format="gltf", meshes=tuple(meshes), stage=stage,
                  warnings=tuple(reader.warnings), files=gltf.external_files(),
-                 source_data=gltf)
+                 source_data=gltf, static_prims=tuple(static))
 
 
 def _check_float_accessors(gltf: GltfFile, accessors: AccessorReader) -> None:
@@ -254,7 +258,7 @@ class _SceneReader:
         primitives = mesh["primitives"]
         result = []
         for k, primitive in enumerate(primitives):
-            prim_path = self.hierarchy.primitive_path(node_index, mesh_index, k)
+            prim_path = self.hierarchy.primitive_path(node_index, k)
             mode = primitive.get("mode", TRIANGLES)
             if mode not in (TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN):
                 self.warnings.append(f"{prim_path}: skipped: primitive mode {mode} (points or "
@@ -263,6 +267,88 @@ class _SceneReader:
             result.append(self._read_primitive(prim_path, node_index, mesh_index, k, primitive,
                                                skin))
         return result
+
+    # -- the rest of the scene (for an output in another format) ----------------------------
+    def read_static(self) -> list[RigidPrim]:
+        """Every unskinned mesh primitive, camera and light, placed by its node at the baked
+        times; what cannot be written is named in one warning per kind."""
+        found: list[RigidPrim] = []
+        skipped: dict[str, list[str]] = {}
+        identity = np.broadcast_to(np.eye(4), (len(self.frames), 4, 4))
+        lights = file_lights(self.gltf)
+
+        def add(node_index: int, leaf: str, **what) -> None:
+            path = self.hierarchy.leaf_path(node_index, leaf)
+            found.append(RigidPrim(
+                prim_path=path, times=self.frames, local_xforms=identity,
+                placement=self.hierarchy.placement(node_index, self.seconds, path), **what))
+
+        for node_index, node in enumerate(self.gltf.items("nodes")):
+            if "mesh" in node and "skin" not in node:
+                mesh = self.gltf.items("meshes")[node["mesh"]]
+                for k, primitive in enumerate(mesh["primitives"]):
+                    try:
+                        geometry = self._static_geometry(node_index, node["mesh"], k, primitive,
+                                                         skipped)
+                    except InputError as error:
+                        skipped.setdefault("malformed meshes not written to USD", []).append(
+                            f"{self.hierarchy.primitive_path(node_index, k)} ({error.problem})")
+                        continue
+                    if geometry is not None:
+                        add(node_index, f"p{k}", geometry=geometry)
+            if "camera" in node:
+                try:
+                    add(node_index, "camera", camera=read_camera(
+                        self.gltf.item("cameras", node["camera"], "camera")))
+                except (ValueError, TypeError, AttributeError, KeyError) as error:
+                    skipped.setdefault("malformed cameras not written to USD", []).append(
+                        f"nodes[{node_index}] ({error})")
+            extensions = node.get("extensions")
+            block = extensions.get(LIGHTS) if isinstance(extensions, dict) else None
+            if isinstance(block, dict) and "light" in block:
+                index = block["light"]
+                try:
+                    if not (isinstance(index, int) and 0 <= index < len(lights)):
+                        raise ValueError(f"no light {index!r}")
+                    light, ranged = read_light(lights[index])
+                    add(node_index, "light", light=light)
+                    if ranged:
+                        skipped.setdefault("light ranges not carried to USD (USD lights have "
+                                           "none; the lights are written)", []).append(
+                                               f"nodes[{node_index}]")
+                except (ValueError, TypeError, AttributeError, KeyError) as error:
+                    skipped.setdefault("malformed lights not written to USD", []).append(
+                        f"nodes[{node_index}] ({error})")
+        for kind, where in skipped.items():
+            self.warnings.append(f"{kind}: {len(where)} ({', '.join(where[:3])}"
+                                 f"{', …' if len(where) > 3 else ''})")
+        return found
+
+    def _static_geometry(self, node_index: int, mesh_index: int, k: int, primitive: dict,
+                         skipped: dict[str, list[str]]) -> StaticGeometry | None:
+        """An unskinned primitive's rest shape, polygons, normals and looks (None: points or
+        lines, which USD meshes do not hold)."""
+        what = f"meshes[{mesh_index}].primitives[{k}]"
+        path = self.hierarchy.primitive_path(node_index, k)
+        if primitive.get("mode", TRIANGLES) not in (TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN):
+            skipped.setdefault("points and lines primitives not written to USD", []).append(path)
+            return None
+        attributes = primitive["attributes"]
+        if "POSITION" not in attributes:
+            raise self.gltf.error(f"{what} has no POSITION")
+        points = self._attribute(attributes, "POSITION", what, None, 3)
+        faces = self._faces(primitive, len(points), what)
+        normals = (self._attribute(attributes, "NORMAL", what, len(points), 3)
+                   if "NORMAL" in attributes else None)
+        if primitive.get("targets"):
+            skipped.setdefault("morph targets of unskinned meshes not carried to USD (the "
+                               "rest shape is written)", []).append(path)
+        return StaticGeometry(
+            points=points, face_vertex_counts=np.full(len(faces) // 3, 3, np.int32),
+            face_vertex_indices=faces, normals=normals,
+            primvars=self._primvars(attributes, faces, len(points), what),
+            surface=self.surfaces.surface(primitive["material"])
+            if "material" in primitive else None)
 
     def _attribute(self, attributes: dict, name: str, what: str, count: int | None,
                    width: int) -> np.ndarray:

@@ -35,7 +35,7 @@ from ..errors import InputError, native_message
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 from . import WriteOptions, relative_path
 from .usd_looks_write import SurfaceWriter, publish_beside, write_corner_primvars
-from .usd_scene_write import define_ancestors, place, reset_stack
+from .usd_scene_write import define_ancestors, place, reset_stack, write_static
 
 REGION_PRIMVAR = "volskin:region"
 ZONE_PRIMVAR = "volskin:zone"
@@ -196,6 +196,9 @@ def _author_cache(stage: Usd.Stage, baked: BakedScene,
             op_attr.Set(_gf_matrix(matrix), time)
         xformable.GetXformOpOrderAttr().Set(Vt.TokenArray(["xformOp:transform"]))
         _skel_root(prim, roots)
+    if baked.scene.format != "usd":  # a fresh stage: the rest of the scene goes in too
+        for static in baked.scene.static_prims:
+            write_static(stage, static, surfaces)
     for root in sorted(roots):
         _unbind(stage.GetPrimAtPath(root))
     with Usd.EditContext(stage, stage.GetSessionLayer()):  # bounds as the flattened cache's
