@@ -360,3 +360,11 @@ def test_static_meshes_cameras_and_lights_go_across(baked):
     assert shaping.GetShapingConeSoftnessAttr().Get() == pytest.approx(1 - 0.2 / 0.5)
     point = stage.GetPrimAtPath("/scene/light_8/light_1")
     assert point.GetTypeName() == "SphereLight" and not point.HasAPI(UsdLux.ShapingAPI)
+
+
+@pytest.mark.parametrize("which", ["whole", "chunked"])
+def test_usd_validators_find_no_errors(baked, which):
+    from test_layouts import validation_errors
+
+    _, whole, chunked = baked
+    assert validation_errors(Usd.Stage.Open(str(whole if which == "whole" else chunked))) == set()
