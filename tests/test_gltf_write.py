@@ -16,6 +16,7 @@ import pytest
 from conftest import KHRONOS, OPENUSD, run_cli
 from gltf_reference import Reference, glb_chunks, validator_errors, validator_report
 from pxr import Usd, UsdGeom
+from scipy.spatial import cKDTree
 from test_gltf_read import FPS, SAMPLES, expected_prim_path
 
 
@@ -216,13 +217,20 @@ def test_usd_to_glb_keeps_counts_topology_and_positions(name, tmp_path):
                                    atol=1e-6)
         baked = cache_positions(out, mesh)
         expected = np.array([points_attr.Get(t) for t in times], np.float64)
-        assert baked.shape == expected.shape
-        np.testing.assert_allclose(baked, expected, atol=2e-6 * np.abs(expected).max())
+        count = expected.shape[1]  # the points, then vertices split off them (hard normals)
+        assert baked.shape[0] == expected.shape[0] and baked.shape[1] >= count
+        atol = 2e-6 * np.abs(expected).max()
+        np.testing.assert_allclose(baked[:, :count], expected, atol=atol)
+        point_of_vertex = np.arange(count)
+        if baked.shape[1] > count:  # each extra vertex follows one point at every frame
+            _, point = cKDTree(expected[0]).query(baked[0, count:])
+            np.testing.assert_allclose(baked[:, count:], expected[:, point], atol=atol)
+            point_of_vertex = np.concatenate([point_of_vertex, point])
         primitive = mesh.primitives[0]
         if prim.IsA(UsdGeom.Mesh):
             usd_mesh = UsdGeom.Mesh(prim)
             np.testing.assert_array_equal(
-                out.accessor(primitive.indices)[:, 0],
+                point_of_vertex[out.accessor(primitive.indices)[:, 0].astype(np.int64)],
                 fan_triangles(usd_mesh.GetFaceVertexCountsAttr().Get(),
                               usd_mesh.GetFaceVertexIndicesAttr().Get()))
         else:

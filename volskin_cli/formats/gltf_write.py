@@ -510,17 +510,25 @@ def _add_cache_primitive(doc: dict, builder: BufferBuilder, cache: MeshCache, me
     """Append one cache primitive to ``mesh``: the base shape and a morph target per frame,
     in the node's own space (``to_local(points, normals, frame)``; None: as baked)."""
     source_mesh = cache.mesh
+    corner_normals = _corner_normals(cache)
     split, looks = _corner_attributes(source_mesh.num_points, source_mesh.face_vertex_indices,
-                                      source_mesh.primvars if source_mesh.kind == MESH else ())
+                                      source_mesh.primvars if source_mesh.kind == MESH else (),
+                                      corner_normals)
     source = slice(None) if split is None else split.source
     primitive = _primitive(doc, builder, cache, None if split is None else split.corners)
     attributes = primitive["attributes"]
     with np.errstate(over="ignore", invalid="ignore"):
         base = np.asarray(source_mesh.rest_points if source_mesh.bind_shape is None
                           else source_mesh.bind_shape, np.float64)[source]
-    normals = _vertex_normals(cache)
-    base_normals = None if normals is None else \
-        np.asarray(source_mesh.normals, np.float64)[source]
+    if corner_normals is not None:  # faceVarying: each vertex takes its first corner's
+        first = _first_corners(split)
+        normals = _unit(np.asarray(cache.normals, np.float64)[:, first])
+        base_normals = corner_normals[first].astype(np.float64)
+    else:
+        normals = _vertex_normals(cache)
+        normals = None if normals is None else normals[:, source]
+        base_normals = None if normals is None else \
+            np.asarray(source_mesh.normals, np.float64)[source]
     if to_local is not None:
         base, base_normals = to_local(base, base_normals, None)
     base = base.astype(np.float32)
@@ -540,7 +548,7 @@ def _add_cache_primitive(doc: dict, builder: BufferBuilder, cache: MeshCache, me
     targets = []
     for frame in range(len(cache.points)):
         points = cache.points[frame][source]
-        frame_normals = None if normals is None else normals[frame][source]
+        frame_normals = None if normals is None else normals[frame]
         if to_local is not None:
             with np.errstate(over="ignore", invalid="ignore"):
                 points, frame_normals = to_local(points.astype(np.float64), frame_normals,
@@ -592,15 +600,20 @@ def _check_finite(source: Path, cache: MeshCache, frame: int | None,
 
 
 def _corner_attributes(num_points: int, face_indices: np.ndarray,
-                       primvars: tuple[CornerPrimvar, ...]
+                       primvars: tuple[CornerPrimvar, ...],
+                       corner_normals: np.ndarray | None = None
                        ) -> tuple[VertexSplit | None, dict[str, np.ndarray]]:
-    """The vertex split the mesh's corner primvars need (None: one vertex per point) and the
-    glTF attributes they become: texture coordinates as ``TEXCOORD_n`` with v flipped (glTF's
-    origin is the image's top left, USD's its bottom left), displayColor and displayOpacity as
-    ``COLOR_0`` (RGB, or RGBA with the opacity; white where only the opacity is authored)."""
-    if not primvars:
+    """The vertex split the mesh's corner primvars (and faceVarying normals) need (None: one
+    vertex per point) and the glTF attributes the primvars become: texture coordinates as
+    ``TEXCOORD_n`` with v flipped (glTF's origin is the image's top left, USD's its bottom
+    left), displayColor and displayOpacity as ``COLOR_0`` (RGB, or RGBA with the opacity;
+    white where only the opacity is authored)."""
+    keys = [p.values for p in primvars]
+    if corner_normals is not None:
+        keys.append(corner_normals)
+    if not keys:
         return None, {}
-    split = split_vertices(num_points, face_indices, np.hstack([p.values for p in primvars]))
+    split = split_vertices(num_points, face_indices, np.hstack(keys))
     columns, start = {}, 0
     for primvar in primvars:
         width = primvar.values.shape[1]
@@ -641,6 +654,24 @@ def _primitive(doc: dict, builder: BufferBuilder, cache: MeshCache,
                           mesh.face_vertex_indices if corners is None else corners)
     return {"mode": 4, "attributes": {},
             "indices": builder.add_accessor(indices.astype(np.uint32).ravel(), target="index")}
+
+
+def _corner_normals(cache: MeshCache) -> np.ndarray | None:
+    """(corners, 3) float32 rest normals of a mesh whose baked normals are faceVarying (a
+    split key: corners of one point with one rest normal turn together), else None."""
+    mesh = cache.mesh
+    if (cache.normals is None or mesh.kind != MESH or mesh.normals_interpolation != "faceVarying"
+            or cache.normals.shape[1] != len(mesh.face_vertex_indices)
+            or mesh.normals is None or len(mesh.normals) != len(mesh.face_vertex_indices)):
+        return None
+    return np.asarray(mesh.normals, np.float32)
+
+
+def _first_corners(split: VertexSplit) -> np.ndarray:
+    """(V',) the first face corner of each output vertex (0 for points no face uses)."""
+    first = np.full(len(split.source), len(split.corners), np.int64)
+    np.minimum.at(first, split.corners, np.arange(len(split.corners)))
+    return np.where(first < len(split.corners), first, 0)
 
 
 def _vertex_normals(cache: MeshCache) -> np.ndarray | None:
