@@ -11,6 +11,7 @@ not map (extensions, ``KHR_texture_transform``) is listed in the surface's ``pro
 
 from __future__ import annotations
 
+import math
 from urllib.parse import unquote
 
 from ..model import Surface, TextureImage, TextureRef
@@ -18,6 +19,19 @@ from .gltf_file import GltfFile
 
 WRAPS = {10497: "repeat", 33648: "mirror", 33071: "clamp"}
 MIME_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
+
+
+def _numbers(value, count: int, name: str) -> tuple[float, ...]:
+    """``count`` finite numbers; ValueError (a malformed file) otherwise."""
+    if not isinstance(value, list) or len(value) != count or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            for v in value):
+        raise ValueError(f"{name}: expected {count} finite number(s)")
+    return tuple(float(v) for v in value)
+
+
+def _text(value) -> str | None:
+    return value if isinstance(value, str) and value.strip() else None
 
 
 class SurfaceReader:
@@ -35,20 +49,21 @@ class SurfaceReader:
 
     def _read(self, index: int) -> Surface:
         material = self.gltf.item("materials", index, "material")
-        name = material.get("name") or f"material_{index}"
+        name = _text(material.get("name")) or f"material_{index}"
         pbr = material.get("pbrMetallicRoughness", {})
         values, textures, problems = {}, {}, []
-        base = [float(v) for v in pbr.get("baseColorFactor", [1, 1, 1, 1])]
+        base = _numbers(pbr.get("baseColorFactor", [1, 1, 1, 1]), 4, "baseColorFactor")
         values["diffuseColor"] = tuple(base[:3])
         mode = material.get("alphaMode", "OPAQUE")
         if mode != "OPAQUE":
             values["opacity"] = (base[3],)
         if mode == "MASK":
-            values["opacityThreshold"] = (float(material.get("alphaCutoff", 0.5)),)
-        metallic = float(pbr.get("metallicFactor", 1.0))
-        roughness = float(pbr.get("roughnessFactor", 1.0))
+            values["opacityThreshold"] = _numbers([material.get("alphaCutoff", 0.5)], 1,
+                                                  "alphaCutoff")
+        (metallic,) = _numbers([pbr.get("metallicFactor", 1.0)], 1, "metallicFactor")
+        (roughness,) = _numbers([pbr.get("roughnessFactor", 1.0)], 1, "roughnessFactor")
         values["metallic"], values["roughness"] = (metallic,), (roughness,)
-        emissive = tuple(float(v) for v in material.get("emissiveFactor", [0, 0, 0]))
+        emissive = _numbers(material.get("emissiveFactor", [0, 0, 0]), 3, "emissiveFactor")
         values["emissiveColor"] = emissive
         lookups = [("diffuseColor", pbr.get("baseColorTexture"), "rgb", (*base[:3], 1.0), 0.0)]
         if mode == "BLEND":
@@ -60,11 +75,11 @@ class SurfaceReader:
                      0.0)]
         normal = material.get("normalTexture")
         if isinstance(normal, dict):
-            k = float(normal.get("scale", 1.0))
+            (k,) = _numbers([normal.get("scale", 1.0)], 1, "normalTexture.scale")
             lookups.append(("normal", normal, "rgb", (2 * k, 2 * k, 2.0, 1.0), (-k, -k, -1.0)))
         occlusion = material.get("occlusionTexture")
         if isinstance(occlusion, dict):
-            s = float(occlusion.get("strength", 1.0))
+            (s,) = _numbers([occlusion.get("strength", 1.0)], 1, "occlusionTexture.strength")
             lookups.append(("occlusion", occlusion, "r", (s,) * 4, 1.0 - s))
         for name_in, info, channels, scale, bias in lookups:
             if isinstance(info, dict):
@@ -81,7 +96,9 @@ class SurfaceReader:
             problems.append("KHR_texture_transform")
         sampler = self.gltf.item("samplers", texture["sampler"], "sampler") \
             if "sampler" in texture else {}
-        n = int(info.get("texCoord", 0))
+        n = info.get("texCoord", 0)
+        if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+            raise ValueError(f"texCoord {n!r} is not a set number")
         bias = tuple(bias) + (0.0,) * (4 - len(bias)) if isinstance(bias, tuple) else \
             (bias, bias, bias, 0.0)
         return TextureRef(image=self._image(texture["source"]), channels=channels,
@@ -104,7 +121,7 @@ class SurfaceReader:
                 mime = image.get("mimeType") or (uri[5:].split(";", 1)[0] if uri.startswith(
                     "data:") else MIME_TYPES.get("." + uri.rsplit(".", 1)[-1].lower(),
                                                  "image/png"))
-            name = image.get("name") or (
+            name = _text(image.get("name")) or (
                 None if uri is None or uri.startswith("data:")
                 else unquote(uri).replace("\\", "/").rsplit("/", 1)[-1]) or f"image_{index}"
             self.images[index] = TextureImage(name=name, mime_type=mime, data=bytes(data))
