@@ -368,3 +368,17 @@ def test_usd_validators_find_no_errors(baked, which):
 
     _, whole, chunked = baked
     assert validation_errors(Usd.Stage.Open(str(whole if which == "whole" else chunked))) == set()
+
+
+def test_a_texture_folder_that_is_a_file_is_refused_and_nothing_is_left(tmp_path):
+    source = nested_file(tmp_path)
+    blocker = tmp_path / "out.textures"
+    blocker.write_text("not ours")
+    result = run_cli("bake", source, tmp_path / "out.usda", "--method", "none", "--fps",
+                     str(FPS), "-q", "--progress", "none")
+    assert result.returncode == 73
+    assert result.stderr.splitlines()[-1] == (
+        f"volskin: error: {blocker}: not a folder: the texture files go there")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["nested.gltf", "orm.png",
+                                                          "out.textures"]
+    assert blocker.read_text() == "not ours"
