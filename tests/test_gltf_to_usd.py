@@ -382,3 +382,20 @@ def test_a_texture_folder_that_is_a_file_is_refused_and_nothing_is_left(tmp_path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["nested.gltf", "orm.png",
                                                           "out.textures"]
     assert blocker.read_text() == "not ours"
+
+
+def test_blend_reads_opacity_from_the_base_colour_alpha(tmp_path):
+    source = nested_file(tmp_path)
+    doc = json.loads(source.read_text())
+    doc["materials"][0]["alphaMode"] = "BLEND"
+    source.write_text(json.dumps(doc))
+    run_cli("bake", source, tmp_path / "out.usda", "--method", "none", "--fps", str(FPS), "-q",
+            "--progress", "none", check=True)
+    stage = Usd.Stage.Open(str(tmp_path / "out.usda"))
+    material, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(MESH)).ComputeBoundMaterial()
+    shader, _, _ = material.ComputeSurfaceSource()
+    assert not shader.GetInput("opacityThreshold")
+    node, channel, varname = _lookups(shader)["opacity"]
+    assert (channel, varname) == ("a", "st")
+    np.testing.assert_allclose(node.GetInput("scale").Get(), (0.8,) * 4, rtol=1e-6)
+    assert Path(node.GetInput("file").Get().resolvedPath).read_bytes() == ALBEDO
