@@ -143,11 +143,22 @@ def slice_scene(scene: Scene, frames: tuple) -> Scene:
         index = keep(mesh.times)
         arrays = {name: getattr(mesh, name)[index] for name in _PER_FRAME_ARRAYS
                   if getattr(mesh, name) is not None}
+        if mesh.placement is not None:  # its transforms are sampled at the prim's times
+            arrays["placement"] = replace(mesh.placement,
+                                          local_xforms=mesh.placement.local_xforms[:, index])
         meshes.append(replace(mesh, times=mesh.times[index], **arrays))
     rigid = [RigidPrim(prim_path=r.prim_path, times=r.times[keep(r.times)],
                        local_xforms=r.local_xforms[keep(r.times)]) for r in scene.rigid_prims]
+    static = []
+    for prim in scene.static_prims:  # placed at the chunk's times, like the meshes
+        index = keep(prim.times)
+        placement = None if prim.placement is None else replace(
+            prim.placement, local_xforms=prim.placement.local_xforms[:, index])
+        static.append(replace(prim, times=prim.times[index],
+                              local_xforms=prim.local_xforms[index], placement=placement))
     return replace(scene, meshes=tuple(m for m in meshes if len(m.times)),
-                   rigid_prims=tuple(r for r in rigid if len(r.times)))
+                   rigid_prims=tuple(r for r in rigid if len(r.times)),
+                   static_prims=tuple(static))
 
 
 def input_digest(scene: Scene) -> str:

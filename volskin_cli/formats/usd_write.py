@@ -14,7 +14,7 @@ primvars go in once, as defaults. Every USD output is that layer, laid out one o
   become ``Xform`` and lose SkelBindingAPI and ``skel:`` properties (``clean_flattened``), asset
   paths are made relative to the output's folder where the source had them relative (the
   stand-alone file ``UsdSkel.BakeSkinning`` users expect); a glTF input's base is a fresh stage
-  from the model;
+  from the model, its hierarchy rebuilt from the placements (``usd_scene_write``);
 - ``clip``: the cache layer alone, for its own frames (start/end time codes = its first/last
   frame), no sublayer: a value clip for ``usd_clips.stitch``.
 
@@ -34,6 +34,8 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 from ..errors import InputError, native_message
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 from . import WriteOptions, relative_path
+from .usd_looks_write import SurfaceWriter, publish_beside, write_corner_primvars
+from .usd_scene_write import define_ancestors, place, reset_stack, write_static
 
 REGION_PRIMVAR = "volskin:region"
 ZONE_PRIMVAR = "volskin:zone"
@@ -48,22 +50,24 @@ def write_usd(baked: BakedScene, path: Path, options: WriteOptions = WriteOption
     ``options.layout``; return warnings for the user."""
     target = Path(options.target or path)
     try:  # composing the source again may meet values its reading never touched
-        stage, layer, warnings = _laid_out(baked, options.layout, target)
+        stage, layer, warnings, files = _laid_out(baked, options.layout, target)
     except Tf.ErrorException as error:
         raise InputError(baked.scene.source, "USD error while reading "
                                              f"({native_message(error)})") from None
     set_provenance(layer, baked.provenance)
-    export_layer(layer, path)
+    with publish_beside(target.parent, files):
+        export_layer(layer, path)
     del stage  # it owns an in-memory root layer: alive until the export is done
     return warnings
 
 
-def _laid_out(baked: BakedScene, layout: str,
-              target: Path) -> tuple[Usd.Stage, Sdf.Layer, list[str]]:
-    """The stage composing ``baked``'s cache, the layer to write in ``layout``, and warnings
-    for the user."""
+def _laid_out(baked: BakedScene, layout: str, target: Path
+              ) -> tuple[Usd.Stage, Sdf.Layer, list[str], dict[str, bytes]]:
+    """The stage composing ``baked``'s cache, the layer to write in ``layout``, warnings for
+    the user and the files (texture images) to publish beside it, by relative path."""
     stage, source_layer = _cache_stage(baked)
-    roots, warnings = _author_cache(stage, baked)
+    surfaces = SurfaceWriter(stage, f"{target.stem}.textures")
+    roots, warnings = _author_cache(stage, baked, surfaces)
     cache = stage.GetRootLayer()
     if source_layer is None or layout == "clip":
         cache.subLayerPaths.clear()
@@ -80,7 +84,7 @@ def _laid_out(baked: BakedScene, layout: str,
         _drop_defaults(layer, cache)
         clean_flattened(layer, roots)
         relative_asset_paths(layer, stage, target.parent)
-    return stage, layer, warnings
+    return stage, layer, warnings, surfaces.files
 
 
 def export_layer(layer: Sdf.Layer, path: Path) -> None:
@@ -172,13 +176,14 @@ def open_quietly(layer: Sdf.Layer) -> Usd.Stage:
         quiet.TakeUncoalescedDiagnostics()
 
 
-def _author_cache(stage: Usd.Stage, baked: BakedScene) -> tuple[set[Sdf.Path], list[str]]:
+def _author_cache(stage: Usd.Stage, baked: BakedScene,
+                  surfaces: SurfaceWriter) -> tuple[set[Sdf.Path], list[str]]:
     """Author every baked value and override into ``stage``'s root layer; return the
     SkelRoots above baked prims and warnings."""
     roots: set[Sdf.Path] = set()
     tangents: list[tuple[str, str]] = []
     for cache in baked.meshes:
-        prim = _mesh_prim(stage, cache)
+        prim = _mesh_prim(stage, cache, surfaces)
         _write_points(prim, cache)
         _write_primvars(prim, cache)
         tangents.extend(_block_tangents(prim))
@@ -191,6 +196,9 @@ def _author_cache(stage: Usd.Stage, baked: BakedScene) -> tuple[set[Sdf.Path], l
             op_attr.Set(_gf_matrix(matrix), time)
         xformable.GetXformOpOrderAttr().Set(Vt.TokenArray(["xformOp:transform"]))
         _skel_root(prim, roots)
+    if baked.scene.format != "usd":  # a fresh stage: the rest of the scene goes in too
+        for static in baked.scene.static_prims:
+            write_static(stage, static, surfaces)
     for root in sorted(roots):
         _unbind(stage.GetPrimAtPath(root))
     with Usd.EditContext(stage, stage.GetSessionLayer()):  # bounds as the flattened cache's
@@ -200,7 +208,7 @@ def _author_cache(stage: Usd.Stage, baked: BakedScene) -> tuple[set[Sdf.Path], l
     stage.GetSessionLayer().Clear()
     warnings = [f"{path}: {name} blocked (tangents do not follow the baked points)"
                 for path, name in tangents]
-    return roots, warnings
+    return roots, warnings + surfaces.warnings()
 
 
 def _uninstance(stage: Usd.Stage, prim_paths: list[str]) -> None:
@@ -233,19 +241,20 @@ def usd_prim_path(name: str) -> Sdf.Path:
     return Sdf.Path("/" + "/".join(parts))
 
 
-def _mesh_prim(stage: Usd.Stage, cache: MeshCache) -> Usd.Prim:
+def _mesh_prim(stage: Usd.Stage, cache: MeshCache, surfaces: SurfaceWriter) -> Usd.Prim:
     mesh = cache.mesh
     prim = stage.GetPrimAtPath(mesh.prim_path) if Sdf.Path.IsValidPathString(
         mesh.prim_path) else None
     if prim:
         return prim
     path = usd_prim_path(mesh.prim_path)
-    for ancestor in path.GetPrefixes()[:-1]:
-        if not stage.GetPrimAtPath(ancestor):
-            UsdGeom.Xform.Define(stage, ancestor)
-    if not stage.GetDefaultPrim():
-        stage.SetDefaultPrim(stage.GetPrimAtPath(path.GetPrefixes()[0]))
+    if mesh.placement is not None and mesh.placement.paths[-1] == str(path):
+        place(stage, mesh.placement, _time_codes(cache.times))
+    else:
+        define_ancestors(stage, path)
     usd_mesh = UsdGeom.Mesh.Define(stage, path)
+    if mesh.placement is not None:
+        reset_stack(usd_mesh.GetPrim(), mesh.placement)
     usd_mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(mesh.face_vertex_counts))
     usd_mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(mesh.face_vertex_indices))
     usd_mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
@@ -253,6 +262,11 @@ def _mesh_prim(stage: Usd.Stage, cache: MeshCache) -> Usd.Prim:
     if mesh.normals is not None:
         usd_mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(mesh.normals))
         usd_mesh.SetNormalsInterpolation(mesh.normals_interpolation)
+    write_corner_primvars(usd_mesh.GetPrim(), mesh.num_points, mesh.face_vertex_indices,
+                          mesh.primvars, skip=frozenset(
+                              () if cache.point_colors is None else ("displayColor",)))
+    if mesh.surface is not None:
+        surfaces.bind(usd_mesh.GetPrim(), mesh.surface)
     return usd_mesh.GetPrim()
 
 
