@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 
 import meshgen
 import numpy as np
 import pytest
+from conftest import REPO
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -398,3 +400,89 @@ def test_the_inside_of_a_bend_takes_no_volume():
     assert np.linalg.norm(out - case.skinned, axis=1).max() > 0 and diag.converged
     plain, _ = correct_frame(pre, case.skinned)
     assert np.linalg.norm(plain - case.skinned, axis=1)[deep].max() > 0  # without: it moves
+
+
+def _with_ball(case, centre, radius, travel):
+    """``case``'s tube plus a ball on a third, free joint: at rest ``travel`` away from
+    ``centre``, skinned onto it. Returns the combined mesh, its skinned points and the ball's
+    point slice."""
+    ball = meshgen.uv_sphere(8, 16, radius)
+    tube = case.mesh
+    n = len(tube.points)
+    points = np.vstack([tube.points, ball.points + centre + travel])
+    indices = np.r_[tube.indices, ball.indices + n]
+    joint_indices = np.vstack([tube.joint_indices, np.full((len(ball.points), 2), 2)])
+    joint_weights = np.vstack([tube.joint_weights, np.tile([1.0, 0.0], (len(ball.points), 1))])
+    binds = np.concatenate([tube.bind_xforms, np.eye(4)[None]])
+    mesh = meshgen.PolyMesh(points, np.r_[tube.counts, ball.counts], indices, joint_indices,
+                            joint_weights, (*tube.joint_names, "ball"), binds,
+                            np.r_[tube.parents, -1])
+    skinned = np.vstack([case.skinned, ball.points + centre])
+    return mesh, skinned, slice(n, None)
+
+
+def _ball_contacts(points, mesh, ball):
+    """Intersecting triangle pairs with one triangle on the tube and one on the ball (the
+    quality benchmark's broadphase and triangle-pair test)."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import quality_measures as qm
+
+    tris = np.array([t[1:] for t in meshgen.fan_triangles(mesh)])
+    pairs = qm.candidate_pairs(points, tris)
+    on_ball = tris[:, 0] >= ball.start
+    pairs = pairs[on_ball[pairs[:, 0]] != on_ball[pairs[:, 1]]]
+    return int(qm.triangles_intersect(points[tris[pairs[:, 0]]],
+                                      points[tris[pairs[:, 1]]]).sum())
+
+
+def test_the_bulge_is_held_back_where_another_part_lies_against_it():
+    """A ball arrives (on its own joint) just outside the elbow's outer bulge, half as far out
+    as the bulge reaches. Skinning leaves them apart; the tube corrected alone would push into
+    the ball. Corrected with the ball there, no triangle of the tube meets one of the ball, and
+    each shell still gets its volume back exactly."""
+    case = bent(16, 24, angle=1.2)
+    rot = meshgen.rotation((0, 0, 1), 1.2)
+    back, on = np.array([0.0, -1.0, 0.0]), np.array([0.0, 1.0, 0.0]) @ rot
+    bends = np.zeros((3, 2, 3))
+    bends[1] = [back + on, (back + on) @ rot.T]
+    alone, _ = correct_frame(case.prepare(), case.skinned, joint_bends=bends)
+    move = alone - case.skinned
+    v = int(np.argmax(np.linalg.norm(move, axis=1)))
+    reach = float(np.linalg.norm(move[v]))
+    out = move[v] / reach
+    radius = 0.5
+    centre = case.skinned[v] + out * (0.5 * reach + radius)
+    mesh, skinned, ball = _with_ball(case, centre, radius, travel=4.0 * out)
+    pre = prepare_mesh(**mesh.prepare_args())
+    corrected, diag = correct_frame(pre, skinned, joint_bends=bends)
+
+    pushed = np.vstack([alone, skinned[ball]])
+    assert _ball_contacts(skinned, mesh, ball) == 0
+    assert _ball_contacts(pushed, mesh, ball) > 0  # what the bulge did without its neighbour
+    assert _ball_contacts(corrected, mesh, ball) == 0
+    assert np.linalg.norm(corrected[v] - skinned[v]) < 0.25 * reach
+    np.testing.assert_allclose(corrected[ball], skinned[ball], atol=1e-12)  # rigid: no loss
+    tube_faces = np.r_[np.zeros(len(case.mesh.counts), int),
+                       np.ones(len(mesh.counts) - len(case.mesh.counts), int)]
+    np.testing.assert_allclose(
+        meshgen.reference_region_volumes(corrected, mesh, tube_faces, 2),
+        meshgen.reference_region_volumes(mesh.points, mesh, tube_faces, 2), rtol=1e-9)
+    assert diag.converged
+
+
+def test_crowding_is_zero_under_rigid_motion_and_grows_where_far_points_meet():
+    """The crowding measure against hand-made cases: a rigidly moved sheet has none, whatever
+    the grid; two sheets far apart at rest laid onto each other have much."""
+    from volskin_cli.proximity import crowding
+
+    u, v = np.meshgrid(np.linspace(0, 1, 11), np.linspace(0, 1, 11))
+    sheet = np.stack([u.ravel(), v.ravel(), np.zeros(u.size)])
+    sheet[:2] += np.random.default_rng(1).uniform(-0.03, 0.03, size=(2, u.size))
+    rest = np.hstack([sheet, sheet + [[0.0], [0.0], [5.0]]])
+    weight = np.ones(rest.shape[1])
+    rot = meshgen.rotation((1, 2, 3), 0.7)
+    moved = rot.T @ rest + [[3.0], [-1.0], [2.0]]
+    assert np.abs(crowding(rest - rest.mean(1, keepdims=True), moved, weight, 0.2)).max() < 1e-9
+    pressed = np.hstack([sheet, sheet + [[0.0], [0.0], [0.02]]])
+    crowded = crowding(rest - rest.mean(1, keepdims=True), pressed, weight, 0.2)
+    assert crowded.min() > 1.0  # (5 / 2)² / 0.2² ≈ 156 where both sheets share a cube fully

@@ -63,6 +63,7 @@ from scipy.sparse.csgraph import connected_components
 from volskin_cli.model import bone_axes
 from volskin_cli.normals import fan_triangles
 from volskin_cli.options import RegionOptions
+from volskin_cli.proximity import CELL_EDGES
 from volskin_cli.volume import CappedVolumes, cross_rows
 
 FORMAT_VERSION = 2
@@ -229,6 +230,16 @@ class Precomputed:
         side = np.einsum("ij,ij->i", towards, self.constraint_axes[zone[has]]) >= 0
         return (_readonly(has), _readonly(towards),
                 _readonly(self.constraint_joint_index[zone[has]]), _readonly(side.astype(np.intp)))
+
+    @cached_property
+    def crowding_reference(self) -> tuple[np.ndarray, float]:
+        """The rest points as (3, W), centred, and the crowding grid's cube width
+        (:mod:`volskin_cli.proximity`): ``CELL_EDGES`` times the median rest edge length."""
+        rest = self.welded_points - self.welded_points.mean(axis=0) if self.num_welded \
+            else self.welded_points
+        has, length = self.has_edge
+        cell = CELL_EDGES * float(np.median(length)) if len(length) else 0.0
+        return _readonly(rest.T), cell
 
     @cached_property
     def area_weight(self) -> np.ndarray:

@@ -35,6 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from volskin_cli.options import SolveOptions
+from volskin_cli.proximity import crowding
 from volskin_cli.regions import Precomputed
 from volskin_cli.volume import CappedVolumes
 
@@ -47,6 +48,15 @@ FIELD_PASSES = 2
 # 1 / 0.65 ≈ 1.54 (a bend of about 100° at its inner crease), smoothly (zero slope at both
 # ends); a steeper cut makes the outer bulge grow faster from frame to frame.
 INSIDE_GAIN = 0.65
+# Crowding (:mod:`volskin_cli.proximity`) at which the bulge starts to be held back, and at
+# which it is held back entirely; before, the crowding is averaged CROWD_PASSES times with its
+# neighbours' (by closeness, as the steering field), which keeps its rise smooth over frames.
+CROWDED_FROM = 0.0
+CROWDED_FULL = 0.25
+CROWD_PASSES = 5
+# What a fully crowded point keeps of its share: never zero, so a shell crowded all over (a
+# squashed mesh) still has a field to regain its volume along.
+CROWDED_KEEPS = 0.001
 
 
 @dataclass(frozen=True)
@@ -335,7 +345,7 @@ def correct_frame(pre: Precomputed, skinned_points: np.ndarray, *,
         raise ValueError(f"skinned_points: expected ({pre.num_points}, 3), got {skinned.shape}")
     points = skinned if pre.weld_is_identity else pre.weld_average @ skinned
     if options.scope == "local" and options.hold == "shells" and options.direction == "normal":
-        return _correct_shells(pre, skinned, points, options, joint_bends)
+        return _correct_shells(pre, skinned, points, options, joint_bends, root_rotation)
     if options.scope == "local":
         caps, target, names = pre.local_volumes, pre.rest_volumes, pre.constraint_joints
         pinned = pre.constraint_pinned
@@ -431,6 +441,7 @@ def _diagnostics(names, target, before_volumes, after_volumes, reasons):
 
 def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
                     options: SolveOptions, joint_bends: np.ndarray | None,
+                    root_rotation: np.ndarray | None = None,
                     ) -> tuple[np.ndarray, FrameDiagnostics]:
     """Hold every shell's volume exactly, putting it back in the zones that lost it.
 
@@ -468,7 +479,8 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
         border = zone_caps.border_gradients(zone_normals)
         along = (length / 6.0, np.einsum("ij,ij->j", u[:, zone_caps.border_vertex], border))
         weight = pre.area_weight if options.metric == "area" else pre.welded_gamma
-        squeeze = _bend_squeeze(pre, joint_bends)
+        squeeze = _bend_squeeze(pre, joint_bends) * _contact_hold(
+            pre, view.zone_frame.base, _root_axes(root_rotation))
         weight = weight * squeeze
         fields = _Fields.build(zone_caps, u, *along, weight, pre, options.smoothing)
         stiffness = fields.stiffness(*along)
@@ -576,6 +588,24 @@ def _bend_squeeze(pre: Precomputed, joint_bends: np.ndarray | None) -> np.ndarra
     x = np.clip(INSIDE_GAIN * inside, 0.0, 1.0)
     squeeze[has] = 1.0 - x * x * (3.0 - 2.0 * x)
     return squeeze
+
+
+def _contact_hold(pre: Precomputed, base: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """(W,) ``1 − (1 − CROWDED_KEEPS) S((crowding − CROWDED_FROM) / (CROWDED_FULL −
+    CROWDED_FROM))``, with ``S`` the smoothstep: 1 where no skin has come against other skin,
+    ``CROWDED_KEEPS`` where it has.
+
+    Pushing skin out where another part of the body (or a fold of the same part) already lies
+    against it makes the two intersect; plain skinning's own contacts are left as they are.
+    The shell's scale puts what is held back elsewhere, so the volume stays exact. The grid
+    is laid along the root frame's ``axes``, so the result turns with the character.
+    """
+    rest, cell = pre.crowding_reference
+    crowded = crowding(rest, axes @ base, pre.vertex_area, cell)
+    for _ in range(CROWD_PASSES):
+        crowded = 0.5 * crowded + 0.5 * (pre.close_average @ crowded)
+    x = np.clip((crowded - CROWDED_FROM) / (CROWDED_FULL - CROWDED_FROM), 0.0, 1.0)
+    return 1.0 - (1.0 - CROWDED_KEEPS) * x * x * (3.0 - 2.0 * x)
 
 
 def _solve_scales(view, target, active, vols, normals, zones, field, options, jacobian=None):
