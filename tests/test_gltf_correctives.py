@@ -82,9 +82,11 @@ def test_correctives_replay_the_bake_within_tolerance_and_keep_every_volume(name
                                              for s in rest_volumes))
     assert worst <= 1e-3 and worst == pytest.approx(record["error"], abs=1e-6)
     assert worst_volume < 1e-4
-    if name == "CesiumMan":  # 49 frames in less than twice the input's bytes
+    if name == "CesiumMan":  # 49 frames in well under the cache layout's 6× the input's bytes
+        # (the contact hold, method.md §6.3, makes the correction less low-rank: 24 targets,
+        # 2.1×, where it took 11, 1.35×, without it)
         assert len(expected) == 49
-        assert (tmp_path / "correctives.glb").stat().st_size < 2 * sample.stat().st_size
+        assert (tmp_path / "correctives.glb").stat().st_size < 2.5 * sample.stat().st_size
 
 
 def test_all_targets_reproduce_the_bake_exactly(tmp_path):

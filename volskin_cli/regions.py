@@ -237,7 +237,7 @@ class Precomputed:
         (:mod:`volskin_cli.proximity`): ``CELL_EDGES`` times the median rest edge length."""
         rest = self.welded_points - self.welded_points.mean(axis=0) if self.num_welded \
             else self.welded_points
-        has, length = self.has_edge
+        _, length = self.has_edge
         cell = CELL_EDGES * float(np.median(length)) if len(length) else 0.0
         return _readonly(rest.T), cell
 

@@ -3,7 +3,7 @@
 By default (``hold = "shells"``, :func:`_correct_shells`) every connected shell of the mesh gets
 its rest volume back exactly, and the joint zones only steer where: the zones that lost volume
 (when their shell did) move outward along their fields, scaled by one Newton-solved factor per
-shell, and the inside of a bend takes none.
+shell; the inside of a bend takes none, and skin that lies against other skin almost none.
 
 With ``hold = "each"`` the skinned points ``P`` move along fixed direction fields,
 ``X = P + Σ_s α_s D_s``, with one unknown per constraint (a joint zone or a region), and all
@@ -49,7 +49,7 @@ FIELD_PASSES = 2
 # ends); a steeper cut makes the outer bulge grow faster from frame to frame.
 INSIDE_GAIN = 0.65
 # Crowding (:mod:`volskin_cli.proximity`) at which the bulge starts to be held back, and at
-# which it is held back entirely; before, the crowding is averaged CROWD_PASSES times with its
+# which it is held back entirely. The crowding is first averaged CROWD_PASSES times with the
 # neighbours' (by closeness, as the steering field), which keeps its rise smooth over frames.
 CROWDED_FROM = 0.0
 CROWDED_FULL = 0.25
@@ -451,7 +451,8 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
     step that alone would restore it to first order, ``α⁰_s = ΔV_s / J_ss``; zones that
     changed the other way get none. One scale per shell, ``λ_c``, then makes the shell's
     volume exact (Newton on ``V_c(P + λ_c β⁰_c u) = V̄_c``, cubic in λ). Displacements point
-    outward where volume was lost and vanish where a cap only tilted.
+    outward where volume was lost and vanish where a cap only tilted; the inside of a bend
+    (:func:`_bend_squeeze`) and skin against other skin (:func:`_contact_hold`) take less.
     """
     shells = pre.shells
     zone_caps, zone_target = pre.local_volumes, pre.rest_volumes
