@@ -11,7 +11,8 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "volskin_cli"
 PURE = {"volume.py", "regions.py", "solver.py", "options.py", "model.py", "frames.py", "report.py",
-        "errors.py", "normals.py", "correctives.py", "diff.py"}
+        "errors.py", "normals.py", "correctives.py", "diff.py", "_kernels.py"}
+COMPILED = {"_kernels.py"}  # the per-frame hot path may also use numba (issue 12)
 PXR_ALLOWED = {"skinning.py"}
 
 
@@ -31,7 +32,14 @@ def test_pure_modules_import_only_numpy_and_the_standard_library():
         path = PACKAGE / name
         if path.exists():
             third_party = imported_modules(path) - set(sys.stdlib_module_names)
-            assert third_party <= {"numpy", "scipy", "volskin_cli"}, f"{name} imports {third_party}"
+            allowed = {"numpy", "scipy", "volskin_cli"} | ({"numba"} if name in COMPILED else set())
+            assert third_party <= allowed, f"{name} imports {third_party}"
+
+
+def test_only_the_kernels_import_numba():
+    for path in PACKAGE.rglob("*.py"):
+        if path.name not in COMPILED:
+            assert "numba" not in imported_modules(path), path.name
 
 
 def test_only_formats_and_skinning_touch_pxr_or_pygltflib():

@@ -105,6 +105,16 @@ def test_plan_loads_nothing_heavy_and_refuses_bad_chunks(tmp_path, cli):
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert result.stdout.splitlines()[0] == "1-5"
+    # A plain bake skins and writes: no scipy, no solver, no compiled kernels (numba).
+    plain = ("import sys\nfrom volskin_cli.cli import cli\n"
+             f"cli.main(['bake', {str(SAMPLES / 'elbow.usda')!r}, "
+             f"{str(tmp_path / 'plain.usda')!r}, '--method', 'none', '-q', '--frames', '1-2'], "
+             "standalone_mode=False)\n"
+             "print(sorted({'scipy', 'numba', 'volskin_cli.solver', 'volskin_cli._kernels'}"
+             " & set(sys.modules)))\n")
+    result = subprocess.run([sys.executable, "-c", plain], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "plain.usda").exists() and result.stdout.splitlines()[-1] == "[]"
     bad = cli("plan", SAMPLES / "elbow.usda", "--chunk", "0")
     assert bad.returncode == 2 and len(bad.stderr.splitlines()) == 1
     missing = cli("plan", tmp_path / "missing.usda", "--chunk", "5")

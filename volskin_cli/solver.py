@@ -189,22 +189,20 @@ def _entry_matrix(caps: CappedVolumes, interior: np.ndarray, border: np.ndarray)
 class _Frame:
     """One frame's evaluation buffers: points centred on the skinned mean, extended by caps.
 
-    The buffers are this thread's (:meth:`CappedVolumes.buffer`), reused from frame to frame:
-    three normals buffers hold the skinned pose's, the current iterate's and a trial's.
+    Three normals buffers hold the skinned pose's, the current iterate's and a trial's.
     """
 
     def __init__(self, caps: CappedVolumes, points: np.ndarray):
         self.caps = caps
         n = caps.num_points
-        self.base = caps.buffer("frame.base", (3, n))
+        self.base = np.empty((3, n))
         np.copyto(self.base, points.T)
         # Row sums of the contiguous (3, V) copy: far faster than a mean over axis 0.
         self.origin = self.base.sum(axis=1) / max(n, 1)
         self.base -= self.origin[:, None]
-        self.ext = caps.buffer("frame.ext", (3, n + caps.cap_centres.shape[0]))
-        self.move = caps.buffer("frame.move", (3, n))
-        self.slots = [caps.buffer(f"frame.normals{k}", (3, 3 * caps.num_units))
-                      for k in range(3)]
+        self.ext = np.empty((3, n + caps.cap_centres.shape[0]))
+        self.move = np.empty((3, n))
+        self.slots = [np.empty((3, 3 * caps.num_units)) for _ in range(3)]
         self.before: np.ndarray | None = None
 
     def evaluate(self, base: np.ndarray, u: np.ndarray | None = None,

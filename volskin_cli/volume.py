@@ -12,18 +12,19 @@ the whole mesh's volume even where three or more regions meet (per-region compon
 not cancel at such junctions). Each region's boundary is a union of cycles, so fanning it to
 any points closes it, and its volume stays independent of the origin.
 
-Only numpy and scipy; no I/O.
+Only numpy and scipy, and for the per-frame passes the compiled loops of
+:mod:`volskin_cli._kernels`; no I/O.
 """
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
+
+from volskin_cli import _kernels
 
 
 def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -96,21 +97,6 @@ def _boundary_edges(triangles: np.ndarray, triangle_region: np.ndarray, num_poin
     return edge_region, start, end
 
 
-# NumPy drops and retakes the GIL around each of a pass's ~500 cache-sized calls; two threads
-# in passes at once convoy on it (measured: slower than one after the other), so passes over
-# any mesh take turns while the other threads run their sparse products and solves.
-_PASS_LOCK = threading.Lock()
-_CHUNK = 8192  # units per pass chunk: the chunk's temporaries stay in the L2 cache
-
-
-def _cross_into(a: np.ndarray, b: np.ndarray, out: np.ndarray, scratch: np.ndarray) -> None:
-    """``out = a × b`` for (3, n) columns, written component by component without temporaries."""
-    for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
-        np.multiply(a[i], b[j], out=out[k])
-        np.multiply(a[j], b[i], out=scratch)
-        np.subtract(out[k], scratch, out=out[k])
-
-
 def _pair_fans(tris: np.ndarray, bins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Greedily pair consecutive triangles ``(a, b, c), (a, c, d)`` of one bin into units.
 
@@ -138,12 +124,23 @@ def _pair_fans(tris: np.ndarray, bins: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return units, slots
 
 
-def _runs(sorted_bins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The distinct values of a sorted array and where each of their runs starts."""
+def _runs(sorted_bins: np.ndarray, offset: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct values of a sorted array and where each of their runs starts (+ offset)."""
     if len(sorted_bins) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     starts = np.flatnonzero(np.r_[True, sorted_bins[1:] != sorted_bins[:-1]])
-    return sorted_bins[starts], starts
+    return sorted_bins[starts].astype(np.int64), starts.astype(np.int64) + offset
+
+
+_NO_NORMALS = np.empty((3, 0))
+
+
+def _rows(matrix: sp.csr_matrix, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``matrix @ x[k]`` for the three rows of ``x`` (3, n), into ``out`` (3, m) or a new array."""
+    if out is None:
+        out = np.empty((3, matrix.shape[0]))
+    _kernels.csr_rows(matrix.indptr, matrix.indices, matrix.data, x, out)
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -184,9 +181,7 @@ class CappedVolumes:
     border_pair_a, border_pair_b, border_pair_key : border entries sharing a vertex (every
         ordered pair) and ``region_a * R + region_b``
     border_runs : (distinct border vertices, where each one's entries start)
-    input_bins, cap_bins : (bins present, where their units start) in each part of ``units``
-    unit_chunks : the units in pass-sized chunks, each (4m,) corner-major, so that one
-        gather fetches a chunk's corners
+    input_bins, cap_bins : (bins present, where their units start in ``units``) in each part
     """
 
     num_regions: int
@@ -210,7 +205,6 @@ class CappedVolumes:
     border_runs: tuple
     input_bins: tuple
     cap_bins: tuple
-    unit_chunks: tuple
 
     @classmethod
     def build(cls, triangles: np.ndarray, triangle_region: np.ndarray, num_regions: int,
@@ -249,7 +243,7 @@ class CappedVolumes:
         cap_edge_comp = component[node[:n_edges]]
         cap_units = np.stack([end, start, n_pts + cap_edge_comp, end], axis=1)[cap_order]
         cap_bins = edge_region[cap_order]
-        units = np.concatenate([in_units, cap_units]).T.astype(np.intp)
+        units = np.ascontiguousarray(np.concatenate([in_units, cap_units]).T, dtype=np.intp)
         n_in, n_units = len(in_units), len(in_units) + len(cap_units)
         unit = np.arange(n_units)
         # Column of each corner's normal in the buffer [N | n1 | n2]: a and c lie on both
@@ -327,94 +321,40 @@ class CappedVolumes:
                    cap_handoff, np.r_[vertex_region[inside], border_region],
                    np.r_[inside, border_vertex], pair_a, pair_b,
                    border_region[pair_a] * stride + border_region[pair_b],
-                   (border_vertex[run_start], run_start), _runs(in_bins), _runs(cap_bins),
-                   tuple(np.ascontiguousarray(units[:, lo:lo + _CHUNK]).ravel()
-                         for lo in range(0, n_units, _CHUNK)))
+                   (border_vertex[run_start], run_start), _runs(in_bins),
+                   _runs(cap_bins, n_in))
 
     @property
     def num_units(self) -> int:
         return self.units.shape[1]
 
-    @cached_property
-    def _local(self) -> threading.local:
-        return threading.local()
-
-    def workspace(self) -> dict:
-        """This thread's scratch buffers for passes over this mesh (reused, never shared).
-
-        Fresh multi-megabyte buffers cost page faults on every pass; each thread keeps its own
-        so that frames evaluated in parallel never share one. Callers own the keys they set.
-        """
-        local = self._local
-        space = getattr(local, "space", None)
-        if space is None:
-            space = local.space = {}
-        return space
-
-    def buffer(self, name: str, shape: tuple) -> np.ndarray:
-        """This thread's float64 buffer ``name`` of ``shape`` (contents undefined)."""
-        space = self.workspace()
-        array = space.get(name)
-        if array is None or array.shape != shape:
-            array = space[name] = np.empty(shape)
-        return array
-
     def extend(self, centred: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write the cap centres of ``centred`` (3, V) after it in ``out`` (3, V + C)."""
-        for k in range(3):
-            out[k, self.num_points:] = self.cap_centres @ centred[k]
+        _rows(self.cap_centres, centred, out[:, self.num_points:])
         return out
 
     def pass_volumes(self, ext: np.ndarray, normals: np.ndarray | None = None,
                      groups: tuple[np.ndarray, int] | None = None):
         """(R,) volumes at the centred, extended points ``ext`` (3, V + C).
 
-        With ``normals`` (3, 3U) it also receives every unit's ``[N | n1 | n2]``. One chunked
-        pass: each unit's corners are gathered once into cache-sized buffers. With ``groups``,
-        a label in ``[0, count)`` for every input unit, it also returns the uncapped volume of
-        each group of input units (a closed piece of the mesh needs no caps).
+        With ``normals`` (3, 3U) it also receives every unit's ``[N | n1 | n2]``. One compiled
+        loop over the units (:func:`volskin_cli._kernels.unit_pass`). With ``groups``, a label
+        in ``[0, count)`` for every input unit, it also returns the uncapped volume of each
+        group of input units (a closed piece of the mesh needs no caps).
         """
-        with _PASS_LOCK:
-            vols = self._pass_volumes(ext, normals)
-            if groups is None:
-                return vols
-            labels, count = groups
-            det = self.buffer("pass.det", (self.num_units,))[:self.num_input_units]
-            return vols, np.bincount(labels, weights=det, minlength=count)[:count] / 6.0
-
-    def _pass_volumes(self, ext: np.ndarray, normals: np.ndarray | None) -> np.ndarray:
-        n_units = self.num_units
-        det = self.buffer("pass.det", (n_units,))
-        scratch = self.buffer("pass.scratch", (_CHUNK,))
-        spare = self.buffer("pass.spare", (3, _CHUNK))
-        gathered = self.buffer("pass.gathered", (3, 4 * _CHUNK))
-        for lo, corners in zip(range(0, n_units, _CHUNK), self.unit_chunks):
-            m = len(corners) // 4
-            hi = lo + m
-            g = gathered[:, :4 * m]
-            np.take(ext, corners, axis=1, out=g, mode="clip")  # indices are valid; no checks
-            a, ab, ac, ad = g[:, :m], g[:, m:2 * m], g[:, 2 * m:3 * m], g[:, 3 * m:]
-            s = scratch[:m]
-            np.subtract(ad, ab, out=ad)  # d − b
-            np.subtract(ac, a, out=ac)
-            total = spare[:, :m] if normals is None else normals[:, lo:hi]
-            _cross_into(ac, ad, total, s)
-            if normals is not None:
-                np.subtract(ab, a, out=ab)
-                first = normals[:, n_units + lo:n_units + hi]
-                _cross_into(ab, ac, first, s)
-                np.subtract(total, first, out=normals[:, 2 * n_units + lo:2 * n_units + hi])
-            out = det[lo:hi]
-            np.multiply(a[0], total[0], out=out)
-            for k in (1, 2):
-                np.multiply(a[k], total[k], out=s)
-                out += s
+        det = np.empty(self.num_units)
+        _kernels.unit_pass(ext, self.units, det, _NO_NORMALS if normals is None else normals,
+                           normals is not None)
         vols = np.zeros(self.num_regions + 1)
-        for (present, starts), part in ((self.input_bins, det[:self.num_input_units]),
-                                        (self.cap_bins, det[self.num_input_units:])):
-            if len(starts):
-                vols[present] += np.add.reduceat(part, starts)
-        return vols[:self.num_regions] / 6.0
+        for (present, starts), hi in ((self.input_bins, self.num_input_units),
+                                      (self.cap_bins, self.num_units)):
+            _kernels.bin_sums(det, present, starts, hi, vols)
+        vols = vols[:self.num_regions] / 6.0
+        if groups is None:
+            return vols
+        labels, count = groups
+        return vols, np.bincount(labels, weights=det[:self.num_input_units],
+                                 minlength=count)[:count] / 6.0
 
     def centred(self, points: np.ndarray) -> np.ndarray:
         """(3, V + C) extended points centred on the points' mean, ready for a pass."""
@@ -445,12 +385,12 @@ class CappedVolumes:
 
     def normal_sums(self, normals: np.ndarray) -> np.ndarray:
         """(3, V): every vertex's sum of its input triangles' doubled area normals."""
-        return np.stack([self.vertex_sums @ n for n in normals])
+        return _rows(self.vertex_sums, normals)
 
     def border_gradients(self, normals: np.ndarray) -> np.ndarray:
         """(3, B): ``∂V_r/∂p_v`` at the border entries."""
-        return np.stack([self.border_direct @ n + self.cap_handoff @ (self.cap_pairs @ n)
-                         for n in normals]) / 6.0
+        direct = _rows(self.border_direct, normals)
+        return (direct + _rows(self.cap_handoff, _rows(self.cap_pairs, normals))) / 6.0
 
     def gradients(self, normals: np.ndarray) -> np.ndarray:
         """(N, 3) float64 entry gradients from a normals buffer."""

@@ -1,0 +1,93 @@
+"""The compiled per-frame loops: numpy's and scipy's own results bit for bit, and a cache that
+works from a read-only install (issue 12)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from volskin_cli import _kernels
+
+PACKAGE = Path(__file__).resolve().parents[1] / "volskin_cli"
+
+
+@pytest.mark.parametrize("n", [1, 5, 8, 9, 127, 128, 129, 1000, 4099])
+def test_pairwise_sum_is_numpys(n):
+    values = np.random.default_rng(n).normal(size=n + 3) * 10.0 ** np.arange(-4, 4).repeat(
+        (n + 3) // 8 + 1)[:n + 3]
+    assert _kernels.pairwise_sum(values, 3, n + 3) == np.add.reduce(values[3:])
+    out = np.zeros(2)
+    _kernels.bin_sums(values, np.array([1]), np.array([2]), n + 3, out)
+    assert out[1] == np.add.reduceat(values[2:], [0])[0] and out[0] == 0.0
+
+
+def test_csr_rows_are_scipys_products():
+    rng = np.random.default_rng(1)
+    matrix = sp.random(300, 500, density=0.02, random_state=2, format="csr")
+    x = rng.normal(size=(3, 500))
+    out = np.empty((3, 300))
+    _kernels.csr_rows(matrix.indptr, matrix.indices, matrix.data, x, out)
+    for k in range(3):
+        assert np.array_equal(out[k], matrix @ x[k])
+
+
+def test_unit_pass_is_the_cross_product_formula():
+    """``a · ((c − a) × (d − b))`` and the two triangles' doubled normals, against np.cross."""
+    rng = np.random.default_rng(3)
+    ext = rng.normal(size=(3, 40))
+    units = np.ascontiguousarray(rng.integers(0, 40, size=(4, 25)), dtype=np.intp)
+    det, normals = np.empty(25), np.empty((3, 75))
+    _kernels.unit_pass(ext, units, det, normals, True)
+    a, b, c, d = (ext[:, units[k]].T for k in range(4))
+    total = np.cross(c - a, d - b)
+    np.testing.assert_allclose(det, np.einsum("ij,ij->i", a, total), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(normals[:, :25].T, total, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(normals[:, 25:50].T, np.cross(b - a, c - a), rtol=1e-13,
+                               atol=1e-13)
+    np.testing.assert_allclose(normals[:, 50:].T, np.cross(c - a, d - a), rtol=1e-13,
+                               atol=1e-13)
+
+
+PROBE = """
+import numpy as np, volskin_cli
+from volskin_cli import _kernels
+assert volskin_cli.__file__.startswith({root!r}), volskin_cli.__file__
+assert _kernels.pairwise_sum(np.arange(10.0), 0, 10) == 45.0
+stats = _kernels.pairwise_sum.stats
+print(sum(stats.cache_hits.values()), sum(stats.cache_misses.values()))
+"""
+
+
+def _read_only_run(package_root: Path, cache_home: Path) -> tuple[int, int]:
+    """Run the probe from a copy of the package mounted read-only (a private mount namespace:
+    root ignores permission bits, not a read-only mount)."""
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(PYTHONPATH=str(package_root), XDG_CACHE_HOME=str(cache_home))
+    root = str(package_root)
+    script = (f"mount --bind {root} {root} && mount -o remount,ro,bind {root} {root} && "
+              f'exec {sys.executable} -c "$0"')
+    result = subprocess.run(["unshare", "-m", "sh", "-c", script, PROBE.format(root=root)],
+                            env=env, cwd=package_root, capture_output=True, text=True)
+    if "mount" in result.stderr or "unshare" in result.stderr:
+        pytest.skip(f"no private read-only mount here: {result.stderr.strip()}")
+    assert result.returncode == 0, result.stderr
+    hits, misses = result.stdout.split()
+    return int(hits), int(misses)
+
+
+@pytest.mark.skipif(shutil.which("unshare") is None, reason="needs unshare(1)")
+def test_a_read_only_install_caches_in_the_user_cache_folder(tmp_path):
+    copy = tmp_path / "site"
+    shutil.copytree(PACKAGE, copy / "volskin_cli", ignore=shutil.ignore_patterns("__pycache__"))
+    cache = tmp_path / "cache"
+    assert _read_only_run(copy, cache) == (0, 1)  # compiled, and written to the user cache
+    assert list((cache / "numba").rglob("_kernels.pairwise_sum-*.nbi"))
+    assert not list(copy.rglob("*.nbi"))
+    assert _read_only_run(copy, cache) == (1, 0)  # the next process loads it

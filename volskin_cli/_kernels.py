@@ -1,0 +1,135 @@
+"""Compiled per-frame loops over a mesh (numba): the volume pass and the sparse sums.
+
+A corrected frame evaluates the mesh a few times; in numpy each evaluation was some thirty
+trips through memory (a gather per corner, a temporary per cross-product term, three sparse
+products per sum). Here each evaluation is one loop over the units and one loop per sparse
+sum, reading every input once. The arithmetic is numpy's, operation for operation (the same
+products and differences in the same order, the row sums of scipy's CSR product, numpy's
+pairwise sum per bin), so the results are the bits the numpy passes gave.
+
+The functions release the GIL, so frames corrected on several threads run in parallel with
+no lock. They are compiled on first use and cached (``cache=True``) where numba finds a
+writable place: beside this file when the package folder is writable, else the user's cache
+folder (``$XDG_CACHE_HOME/numba``, by default ``~/.cache/numba``); ``NUMBA_CACHE_DIR``
+overrides both (README "Performance"). With none writable they compile in every process.
+Only the numerical layer imports this module, so a plain bake never loads numba.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_BLOCK = 128  # numpy's PW_BLOCKSIZE: the pairwise sum's unrolled block
+
+
+def _compiled(function):
+    """Compile on first use, cached where numba can write; with no writable place at all
+    (read-only package, home and ``NUMBA_CACHE_DIR``) every process compiles afresh."""
+    try:
+        return numba.njit(cache=True, nogil=True)(function)
+    except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+        return numba.njit(nogil=True)(function)
+
+
+@_compiled
+def pairwise_sum(values: np.ndarray, lo: int, hi: int) -> float:
+    """``np.add.reduce(values[lo:hi])`` bit for bit: numpy's pairwise summation."""
+    n = hi - lo
+    if n < 8:
+        total = 0.0
+        for i in range(lo, hi):
+            total += values[i]
+        return total
+    if n <= _BLOCK:
+        r0, r1, r2, r3 = values[lo], values[lo + 1], values[lo + 2], values[lo + 3]
+        r4, r5, r6, r7 = values[lo + 4], values[lo + 5], values[lo + 6], values[lo + 7]
+        i = lo + 8
+        end = hi - n % 8
+        while i < end:
+            r0 += values[i]
+            r1 += values[i + 1]
+            r2 += values[i + 2]
+            r3 += values[i + 3]
+            r4 += values[i + 4]
+            r5 += values[i + 5]
+            r6 += values[i + 6]
+            r7 += values[i + 7]
+            i += 8
+        total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < hi:
+            total += values[i]
+            i += 1
+        return total
+    half = n // 2
+    half -= half % 8
+    return pairwise_sum(values, lo, lo + half) + pairwise_sum(values, lo + half, hi)
+
+
+@_compiled
+def unit_pass(ext: np.ndarray, units: np.ndarray, det: np.ndarray, normals: np.ndarray,
+              with_normals: bool) -> None:
+    """Every unit's ``6 ×`` volume share ``a · N`` into ``det`` and, ``with_normals``, its
+    doubled area normals ``[N | n1 | n2]`` into ``normals`` (3, 3U).
+
+    ``ext`` (3, P) are the centred points; ``units`` (4, U) the corners ``a, b, c, d``
+    (``volume.CappedVolumes``): ``N = (c − a) × (d − b)``, ``n1 = (b − a) × (c − a)``,
+    ``n2 = N − n1``.
+    """
+    n_units = units.shape[1]
+    for u in range(n_units):
+        a, b, c, d = units[0, u], units[1, u], units[2, u], units[3, u]
+        ax, ay, az = ext[0, a], ext[1, a], ext[2, a]
+        cx, cy, cz = ext[0, c] - ax, ext[1, c] - ay, ext[2, c] - az
+        bx, by, bz = ext[0, b], ext[1, b], ext[2, b]
+        ex, ey, ez = ext[0, d] - bx, ext[1, d] - by, ext[2, d] - bz
+        nx = cy * ez - cz * ey
+        ny = cz * ex - cx * ez
+        nz = cx * ey - cy * ex
+        share = ax * nx
+        share += ay * ny
+        share += az * nz
+        det[u] = share
+        if with_normals:
+            fx, fy, fz = bx - ax, by - ay, bz - az
+            mx = fy * cz - fz * cy
+            my = fz * cx - fx * cz
+            mz = fx * cy - fy * cx
+            normals[0, u], normals[1, u], normals[2, u] = nx, ny, nz
+            normals[0, n_units + u] = mx
+            normals[1, n_units + u] = my
+            normals[2, n_units + u] = mz
+            normals[0, 2 * n_units + u] = nx - mx
+            normals[1, 2 * n_units + u] = ny - my
+            normals[2, 2 * n_units + u] = nz - mz
+
+
+@_compiled
+def bin_sums(det: np.ndarray, present: np.ndarray, starts: np.ndarray, hi: int,
+             out: np.ndarray) -> None:
+    """``out[present] += np.add.reduceat(det[lo:hi], starts)`` for runs starting at ``starts``
+    (absolute positions in ``det``), bit for bit."""
+    for k in range(len(starts)):
+        lo = starts[k]
+        end = starts[k + 1] if k + 1 < len(starts) else hi
+        run = det[lo]  # reduceat starts from a run's first value and adds the rest's sum
+        if end - lo > 1:
+            run += pairwise_sum(det, lo + 1, end)
+        out[present[k]] += run
+
+
+@_compiled
+def csr_rows(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.ndarray,
+             out: np.ndarray) -> None:
+    """``out[k] = A @ x[k]`` for the three rows of ``x`` (3, n), A in CSR form, summed in
+    scipy's order (each row's entries in turn, from zero)."""
+    for i in range(len(indptr) - 1):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for j in range(indptr[i], indptr[i + 1]):
+            w, col = data[j], indices[j]
+            s0 += w * x[0, col]
+            s1 += w * x[1, col]
+            s2 += w * x[2, col]
+        out[0, i], out[1, i], out[2, i] = s0, s1, s2
