@@ -36,7 +36,7 @@ import scipy.sparse as sp
 
 from volskin_cli.options import SolveOptions
 from volskin_cli.regions import Precomputed
-from volskin_cli.volume import CappedVolumes
+from volskin_cli.volume import CappedVolumes, sparse_rows
 
 WHOLE_MESH = "(whole mesh)"
 # Neighbour-averaging passes over the shells' steering field, each neighbour weighted by its
@@ -482,11 +482,11 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
             reasons[c] = "no zone that changed volume can move (γ = 0)"
         active &= steered
         if active.any():
-            field = (beta[None, :] * u).T
+            field = beta[None, :] * u
             average = pre.close_average
             for _ in range(FIELD_PASSES):
-                field = 0.5 * field + 0.5 * (average @ field)
-            field = np.ascontiguousarray(field.T * ((weight > 0) * squeeze))  # γ = 0 stays still
+                field = 0.5 * field + 0.5 * sparse_rows(average, field)
+            field *= (weight > 0) * squeeze  # γ = 0 stays still
             # Closed shells: the first Jacobian comes from the normal sums already taken.
             first = view.jacobian(normals_before, field, sums) if shells.closed else None
             move, vols_after, normals_after, zone_after, iterations = _solve_scales(

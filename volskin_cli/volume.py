@@ -135,8 +135,10 @@ def _runs(sorted_bins: np.ndarray, offset: int = 0) -> tuple[np.ndarray, np.ndar
 _NO_NORMALS = np.empty((3, 0))
 
 
-def _rows(matrix: sp.csr_matrix, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """``matrix @ x[k]`` for the three rows of ``x`` (3, n), into ``out`` (3, m) or a new array."""
+def sparse_rows(matrix: sp.csr_matrix, x: np.ndarray, out: np.ndarray | None = None
+                ) -> np.ndarray:
+    """``matrix @ x[k]`` for the three rows of ``x`` (3, n), into ``out`` (3, m) or a new array:
+    one compiled loop over the matrix, bit for bit scipy's product."""
     if out is None:
         out = np.empty((3, matrix.shape[0]))
     _kernels.csr_rows(matrix.indptr, matrix.indices, matrix.data, x, out)
@@ -330,7 +332,7 @@ class CappedVolumes:
 
     def extend(self, centred: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write the cap centres of ``centred`` (3, V) after it in ``out`` (3, V + C)."""
-        _rows(self.cap_centres, centred, out[:, self.num_points:])
+        sparse_rows(self.cap_centres, centred, out[:, self.num_points:])
         return out
 
     def pass_volumes(self, ext: np.ndarray, normals: np.ndarray | None = None,
@@ -385,12 +387,12 @@ class CappedVolumes:
 
     def normal_sums(self, normals: np.ndarray) -> np.ndarray:
         """(3, V): every vertex's sum of its input triangles' doubled area normals."""
-        return _rows(self.vertex_sums, normals)
+        return sparse_rows(self.vertex_sums, normals)
 
     def border_gradients(self, normals: np.ndarray) -> np.ndarray:
         """(3, B): ``∂V_r/∂p_v`` at the border entries."""
-        direct = _rows(self.border_direct, normals)
-        return (direct + _rows(self.cap_handoff, _rows(self.cap_pairs, normals))) / 6.0
+        direct = sparse_rows(self.border_direct, normals)
+        return (direct + sparse_rows(self.cap_handoff, sparse_rows(self.cap_pairs, normals))) / 6.0
 
     def gradients(self, normals: np.ndarray) -> np.ndarray:
         """(N, 3) float64 entry gradients from a normals buffer."""
