@@ -133,3 +133,32 @@ def csr_rows(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.nd
             s1 += w * x[1, col]
             s2 += w * x[2, col]
         out[0, i], out[1, i], out[2, i] = s0, s1, s2
+
+
+@_compiled
+def unit_cubic(ext: np.ndarray, field: np.ndarray, units: np.ndarray, coef: np.ndarray) -> None:
+    """Every unit's ``6 ×`` volume share at ``ext + λ field`` as a cubic in λ: ``coef`` (4, U)
+    gets its coefficients of ``1, λ, λ², λ³``.
+
+    With ``C = c − a``, ``D = d − b`` and ``F_C``, ``F_D`` the same differences of the field,
+    the share ``(a + λ f_a) · ((C + λ F_C) × (D + λ F_D))`` expands term by term.
+    """
+    for u in range(units.shape[1]):
+        a, b, c, d = units[0, u], units[1, u], units[2, u], units[3, u]
+        ax, ay, az = ext[0, a], ext[1, a], ext[2, a]
+        gx, gy, gz = field[0, a], field[1, a], field[2, a]
+        cx, cy, cz = ext[0, c] - ax, ext[1, c] - ay, ext[2, c] - az
+        hx, hy, hz = field[0, c] - gx, field[1, c] - gy, field[2, c] - gz
+        dx, dy, dz = ext[0, d] - ext[0, b], ext[1, d] - ext[1, b], ext[2, d] - ext[2, b]
+        kx = field[0, d] - field[0, b]
+        ky = field[1, d] - field[1, b]
+        kz = field[2, d] - field[2, b]
+        n0x, n0y, n0z = cy * dz - cz * dy, cz * dx - cx * dz, cx * dy - cy * dx
+        n1x = (cy * kz - cz * ky) + (hy * dz - hz * dy)
+        n1y = (cz * kx - cx * kz) + (hz * dx - hx * dz)
+        n1z = (cx * ky - cy * kx) + (hx * dy - hy * dx)
+        n2x, n2y, n2z = hy * kz - hz * ky, hz * kx - hx * kz, hx * ky - hy * kx
+        coef[0, u] = ax * n0x + ay * n0y + az * n0z
+        coef[1, u] = (gx * n0x + gy * n0y + gz * n0z) + (ax * n1x + ay * n1y + az * n1z)
+        coef[2, u] = (gx * n1x + gy * n1y + gz * n1z) + (ax * n2x + ay * n2y + az * n2z)
+        coef[3, u] = gx * n2x + gy * n2y + gz * n2z

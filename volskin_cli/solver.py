@@ -487,11 +487,9 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
             for _ in range(FIELD_PASSES):
                 field = 0.5 * field + 0.5 * sparse_rows(average, field)
             field *= (weight > 0) * squeeze  # γ = 0 stays still
-            # Closed shells: the first Jacobian comes from the normal sums already taken.
-            first = view.jacobian(normals_before, field, sums) if shells.closed else None
             move, vols_after, normals_after, zone_after, iterations = _solve_scales(
                 view, shell_target, active, vols_before, normals_before, zone_before, field,
-                options, first)
+                options)
     out, ratio = _moved_points(pre, skinned, points, move)
     zone_reasons = ["pinned" if pinned else None for pinned in pre.constraint_pinned]
     return out, _frame_diagnostics(
@@ -536,20 +534,19 @@ class _ShellView:
         held, normals = frame.evaluate(frame.base, field, beta, keep=keep)
         return held, normals, None
 
-    def jacobian(self, normals: np.ndarray, field: np.ndarray,
-                 sums: np.ndarray | None = None) -> np.ndarray:
-        """(shells,) ``∂V_c/∂λ_c`` along ``field`` at the points ``normals`` came from
-        (``sums``: their vertex normal sums, when already taken)."""
-        n = self.shells.count
-        if self.shells.closed:
-            if sums is None:
-                sums = self.caps.normal_sums(normals)
-            interior = np.einsum("ij,ij->j", field, sums) / 6.0
-            return np.bincount(self.vertex_shell, weights=interior, minlength=n + 1)[:n]
-        interior, border = self.frame.along(normals, field)
-        caps = self.caps
-        jacobian = np.bincount(caps.vertex_region, weights=interior, minlength=n + 1)[:n]
-        return jacobian + np.bincount(caps.border_region, weights=border, minlength=n)
+    def cubics(self, field: np.ndarray) -> np.ndarray:
+        """(4, shells): shell c's volume at ``λ_c field`` is ``Σ_k out[k, c] λ_c^k``."""
+        frame, shells = self.frame, self.shells
+        caps, n = frame.caps, frame.caps.num_points
+        ext = frame.ext
+        ext[:, :n] = frame.base
+        caps.extend(ext[:, :n], ext)
+        moving = np.empty_like(ext)
+        moving[:, :n] = field
+        caps.extend(field, moving)
+        if shells.closed:
+            return caps.cubics(ext, moving, (shells.unit_shell, shells.count + 1))[:, :-1]
+        return caps.cubics(ext, moving)
 
     def zones_at(self, move: np.ndarray) -> np.ndarray:
         zones, _ = self.zone_frame.evaluate(self.zone_frame.base, move,
@@ -576,9 +573,13 @@ def _bend_squeeze(pre: Precomputed, joint_bends: np.ndarray | None) -> np.ndarra
     return squeeze
 
 
-def _solve_scales(view, target, active, vols, normals, zones, field, options, jacobian=None):
-    """Newton on one scale per shell along the fixed (3, V) ``field``; see
-    :func:`_correct_shells`.
+def _solve_scales(view, target, active, vols, normals, zones, field, options):
+    """One scale per shell along the fixed (3, V) ``field``; see :func:`_correct_shells`.
+
+    V is trilinear, so each shell's volume along its field is a cubic in its scale: one pass
+    gathers the cubics (:meth:`_ShellView.cubics`), Newton finds each cubic's root, and a pass
+    measures the volumes there. Should rounding leave them outside the tolerance, the cubics
+    are shifted by what was measured and solved again (an iteration per measuring pass).
 
     Returns the displacement (3, V), shell volumes, normals, zone volumes and iterations.
     """
@@ -586,28 +587,59 @@ def _solve_scales(view, target, active, vols, normals, zones, field, options, ja
     scale = np.zeros(n)
     error = _worst(vols, target, active)
     iterations = 0
+    cubics = None
     while error > options.tolerance and iterations < options.max_iterations:
-        if jacobian is None:
-            jacobian = view.jacobian(normals, field)
-        solvable = active & (jacobian != 0)
-        if not solvable.any():
+        if cubics is None:
+            cubics = view.cubics(field)
+        shift = vols - _cubic(cubics, scale)  # measured minus the cubic: rounding
+        trial = _cubic_roots(cubics, target - shift, scale, active)
+        if trial is None:
             break
-        step = np.divide(target - vols, jacobian, out=np.zeros(n), where=solvable)
-        for halving in range(8):
-            trial = scale + step * 0.5**halving
-            vols_trial, normals_trial, zones_trial = view.evaluate(trial, field, keep=normals)
-            error_trial = _worst(vols_trial, target, active)
-            if error_trial < error:
-                break
+        vols_trial, normals_trial, zones_trial = view.evaluate(trial, field, keep=normals)
+        error_trial = _worst(vols_trial, target, active)
         if not error_trial < error:
             break  # at the rounding floor: no step improves any more
         scale, error = trial, error_trial
         vols, normals, zones = vols_trial, normals_trial, zones_trial
         iterations += 1
-        jacobian = None
     if iterations == 0:
         return None, vols, normals, zones, 0
     move = np.r_[scale, 0.0][view.vertex_shell][None, :] * field
     if zones is None:
         zones = view.zones_at(move)
     return move, vols, normals, zones, iterations
+
+
+def _cubic(cubics: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return ((cubics[3] * x + cubics[2]) * x + cubics[1]) * x + cubics[0]
+
+
+def _cubic_roots(cubics: np.ndarray, goal: np.ndarray, start: np.ndarray, active: np.ndarray,
+                 steps: int = 100) -> np.ndarray | None:
+    """Each active shell's root of ``cubic(x) = goal`` reached by damped Newton from ``start``
+    (the root the volume moves to continuously along the field), or None when no active
+    shell's cubic has a slope there."""
+    x = start.copy()
+    residual = _cubic(cubics, x) - goal
+    slope = (3.0 * cubics[3] * x + 2.0 * cubics[2]) * x + cubics[1]
+    solving = active & (slope != 0) & np.isfinite(residual)
+    if not solving.any():
+        return None
+    for _ in range(steps):
+        slope = (3.0 * cubics[3] * x + 2.0 * cubics[2]) * x + cubics[1]
+        step = np.divide(-residual, slope, out=np.zeros_like(x), where=solving & (slope != 0))
+        trial = x + step
+        new = _cubic(cubics, trial) - goal
+        for _ in range(30):  # halve until the residual shrinks (or the step vanishes)
+            worse = solving & ~(np.abs(new) < np.abs(residual)) & (trial != x)
+            if not worse.any():
+                break
+            step = np.where(worse, 0.5 * step, step)
+            trial = x + step
+            new = _cubic(cubics, trial) - goal
+        better = solving & (np.abs(new) < np.abs(residual))
+        if not better.any():
+            break
+        x = np.where(better, trial, x)
+        residual = np.where(better, new, residual)
+    return x

@@ -358,6 +358,24 @@ class CappedVolumes:
         return vols, np.bincount(labels, weights=det[:self.num_input_units],
                                  minlength=count)[:count] / 6.0
 
+    def cubics(self, ext: np.ndarray, field: np.ndarray,
+               groups: tuple[np.ndarray, int] | None = None) -> np.ndarray:
+        """(4, R): each region's volume at ``ext + λ field`` is ``Σ_k out[k] λ^k`` (both (3, V + C),
+        centred and extended; V is trilinear, so a step along a fixed field is cubic). With
+        ``groups`` (:meth:`pass_volumes`) the uncapped cubics of the groups instead (4, count)."""
+        coef = np.empty((4, self.num_units))
+        _kernels.unit_cubic(ext, field, self.units, coef)
+        if groups is not None:
+            labels, count = groups
+            return np.stack([np.bincount(labels, weights=row[:self.num_input_units],
+                                         minlength=count)[:count] for row in coef]) / 6.0
+        out = np.zeros((4, self.num_regions + 1))
+        for k in range(4):
+            for (present, starts), hi in ((self.input_bins, self.num_input_units),
+                                          (self.cap_bins, self.num_units)):
+                _kernels.bin_sums(coef[k], present, starts, hi, out[k])
+        return out[:, :self.num_regions] / 6.0
+
     def centred(self, points: np.ndarray) -> np.ndarray:
         """(3, V + C) extended points centred on the points' mean, ready for a pass."""
         p = np.asarray(points, dtype=np.float64)
