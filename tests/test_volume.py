@@ -183,3 +183,27 @@ def test_paired_units_give_every_triangle_normal_and_vertex_sum():
     got = caps.flipped_triangles(normals, caps.volumes_and_normals(moved)[1])
     assert 0 in reference
     np.testing.assert_array_equal(np.sort(got), reference)
+
+
+def test_region_volumes_along_a_field_are_the_cubics():
+    """A box scaled about its centre by 1 + λ holds (1 + λ)³ V: coefficients V (1, 3, 3, 1);
+    along any field each capped region's cubic is the loop reference's volume at the step."""
+    size = (2.0, 3.0, 0.5)
+    box = meshgen.box(size, origin=(10.0, -4.0, 7.0))
+    caps = CappedVolumes.build(triangles(box), np.zeros(len(triangles(box)), int), 1,
+                               len(box.points))
+    ext = caps.centred(box.points)
+    np.testing.assert_allclose(caps.cubics(ext, ext)[:, 0], np.prod(size) * np.array(
+        [1.0, 3.0, 3.0, 1.0]), rtol=1e-13)
+
+    mesh, tris, face_regions, tri_face = split_cylinder()
+    caps = CappedVolumes.build(tris, face_regions[tri_face], 3, len(mesh.points))
+    field = np.random.default_rng(5).normal(scale=0.2, size=mesh.points.shape)
+    ext = caps.centred(mesh.points)
+    moving = np.empty_like(ext)
+    moving[:, :len(field)] = field.T
+    caps.extend(field.T, moving)
+    cubics = caps.cubics(ext, moving)
+    for step in (-1.5, 0.4, 2.0):
+        want = meshgen.reference_region_volumes(mesh.points + step * field, mesh, face_regions, 3)
+        np.testing.assert_allclose(np.polyval(cubics[::-1], step), want, rtol=1e-12)
