@@ -162,3 +162,22 @@ def unit_cubic(ext: np.ndarray, field: np.ndarray, units: np.ndarray, coef: np.n
         coef[1, u] = (gx * n0x + gy * n0y + gz * n0z) + (ax * n1x + ay * n1y + az * n1z)
         coef[2, u] = (gx * n1x + gy * n1y + gz * n1z) + (ax * n2x + ay * n2y + az * n2z)
         coef[3, u] = gx * n2x + gy * n2y + gz * n2z
+
+
+@_compiled
+def group_sums(values: np.ndarray, labels: np.ndarray, out: np.ndarray) -> None:
+    """``out[k] += np.bincount(labels, weights=values[k, :len(labels)])`` for every row k, bit
+    for bit (each group summed in order)."""
+    for k in range(values.shape[0]):
+        for i in range(len(labels)):
+            out[k, labels[i]] += values[k, i]
+
+
+@_compiled
+def turned_over(before: np.ndarray, after: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """(hi − lo,) bool: columns ``lo:hi`` of two (3, n) normals buffers whose dot is negative."""
+    out = np.empty(hi - lo, np.bool_)
+    for j in range(lo, hi):
+        dot = before[0, j] * after[0, j] + before[1, j] * after[1, j]
+        out[j - lo] = dot + before[2, j] * after[2, j] < 0.0
+    return out

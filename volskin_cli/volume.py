@@ -355,8 +355,9 @@ class CappedVolumes:
         if groups is None:
             return vols
         labels, count = groups
-        return vols, np.bincount(labels, weights=det[:self.num_input_units],
-                                 minlength=count)[:count] / 6.0
+        held = np.zeros((1, count))
+        _kernels.group_sums(det[None, :self.num_input_units], labels, held)
+        return vols, held[0] / 6.0
 
     def cubics(self, ext: np.ndarray, field: np.ndarray,
                groups: tuple[np.ndarray, int] | None = None) -> np.ndarray:
@@ -367,8 +368,9 @@ class CappedVolumes:
         _kernels.unit_cubic(ext, field, self.units, coef)
         if groups is not None:
             labels, count = groups
-            return np.stack([np.bincount(labels, weights=row[:self.num_input_units],
-                                         minlength=count)[:count] for row in coef]) / 6.0
+            out = np.zeros((4, count))
+            _kernels.group_sums(coef, labels, out)
+            return out / 6.0
         out = np.zeros((4, self.num_regions + 1))
         for k in range(4):
             for (present, starts), hi in ((self.input_bins, self.num_input_units),
@@ -398,9 +400,8 @@ class CappedVolumes:
         n_units, n_in = self.num_units, self.num_input_units
         out = []
         for slot, start in enumerate((n_units, 2 * n_units)):
-            dots = np.einsum("ij,ij->j", before[:, start:start + n_in],
-                             after[:, start:start + n_in])
-            out.append(self.unit_triangles[slot][dots < 0])
+            out.append(self.unit_triangles[slot][_kernels.turned_over(before, after, start,
+                                                                      start + n_in)])
         return np.concatenate(out)
 
     def normal_sums(self, normals: np.ndarray) -> np.ndarray:
