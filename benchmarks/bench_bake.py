@@ -1,15 +1,19 @@
 """Whole-process speed of ``volskin bake`` against UsdSkel.BakeSkinning on the same asset.
 
-Generates a 100k-point, 48-frame character, then times, as fresh processes in the same run:
-- the reference: open the stage, ``UsdSkel.BakeSkinning``, ``Stage.Export`` to .usdc;
-- ``volskin bake IN OUT --method none`` (goal: <= 1.5x the reference);
-- ``volskin bake IN OUT`` with the default correction (product goal: <= 3x).
-Prints each median over ``--repeat`` runs and the ratios.
+Generates a 100k-point character (``--frames``, default 48), then times, as fresh processes in
+the same run, alternating, ``--repeat`` times each:
+- the anchor: open the stage, ``UsdSkel.BakeSkinning``, ``Stage.Export`` to .usdc;
+- ``volskin bake IN OUT --method none`` (issue 12: <= 1.4x at 48 frames, <= 1.2x at 480);
+- ``volskin bake IN OUT`` with the default correction (<= 2.0x at 48 frames, <= 1.6x at 480).
+Prints each median, its ratio to the anchor's and the median peak RSS of each. Before them it
+times one corrected bake with an empty compiled-kernel cache (``NUMBA_CACHE_DIR``, a fresh
+folder): the cold first run, compiling included; the timed runs then use that cache.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -30,10 +34,16 @@ stage.Export(sys.argv[2])
 """
 
 
-def timed(command: list[str]) -> float:
+def timed(command: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """Wall seconds and peak RSS (MB) of one process."""
     start = time.perf_counter()
-    subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - start
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, env=env)
+    _, status, usage = os.wait4(process.pid, 0)
+    elapsed = time.perf_counter() - start
+    process.returncode = os.waitstatus_to_exitcode(status)
+    if process.returncode:
+        raise subprocess.CalledProcessError(process.returncode, command)
+    return elapsed, usage.ru_maxrss / 1024.0
 
 
 def main() -> None:
@@ -50,19 +60,29 @@ def main() -> None:
         points = len(stage.GetPrimAtPath("/Character/Arm").GetAttribute("points").Get())
         print(f"asset: {points:,} points, {args.frames} frames, 4 joints "
               f"({source.stat().st_size:,} B)")
+        env = {**os.environ, "NUMBA_CACHE_DIR": str(folder / "kernels")}
         volskin = [sys.executable, "-m", "volskin_cli", "bake", str(source),
                    str(folder / "volskin.usdc"), "-q"]
-        runs: dict[str, list[float]] = {"reference": [], "none": [], "corrected": []}
+        cold, cold_rss = timed(volskin, env)
+        commands = {"reference": [sys.executable, "-c", REFERENCE, str(source),
+                                  str(folder / "reference.usdc")],
+                    "none": [*volskin, "--method", "none"], "corrected": volskin}
+        runs: dict[str, list[tuple[float, float]]] = {k: [] for k in commands}
         for _ in range(args.repeat):
-            runs["reference"].append(timed([sys.executable, "-c", REFERENCE, str(source),
-                                            str(folder / "reference.usdc")]))
-            runs["none"].append(timed([*volskin, "--method", "none"]))
-            runs["corrected"].append(timed(volskin))
-        ref, plain, corrected = (statistics.median(runs[k]) for k in runs)
-        print(f"UsdSkel.BakeSkinning + Export:   {ref:.3f} s (median of {args.repeat})")
-        print(f"volskin bake --method none:      {plain:.3f} s  ratio {plain / ref:.2f}")
+            for name, command in commands.items():
+                runs[name].append(timed(command, env))
+        (ref, ref_rss), (plain, plain_rss), (corrected, corrected_rss) = (
+            (statistics.median(t for t, _ in runs[k]), statistics.median(m for _, m in runs[k]))
+            for k in commands)
+        print(f"UsdSkel.BakeSkinning + Export:     {ref:.3f} s (median of {args.repeat})  "
+              f"peak RSS {ref_rss:.0f} MB")
+        print(f"volskin bake --method none:        {plain:.3f} s  ratio {plain / ref:.2f}  "
+              f"peak RSS {plain_rss:.0f} MB ({plain_rss / ref_rss:.2f}x)")
         print(f"volskin bake (default, corrected): {corrected:.3f} s  ratio "
-              f"{corrected / ref:.2f}")
+              f"{corrected / ref:.2f}  peak RSS {corrected_rss:.0f} MB "
+              f"({corrected_rss / ref_rss:.2f}x)")
+        print(f"  cold first run (empty kernel cache, compiling): {cold:.3f} s  ratio "
+              f"{cold / ref:.2f}  peak RSS {cold_rss:.0f} MB")
 
 
 if __name__ == "__main__":

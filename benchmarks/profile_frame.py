@@ -39,7 +39,7 @@ from volskin_cli.solver import correct_frame  # noqa: E402
 PLAIN = ("volskin_cli.cli", "volskin_cli.skinning", "volskin_cli.formats.usd_read",
          "volskin_cli.formats.usd_write")
 CORRECTED = (*PLAIN, "volskin_cli.solver", "volskin_cli.normals")
-GROUPS = ("click", "numpy", "pxr", "scipy")
+GROUPS = ("click", "numpy", "pxr", "scipy", "numba", "llvmlite")
 
 
 def import_costs(modules: tuple[str, ...]) -> dict[str, float]:

@@ -5,8 +5,8 @@ frame times one native ``UsdSkel.SkinPoints`` pass and the default correction (b
 ``--repeat``), and the wall time per frame when frames are corrected on one and on two
 threads, as the bake does. Then measures this machine's memory bandwidth (a numpy copy of a
 256 MB array, best of 5) and estimates the floor of one corrected frame: the bytes the frame's
-volume passes and sparse products touch at least (counted by wrapping the two; the einsums,
-gathers and bincounts between them are left out), over that bandwidth.
+passes over the units and sparse products touch at least (counted by wrapping them; the
+numpy array operations between them are left out), over that bandwidth.
 
 Run: ``python benchmarks/scaling.py [--points 25000,50000,100000,200000] [--out docs/scaling.png]``.
 """
@@ -23,10 +23,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import scipy.sparse as sp  # noqa: E402
 from bench_solver import pose, skin_native, tube  # noqa: E402
 
-from volskin_cli import volume  # noqa: E402
+from volskin_cli import solver, volume  # noqa: E402
 from volskin_cli.options import SolveOptions  # noqa: E402
 from volskin_cli.regions import prepare_mesh  # noqa: E402
 from volskin_cli.solver import correct_frame  # noqa: E402
@@ -47,39 +46,48 @@ def _timed(work) -> float:
 
 
 def count_passes(pre, points: np.ndarray, options: SolveOptions) -> tuple[int, int, int]:
-    """Volume passes and sparse products one correction makes, and the bytes they touch at
-    least: every operand and result read or written once (float64, int32 indices)."""
+    """Passes over the units (volumes, cubics) and sparse products one correction makes, and
+    the bytes they touch at least: every operand and result read or written once (float64,
+    intp corner indices, int32 matrix indices)."""
     counts = [0, 0, 0]
-    passes, matmul = volume.CappedVolumes.pass_volumes, sp.csr_matrix.__matmul__
+    caps_class = volume.CappedVolumes
+    passes, cubics, rows = caps_class.pass_volumes, caps_class.cubics, volume.sparse_rows
 
     def counted_pass(self, *args, **kwargs):
         counts[0] += 1
-        counts[2] += pass_bytes(self)
+        counts[2] += pass_bytes(self, normals=len(args) > 1 and args[1] is not None)
         return passes(self, *args, **kwargs)
 
-    def counted_matmul(self, other):
-        counts[1] += 1
-        out = matmul(self, other)
-        counts[2] += (self.nnz * (8 + 4) + self.shape[0] * 4
-                      + sum(a.nbytes for a in (other, out) if isinstance(a, np.ndarray)))
-        return out
+    def counted_cubics(self, *args, **kwargs):
+        counts[0] += 1
+        counts[2] += pass_bytes(self, normals=False) + 3 * self.num_units * 8 + _ext_bytes(self)
+        return cubics(self, *args, **kwargs)
 
-    volume.CappedVolumes.pass_volumes = counted_pass
-    sp.csr_matrix.__matmul__ = counted_matmul
+    def counted_rows(matrix, x, out=None):
+        counts[1] += 1
+        counts[2] += (matrix.nnz * (8 + 4) + matrix.shape[0] * 4 + x.nbytes
+                      + 3 * matrix.shape[0] * 8)
+        return rows(matrix, x, out)
+
+    caps_class.pass_volumes, caps_class.cubics = counted_pass, counted_cubics
+    volume.sparse_rows = solver.sparse_rows = counted_rows
     try:
         correct_frame(pre, points, options=options)
     finally:
-        volume.CappedVolumes.pass_volumes = passes
-        sp.csr_matrix.__matmul__ = matmul
+        caps_class.pass_volumes, caps_class.cubics = passes, cubics
+        volume.sparse_rows = solver.sparse_rows = rows
     return counts[0], counts[1], counts[2]
 
 
-def pass_bytes(caps: volume.CappedVolumes) -> int:
-    """Bytes one volume pass touches at least: the points read, the corners gathered (written
-    and read back), their indices, the normals buffer and the determinants written."""
-    ext = 3 * (caps.num_points + caps.cap_centres.shape[0]) * 8
-    return (ext + 2 * 3 * 4 * caps.num_units * 8 + 4 * caps.num_units * 8
-            + 3 * 3 * caps.num_units * 8 + caps.num_units * 8)
+def _ext_bytes(caps: volume.CappedVolumes) -> int:
+    return 3 * (caps.num_points + caps.cap_centres.shape[0]) * 8
+
+
+def pass_bytes(caps: volume.CappedVolumes, normals: bool = True) -> int:
+    """Bytes one pass over the units touches at least: the points read, the corner indices,
+    the determinants and (when asked for) the normals buffer written."""
+    units = caps.num_units
+    return _ext_bytes(caps) + 4 * units * 8 + units * 8 + (9 * units * 8 if normals else 0)
 
 
 def main() -> None:

@@ -54,7 +54,6 @@ from .formats import (
     write_rig,
     write_scene,
 )
-from .formats.gltf_looks import gltf_scene_warnings
 from .frames import (
     MAX_FRAMES,
     STAGE,
@@ -393,6 +392,8 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
                         warnings=list(scene.warnings))
     report.warnings.extend(_ignored_options(scene, options))
     if fmt.name == "gltf":
+        from .formats.gltf_looks import gltf_scene_warnings  # the glTF reader's: glTF only
+
         report.warnings.extend(gltf_scene_warnings(scene))
     degenerate = degenerate_meshes(scene) if options.corrects else {}
     report.warnings.extend(f"{prim}: baked as skinned (uncorrected): {reason}"
