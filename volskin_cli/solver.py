@@ -614,32 +614,36 @@ def _cubic(cubics: np.ndarray, x: np.ndarray) -> np.ndarray:
     return ((cubics[3] * x + cubics[2]) * x + cubics[1]) * x + cubics[0]
 
 
+def _slope(cubics: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return (3.0 * cubics[3] * x + 2.0 * cubics[2]) * x + cubics[1]
+
+
 def _cubic_roots(cubics: np.ndarray, goal: np.ndarray, start: np.ndarray, active: np.ndarray,
                  steps: int = 100) -> np.ndarray | None:
     """Each active shell's root of ``cubic(x) = goal`` reached by damped Newton from ``start``
     (the root the volume moves to continuously along the field), or None when no active
-    shell's cubic has a slope there."""
+    shell's cubic has a slope there. A shell stops at the cubic's rounding floor, or when no
+    step shortened by halving improves it."""
     x = start.copy()
     residual = _cubic(cubics, x) - goal
-    slope = (3.0 * cubics[3] * x + 2.0 * cubics[2]) * x + cubics[1]
-    solving = active & (slope != 0) & np.isfinite(residual)
+    solving = active & np.isfinite(residual) & (_slope(cubics, x) != 0)
     if not solving.any():
         return None
     for _ in range(steps):
-        slope = (3.0 * cubics[3] * x + 2.0 * cubics[2]) * x + cubics[1]
+        size = np.abs(goal) + sum(np.abs(cubics[k] * x**k) for k in range(4))
+        solving &= np.abs(residual) > 8.0 * np.finfo(float).eps * size
+        if not solving.any():
+            break
+        slope = _slope(cubics, x)
         step = np.divide(-residual, slope, out=np.zeros_like(x), where=solving & (slope != 0))
-        trial = x + step
-        new = _cubic(cubics, trial) - goal
-        for _ in range(30):  # halve until the residual shrinks (or the step vanishes)
-            worse = solving & ~(np.abs(new) < np.abs(residual)) & (trial != x)
+        for _ in range(30):
+            trial = x + step
+            new = _cubic(cubics, trial) - goal
+            worse = solving & ~(np.abs(new) < np.abs(residual))
             if not worse.any():
                 break
             step = np.where(worse, 0.5 * step, step)
-            trial = x + step
-            new = _cubic(cubics, trial) - goal
-        better = solving & (np.abs(new) < np.abs(residual))
-        if not better.any():
-            break
-        x = np.where(better, trial, x)
-        residual = np.where(better, new, residual)
+        solving &= np.abs(new) < np.abs(residual)
+        x = np.where(solving, trial, x)
+        residual = np.where(solving, new, residual)
     return x
