@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from volskin_cli.options import SolveOptions
 from volskin_cli.proximity import crowding
 from volskin_cli.regions import Precomputed
-from volskin_cli.volume import CappedVolumes
+from volskin_cli.volume import CappedVolumes, sparse_rows
 
 WHOLE_MESH = "(whole mesh)"
 # Neighbour-averaging passes over the shells' steering field, each neighbour weighted by its
@@ -199,22 +199,20 @@ def _entry_matrix(caps: CappedVolumes, interior: np.ndarray, border: np.ndarray)
 class _Frame:
     """One frame's evaluation buffers: points centred on the skinned mean, extended by caps.
 
-    The buffers are this thread's (:meth:`CappedVolumes.buffer`), reused from frame to frame:
-    three normals buffers hold the skinned pose's, the current iterate's and a trial's.
+    Three normals buffers hold the skinned pose's, the current iterate's and a trial's.
     """
 
     def __init__(self, caps: CappedVolumes, points: np.ndarray):
         self.caps = caps
         n = caps.num_points
-        self.base = caps.buffer("frame.base", (3, n))
+        self.base = np.empty((3, n))
         np.copyto(self.base, points.T)
         # Row sums of the contiguous (3, V) copy: far faster than a mean over axis 0.
         self.origin = self.base.sum(axis=1) / max(n, 1)
         self.base -= self.origin[:, None]
-        self.ext = caps.buffer("frame.ext", (3, n + caps.cap_centres.shape[0]))
-        self.move = caps.buffer("frame.move", (3, n))
-        self.slots = [caps.buffer(f"frame.normals{k}", (3, 3 * caps.num_units))
-                      for k in range(3)]
+        self.ext = np.empty((3, n + caps.cap_centres.shape[0]))
+        self.move = np.empty((3, n))
+        self.slots = [np.empty((3, 3 * caps.num_units)) for _ in range(3)]
         self.before: np.ndarray | None = None
 
     def evaluate(self, base: np.ndarray, u: np.ndarray | None = None,
@@ -497,16 +495,14 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
             reasons[c] = "no zone that changed volume can move (γ = 0)"
         active &= steered
         if active.any():
-            field = (beta[None, :] * u).T
+            field = beta[None, :] * u
             average = pre.close_average
             for _ in range(FIELD_PASSES):
-                field = 0.5 * field + 0.5 * (average @ field)
-            field = np.ascontiguousarray(field.T * ((weight > 0) * squeeze))  # γ = 0 stays still
-            # Closed shells: the first Jacobian comes from the normal sums already taken.
-            first = view.jacobian(normals_before, field, sums) if shells.closed else None
+                field = 0.5 * field + 0.5 * sparse_rows(average, field)
+            field *= (weight > 0) * squeeze  # γ = 0 stays still
             move, vols_after, normals_after, zone_after, iterations = _solve_scales(
                 view, shell_target, active, vols_before, normals_before, zone_before, field,
-                options, first)
+                options)
     out, ratio = _moved_points(pre, skinned, points, move)
     zone_reasons = ["pinned" if pinned else None for pinned in pre.constraint_pinned]
     return out, _frame_diagnostics(
@@ -551,20 +547,19 @@ class _ShellView:
         held, normals = frame.evaluate(frame.base, field, beta, keep=keep)
         return held, normals, None
 
-    def jacobian(self, normals: np.ndarray, field: np.ndarray,
-                 sums: np.ndarray | None = None) -> np.ndarray:
-        """(shells,) ``∂V_c/∂λ_c`` along ``field`` at the points ``normals`` came from
-        (``sums``: their vertex normal sums, when already taken)."""
-        n = self.shells.count
-        if self.shells.closed:
-            if sums is None:
-                sums = self.caps.normal_sums(normals)
-            interior = np.einsum("ij,ij->j", field, sums) / 6.0
-            return np.bincount(self.vertex_shell, weights=interior, minlength=n + 1)[:n]
-        interior, border = self.frame.along(normals, field)
-        caps = self.caps
-        jacobian = np.bincount(caps.vertex_region, weights=interior, minlength=n + 1)[:n]
-        return jacobian + np.bincount(caps.border_region, weights=border, minlength=n)
+    def cubics(self, field: np.ndarray) -> np.ndarray:
+        """(4, shells): shell c's volume at ``λ_c field`` is ``Σ_k out[k, c] λ_c^k``."""
+        frame, shells = self.frame, self.shells
+        caps, n = frame.caps, frame.caps.num_points
+        ext = frame.ext
+        ext[:, :n] = frame.base
+        caps.extend(ext[:, :n], ext)
+        moving = np.empty_like(ext)
+        moving[:, :n] = field
+        caps.extend(field, moving)
+        if shells.closed:
+            return caps.cubics(ext, moving, (shells.unit_shell, shells.count + 1))[:, :-1]
+        return caps.cubics(ext, moving)
 
     def zones_at(self, move: np.ndarray) -> np.ndarray:
         zones, _ = self.zone_frame.evaluate(self.zone_frame.base, move,
@@ -609,9 +604,13 @@ def _contact_hold(pre: Precomputed, base: np.ndarray, axes: np.ndarray) -> np.nd
     return 1.0 - (1.0 - CROWDED_KEEPS) * x * x * (3.0 - 2.0 * x)
 
 
-def _solve_scales(view, target, active, vols, normals, zones, field, options, jacobian=None):
-    """Newton on one scale per shell along the fixed (3, V) ``field``; see
-    :func:`_correct_shells`.
+def _solve_scales(view, target, active, vols, normals, zones, field, options):
+    """One scale per shell along the fixed (3, V) ``field``; see :func:`_correct_shells`.
+
+    V is trilinear, so each shell's volume along its field is a cubic in its scale: one pass
+    gathers the cubics (:meth:`_ShellView.cubics`), Newton finds each cubic's root, and a pass
+    measures the volumes there. Should rounding leave them outside the tolerance, the cubics
+    are shifted by what was measured and solved again (an iteration per measuring pass).
 
     Returns the displacement (3, V), shell volumes, normals, zone volumes and iterations.
     """
@@ -619,28 +618,63 @@ def _solve_scales(view, target, active, vols, normals, zones, field, options, ja
     scale = np.zeros(n)
     error = _worst(vols, target, active)
     iterations = 0
+    cubics = None
     while error > options.tolerance and iterations < options.max_iterations:
-        if jacobian is None:
-            jacobian = view.jacobian(normals, field)
-        solvable = active & (jacobian != 0)
-        if not solvable.any():
+        if cubics is None:
+            cubics = view.cubics(field)
+        shift = vols - _cubic(cubics, scale)  # measured minus the cubic: rounding
+        trial = _cubic_roots(cubics, target - shift, scale, active)
+        if trial is None:
             break
-        step = np.divide(target - vols, jacobian, out=np.zeros(n), where=solvable)
-        for halving in range(8):
-            trial = scale + step * 0.5**halving
-            vols_trial, normals_trial, zones_trial = view.evaluate(trial, field, keep=normals)
-            error_trial = _worst(vols_trial, target, active)
-            if error_trial < error:
-                break
+        vols_trial, normals_trial, zones_trial = view.evaluate(trial, field, keep=normals)
+        error_trial = _worst(vols_trial, target, active)
         if not error_trial < error:
             break  # at the rounding floor: no step improves any more
         scale, error = trial, error_trial
         vols, normals, zones = vols_trial, normals_trial, zones_trial
         iterations += 1
-        jacobian = None
     if iterations == 0:
         return None, vols, normals, zones, 0
     move = np.r_[scale, 0.0][view.vertex_shell][None, :] * field
     if zones is None:
         zones = view.zones_at(move)
     return move, vols, normals, zones, iterations
+
+
+def _cubic(cubics: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return ((cubics[3] * x + cubics[2]) * x + cubics[1]) * x + cubics[0]
+
+
+def _slope(cubics: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return (3.0 * cubics[3] * x + 2.0 * cubics[2]) * x + cubics[1]
+
+
+def _cubic_roots(cubics: np.ndarray, goal: np.ndarray, start: np.ndarray, active: np.ndarray,
+                 steps: int = 100) -> np.ndarray | None:
+    """Each active shell's root of ``cubic(x) = goal`` reached by damped Newton from ``start``
+    (the root the volume moves to continuously along the field), or None when no active
+    shell's cubic has a slope there. A shell stops at the cubic's rounding floor, or when no
+    step shortened by halving improves it."""
+    x = start.copy()
+    residual = _cubic(cubics, x) - goal
+    solving = active & np.isfinite(residual) & (_slope(cubics, x) != 0)
+    if not solving.any():
+        return None
+    for _ in range(steps):
+        size = np.abs(goal) + sum(np.abs(cubics[k] * x**k) for k in range(4))
+        solving &= np.abs(residual) > 8.0 * np.finfo(float).eps * size
+        if not solving.any():
+            break
+        slope = _slope(cubics, x)
+        step = np.divide(-residual, slope, out=np.zeros_like(x), where=solving & (slope != 0))
+        for _ in range(30):
+            trial = x + step
+            new = _cubic(cubics, trial) - goal
+            worse = solving & ~(np.abs(new) < np.abs(residual))
+            if not worse.any():
+                break
+            step = np.where(worse, 0.5 * step, step)
+        solving &= np.abs(new) < np.abs(residual)
+        x = np.where(solving, trial, x)
+        residual = np.where(solving, new, residual)
+    return x
