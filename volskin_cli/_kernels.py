@@ -181,3 +181,80 @@ def turned_over(before: np.ndarray, after: np.ndarray, lo: int, hi: int) -> np.n
         dot = before[0, j] * after[0, j] + before[1, j] * after[1, j]
         out[j - lo] = dot + before[2, j] * after[2, j] < 0.0
     return out
+
+
+@_compiled
+def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray, cell: float,
+                  shifts: np.ndarray, read_floor: float, out: np.ndarray) -> None:
+    """:func:`volskin_cli.proximity.crowding` into ``out`` (W,): per grid, one loop numbers
+    the occupied cubes, one sums each cube's weighted moments, one reads them back."""
+    count = points.shape[1]
+    inv_cell = 1.0 / cell
+    low = np.empty(3)
+    for k in range(3):
+        low[k] = points[k].min()
+    squares = np.empty(count)
+    for i in range(count):
+        r = rest[0, i] * rest[0, i] + rest[1, i] * rest[1, i] + rest[2, i] * rest[2, i]
+        p = points[0, i] * points[0, i] + points[1, i] * points[1, i]
+        squares[i] = r - (p + points[2, i] * points[2, i])
+    total = np.zeros(count)
+    share = np.zeros(count)
+    grid = np.empty((3, count), np.int64)
+    near = np.empty(count)
+    key = np.empty(count, np.int64)
+    cube = np.empty(count, np.int64)
+    for shift in shifts:
+        size = np.zeros(3, np.int64)
+        for i in range(count):
+            worst = 0.0
+            for k in range(3):
+                shifted = (points[k, i] - low[k]) * inv_cell + shift
+                g = np.floor(shifted)
+                grid[k, i] = np.int64(g)
+                off = abs(2.0 * (shifted - g) - 1.0)
+                worst = max(worst, off)
+                size[k] = max(size[k], grid[k, i] + 1)
+            near[i] = 1.0 - worst
+        for i in range(count):
+            key[i] = (grid[0, i] * size[1] + grid[1, i]) * size[2] + grid[2, i]
+        # Number the occupied cubes through an open-addressing hash of their keys: O(W), and
+        # the numbering does not change any cube's sums (each is summed in point order).
+        slots = 1
+        while slots < 2 * count:
+            slots *= 2
+        slot_key = np.full(slots, -1, np.int64)
+        slot_cube = np.empty(slots, np.int64)
+        occupied = 0
+        for i in range(count):
+            h = (key[i] * np.int64(-7046029254386353131)) & (slots - 1)
+            while slot_key[h] != -1 and slot_key[h] != key[i]:
+                h = (h + 1) & (slots - 1)
+            if slot_key[h] == -1:
+                slot_key[h] = key[i]
+                slot_cube[h] = occupied
+                occupied += 1
+            cube[i] = slot_cube[h]
+        moments = np.zeros((8, occupied))  # mass, Σ squares, Σ rest xyz, Σ now xyz
+        for i in range(count):
+            c = cube[i]
+            w = weight[i] * near[i]
+            moments[0, c] += w
+            moments[1, c] += w * squares[i]
+            for k in range(3):
+                moments[2 + k, c] += w * rest[k, i]
+                moments[5 + k, c] += w * points[k, i]
+        excess = np.empty(occupied)
+        for c in range(occupied):
+            inverse = 1.0 / moments[0, c] if moments[0, c] > 0 else 0.0
+            spread = moments[1, c]
+            for k in range(3):
+                rest_sum, now_sum = moments[2 + k, c], moments[5 + k, c]
+                spread -= (rest_sum - now_sum) * (rest_sum + now_sum) * inverse
+            excess[c] = max(spread * inverse, 0.0)
+        for i in range(count):
+            read = near[i] + read_floor
+            total[i] += read * excess[cube[i]]
+            share[i] += read
+    for i in range(count):
+        out[i] = total[i] / (share[i] * cell * cell)
