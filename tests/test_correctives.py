@@ -45,3 +45,27 @@ def test_a_zero_tolerance_keeps_every_frame_and_only_closed_pieces_are_shells():
     assert result.count == 3 and result.error < 1e-6
     open_part, _ = random_part(np.random.default_rng(3), triangles=TETRAHEDRON[:3])
     assert open_part.shells() == []
+
+
+def test_points_with_a_negligible_correction_get_none_and_the_bound_holds():
+    """Points whose correction is 0 get exactly zero in every target (the file stores only the
+    others); the rest still land within the tolerance under the plain skin formula."""
+    part, wanted = random_part(np.random.default_rng(5), frames=4, points=8,
+                               triangles=np.zeros((0, 3), np.int64))
+    wanted[:, 4:] = 0.0
+    corrected = np.array([linear_blend(part.pre_skin + wanted[t], part.skinning_xforms[t],
+                                       part.joint_indices, part.joint_weights)
+                          for t in range(4)])
+    part = Part(corrected, part.pre_skin, part.skinning_xforms, part.joint_indices,
+                part.joint_weights, part.triangles)
+    result = compress([part], 1e-3)
+    np.testing.assert_array_equal(result.rows[0], np.arange(4))
+    (targets,) = result.targets
+    assert result.count > 0 and np.all(targets[:, 4:] == 0.0)
+    for t in range(4):
+        morphed = part.pre_skin + np.einsum("k,kvi->vi", result.weights[t].astype(np.float64),
+                                            targets.astype(np.float64))
+        shown = linear_blend(morphed, part.skinning_xforms[t], part.joint_indices,
+                             part.joint_weights)
+        diagonal = np.linalg.norm(np.ptp(corrected[t], axis=0))
+        assert np.linalg.norm(shown - corrected[t], axis=1).max() <= 1e-3 * diagonal

@@ -82,11 +82,34 @@ def test_correctives_replay_the_bake_within_tolerance_and_keep_every_volume(name
                                              for s in rest_volumes))
     assert worst <= 1e-3 and worst == pytest.approx(record["error"], abs=1e-6)
     assert worst_volume < 1e-4
-    if name == "CesiumMan":  # 49 frames in well under the cache layout's 6× the input's bytes
-        # (the contact hold, method.md §6.3, makes the correction less low-rank: 24 targets,
-        # 2.1×, where it took 11, 1.35×, without it)
+    if name == "CesiumMan":  # 49 frames in under 2× the input's bytes (the cache layout: 6×)
         assert len(expected) == 49
-        assert (tmp_path / "correctives.glb").stat().st_size < 2.5 * sample.stat().st_size
+        assert (tmp_path / "correctives.glb").stat().st_size < 2 * sample.stat().st_size
+        assert_sparse_targets(out, node)
+
+
+def assert_sparse_targets(out: Reference, node: int) -> None:
+    """The node's targets are sparse accessors sharing one index list; by the spec's decoding,
+    every point outside it is exactly zero in every target (checked on CesiumMan inside the
+    test above, which has its bake: a second bake would cost 20 s)."""
+    mesh = out.gltf.meshes[out.gltf.nodes[node].mesh]
+    (primitive,) = mesh.primitives
+    count = out.gltf.accessors[primitive.attributes.POSITION].count
+    accessors = [out.gltf.accessors[t["POSITION"]] for t in primitive.targets]
+    assert all(a.bufferView is None and a.sparse is not None for a in accessors)
+    (moving,) = {a.sparse.count for a in accessors}
+    assert moving < count and moving == mesh.extras["volskin"]["movingPoints"][0]
+    (view,) = {a.sparse.indices.bufferView for a in accessors}
+    (kind,) = {a.sparse.indices.componentType for a in accessors}
+    assert kind == 5123  # UNSIGNED_SHORT: fewer than 65536 points
+    index_view = out.gltf.bufferViews[view]
+    indices = np.frombuffer(out.blob(index_view.buffer), "<u2", moving,
+                            index_view.byteOffset or 0).astype(np.int64)
+    assert np.all(np.diff(indices) > 0) and indices[-1] < count
+    outside = np.setdiff1d(np.arange(count), indices)
+    values = np.array([out.accessor(t["POSITION"]) for t in primitive.targets])
+    assert len(outside) and np.all(values[:, outside] == 0.0)
+    assert np.abs(values[:, indices]).max(axis=(0, 2)).min() > 0
 
 
 def test_all_targets_reproduce_the_bake_exactly(tmp_path):

@@ -8,7 +8,10 @@ the frame's correction is ``D_t = q − pre_t`` (``pre_t``: the pre-skinning poi
 has without the correctives). This holds whatever skinned the bake (hybrid, dual quaternions):
 the corrective carries the corrected points minus the engine's linear skin.
 
-The frames' corrections ``D`` (T × 3V) are compressed by a truncated SVD: K targets (scaled so
+Points whose correction, as the engine shows it, never exceeds ``NEGLIGIBLE`` of the tolerance
+get exactly zero in every target and stay out of the SVD, so the file can store the targets
+sparsely and the basis is spent on the points that move. The other frames' corrections ``D``
+(T × 3V') are compressed by a truncated SVD: K targets (scaled so
 that their weights stay within [−1, 1]) and a (T, K) weight track. A truncation error that is
 small per point still adds up over a surface, so each frame's K weights are then refitted
 (minimum-norm Gauss–Newton) so that every shell (welded connected piece) of the shown surface
@@ -26,6 +29,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 VOLUME_STEPS = 4  # Gauss–Newton steps of the per-frame volume refit
+NEGLIGIBLE = 0.25  # of the tolerance: a point whose correction never exceeds it gets none
 
 
 @dataclass(frozen=True)
@@ -78,6 +82,7 @@ class Correctives:
     """K targets per part, the (T, K) weights, and the error the engine will show."""
 
     targets: tuple[np.ndarray, ...]  # per part (K, V, 3) float32
+    rows: tuple[np.ndarray, ...]  # per part, the points the targets move (the rest are zero)
     weights: np.ndarray  # (T, K) float32
     error: float  # worst |shown − corrected| / the frame's bbox diagonal
     tolerance: float
@@ -114,14 +119,21 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
     weights refitted per frame to the corrected shells' volumes."""
     corrections = [bind_space_corrections(part) for part in parts]
     frames = len(corrections[0])
-    matrix = np.concatenate([c.reshape(frames, -1) for c in corrections], axis=1)
+    diagonals = _diagonals(np.concatenate([part.corrected for part in parts], axis=1))
+    rows = tuple(_moving_rows(part, c, diagonals, NEGLIGIBLE * tolerance)
+                 for part, c in zip(parts, corrections, strict=True))
+    matrix = np.concatenate([c[:, r].reshape(frames, -1)
+                             for c, r in zip(corrections, rows, strict=True)], axis=1)
     u, s, vt = np.linalg.svd(matrix, full_matrices=False)
     peak = np.abs(u).max(axis=0)
     peak = np.where(peak > 0, peak, 1.0)
     weights = u / peak
-    targets = ((s * peak)[:, None] * vt).astype(np.float32)
-    splits = np.cumsum([c[0].size for c in corrections])[:-1]
-    diagonals = _diagonals(np.concatenate([part.corrected for part in parts], axis=1))
+    starts = np.cumsum([0, *(c.shape[1] for c in corrections)])
+    kept = np.concatenate([3 * (start + r)[:, None] + np.arange(3)
+                           for start, r in zip(starts, rows, strict=False)]).ravel()
+    targets = np.zeros((len(s), 3 * starts[-1]), np.float32)
+    targets[:, kept] = (s * peak)[:, None] * vt  # the negligible points' columns stay zero
+    splits = 3 * starts[1:-1]
     shells = [part.shells() for part in parts]
 
     def shown(k: int, t: int, frame_weights: np.ndarray) -> list[tuple[np.ndarray, list]]:
@@ -183,7 +195,19 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
     per_part = np.split(targets[:high], splits, axis=1)
     return Correctives(targets=tuple(t.reshape(high, len(part.corrected[0]), 3)
                                      for t, part in zip(per_part, parts, strict=True)),
-                       weights=best_weights, error=best, tolerance=tolerance)
+                       rows=rows, weights=best_weights, error=best, tolerance=tolerance)
+
+
+def _moving_rows(part: Part, corrections: np.ndarray, diagonals: np.ndarray,
+                 bound: float) -> np.ndarray:
+    """Indices of the points whose correction, skinned as the engine shows it, exceeds
+    ``bound`` of the frame's bounding-box diagonal at some frame."""
+    moving = np.zeros(len(corrections[0]), bool)
+    for t, correction in enumerate(corrections):
+        linear, _ = part.skin(t)
+        shown = np.linalg.norm(np.einsum("vi,vij->vj", correction, linear), axis=1)
+        moving |= shown > bound * diagonals[t]
+    return np.flatnonzero(moving)
 
 
 def _closed(corners: np.ndarray) -> bool:

@@ -70,6 +70,27 @@ class BufferBuilder:
             accessor["max"] = [float(v) for v in flat.max(axis=0)]
         return self._accessor(accessor)
 
+    def add_sparse_rows(self, array: np.ndarray, rows: np.ndarray,
+                        indices: tuple[int, int] | None = None) -> tuple[int, tuple[int, int]]:
+        """A float accessor equal to the (N, C) ``array`` that stores only its ``rows`` (strictly
+        increasing; the other rows must be zero) as sparse values over zeros, with min/max.
+        ``indices`` (view, componentType) reuses the index list of an earlier call with the
+        same rows; return the accessor and that pair."""
+        array = np.ascontiguousarray(array, np.float32)
+        if indices is None:
+            index_type = np.uint16 if len(array) <= 65536 else np.uint32
+            indices = (self.add_view(np.asarray(rows, index_type).astype(
+                np.dtype(index_type).newbyteorder("<")).tobytes()),
+                _COMPONENTS[np.dtype(index_type)])
+        values = self.add_view(array[rows].astype("<f4").tobytes())
+        return self._accessor({
+            "componentType": 5126, "count": len(array), "type": _TYPES[array.shape[1]],
+            "min": [float(v) for v in array.min(axis=0)],
+            "max": [float(v) for v in array.max(axis=0)],
+            "sparse": {"count": len(rows),
+                       "indices": {"bufferView": indices[0], "componentType": indices[1]},
+                       "values": {"bufferView": values}}}), indices
+
     def add_sparse_ones(self, count: int, where: np.ndarray) -> int:
         """A float SCALAR accessor of ``count`` zeros with ones at ``where`` (sparse, no view)."""
         index_type = np.uint8 if count <= 256 else np.uint16 if count <= 65536 else np.uint32

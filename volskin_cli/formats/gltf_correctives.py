@@ -49,11 +49,12 @@ def write_correctives(doc: dict, builder: BufferBuilder, source: GltfFile,
         result = compress([_part(cache) for cache in caches], tolerance)
         existing = len(mesh["primitives"][0].get("targets", []))
         if result.count:
-            _add_targets(doc, builder, mesh, caches, result.targets)
+            _add_targets(doc, builder, mesh, caches, result.targets, result.rows)
             _add_track(doc, builder, accessors, sampler, animation, clip, node_index, mesh,
                        existing, result.weights, (keys, seconds))
         record = {"layout": "correctives", "firstTarget": existing, "targets": result.count,
-                  "error": result.error, "tolerance": tolerance,
+                  "movingPoints": [len(r) for r in result.rows], "error": result.error,
+                  "tolerance": tolerance,
                   "frames": [float(f) for f in frames], "seconds": [float(s) for s in seconds],
                   "fps": fps, "sources": [c.mesh.prim_path for c in caches],
                   "settings": settings}
@@ -104,18 +105,34 @@ def _store_weights(builder: BufferBuilder, accessors: AccessorReader, primitive:
 
 
 def _add_targets(doc: dict, builder: BufferBuilder, mesh: dict, caches: list[MeshCache],
-                 targets: tuple[np.ndarray, ...]) -> None:
+                 targets: tuple[np.ndarray, ...], rows: tuple[np.ndarray, ...]) -> None:
     """Append the K targets to every primitive (zeros for primitives that were not baked:
-    glTF wants the same number of targets on all of a mesh's primitives)."""
-    by_primitive = {cache.mesh.source_ref[2]: t for cache, t in zip(caches, targets, strict=True)}
+    glTF wants the same number of targets on all of a mesh's primitives). A primitive's
+    targets are sparse accessors sharing one index list of the points they move when that is
+    smaller than dense data."""
+    by_primitive = {cache.mesh.source_ref[2]: (t, r)
+                    for cache, t, r in zip(caches, targets, rows, strict=True)}
     count = len(targets[0])
     for index, primitive in enumerate(mesh["primitives"]):
-        values = by_primitive.get(index)
+        values, moving = by_primitive.get(index, (None, np.zeros(0, np.int64)))
         if values is None:
             points = doc["accessors"][primitive["attributes"]["POSITION"]]["count"]
             values = np.zeros((count, points, 3), np.float32)
-        primitive.setdefault("targets", []).extend(
-            {"POSITION": builder.add_accessor(v, target="vertex", bounds=True)} for v in values)
+        added, indices = [], None
+        for value in values:
+            if len(moving) and _sparse_is_smaller(len(value), len(moving), count):
+                accessor, indices = builder.add_sparse_rows(value, moving, indices)
+            else:
+                accessor = builder.add_accessor(value, target="vertex", bounds=True)
+            added.append({"POSITION": accessor})
+        primitive.setdefault("targets", []).extend(added)
+
+
+def _sparse_is_smaller(points: int, moving: int, count: int) -> bool:
+    """Whether ``count`` VEC3 float targets of ``points`` take fewer bytes stored as the
+    values of ``moving`` points plus one shared index list."""
+    index_bytes = 2 if points <= 65536 else 4
+    return moving * index_bytes + count * moving * 12 < count * points * 12
 
 
 def _add_track(doc: dict, builder: BufferBuilder, accessors: AccessorReader,
