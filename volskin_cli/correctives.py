@@ -10,8 +10,8 @@ the corrective carries the corrected points minus the engine's linear skin.
 
 Points whose correction, as the engine shows it, never exceeds ``NEGLIGIBLE`` of the tolerance
 get exactly zero in every target and stay out of the SVD, so the file can store the targets
-sparsely and the basis is spent on the points that move. The other frames' corrections ``D``
-(T × 3V') are compressed by a truncated SVD: K targets (scaled so
+sparsely and the basis is spent on the points that move. The other points' corrections over
+all frames, ``D`` (T × 3V'), are compressed by a truncated SVD: K targets (scaled so
 that their weights stay within [−1, 1]) and a (T, K) weight track. A truncation error that is
 small per point still adds up over a surface, so each frame's K weights are then refitted
 (minimum-norm Gauss–Newton) so that every shell (welded connected piece) of the shown surface
@@ -130,7 +130,7 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
     weights = u / peak
     starts = np.cumsum([0, *(c.shape[1] for c in corrections)])
     kept = np.concatenate([3 * (start + r)[:, None] + np.arange(3)
-                           for start, r in zip(starts, rows, strict=False)]).ravel()
+                           for start, r in zip(starts[:-1], rows, strict=True)]).ravel()
     targets = np.zeros((len(s), 3 * starts[-1]), np.float32)
     targets[:, kept] = (s * peak)[:, None] * vt  # the negligible points' columns stay zero
     splits = 3 * starts[1:-1]

@@ -79,9 +79,8 @@ class BufferBuilder:
         array = np.ascontiguousarray(array, np.float32)
         if indices is None:
             index_type = np.uint16 if len(array) <= 65536 else np.uint32
-            indices = (self.add_view(np.asarray(rows, index_type).astype(
-                np.dtype(index_type).newbyteorder("<")).tobytes()),
-                _COMPONENTS[np.dtype(index_type)])
+            stored = np.asarray(rows, np.dtype(index_type).newbyteorder("<"))
+            indices = (self.add_view(stored.tobytes()), _COMPONENTS[np.dtype(index_type)])
         values = self.add_view(array[rows].astype("<f4").tobytes())
         return self._accessor({
             "componentType": 5126, "count": len(array), "type": _TYPES[array.shape[1]],
