@@ -220,14 +220,18 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray, cell
             key[i] = (grid[0, i] * size[1] + grid[1, i]) * size[2] + grid[2, i]
         # Number the occupied cubes through an open-addressing hash of their keys: O(W), and
         # the numbering does not change any cube's sums (each is summed in point order).
-        slots = 1
-        while slots < 2 * count:
-            slots *= 2
+        bits = 1
+        while (1 << bits) < 2 * count:
+            bits += 1
+        slots = 1 << bits
         slot_key = np.full(slots, -1, np.int64)
         slot_cube = np.empty(slots, np.int64)
         occupied = 0
         for i in range(count):
-            h = (key[i] * np.int64(-7046029254386353131)) & (slots - 1)
+            # Fibonacci hashing: the product's top bits, which depend on every bit of the key
+            # (keys are multiples of the grid's row sizes, often powers of two).
+            h = np.int64((np.uint64(key[i]) * np.uint64(11400714819323198485))
+                         >> np.uint64(64 - bits))
             while slot_key[h] != -1 and slot_key[h] != key[i]:
                 h = (h + 1) & (slots - 1)
             if slot_key[h] == -1:
