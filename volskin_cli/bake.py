@@ -676,8 +676,8 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
                                  "finite (input values overflow)", prim=mesh.prim_path)
         return diagnostics
 
-    # Frames are independent (farm.md §2), so corrected ones share the cores; numpy releases
-    # the GIL in its array passes. Results land by frame index: order never matters.
+    # Frames are independent (farm.md §2), so corrected ones share the cores; the compiled
+    # passes and numpy's array passes release the GIL. Results land by frame index.
     workers = frame_workers(options.threads) if pre is not None and frames > 1 else 1
     with ThreadPoolExecutor(max_workers=workers) as pool:
         for diagnostics in pool.map(bake_frame, range(frames)):
