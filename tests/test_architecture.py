@@ -11,7 +11,8 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "volskin_cli"
 PURE = {"volume.py", "regions.py", "solver.py", "options.py", "model.py", "frames.py", "report.py",
-        "errors.py", "normals.py", "correctives.py", "diff.py", "_kernels.py"}
+        "errors.py", "normals.py", "correctives.py", "diff.py", "_kernels.py",
+        "proximity.py", "vectors.py"}
 COMPILED = {"_kernels.py"}  # the per-frame hot path may also use numba (issue 12)
 PXR_ALLOWED = {"skinning.py"}
 

@@ -399,3 +399,24 @@ def test_blend_reads_opacity_from_the_base_colour_alpha(tmp_path):
     assert (channel, varname) == ("a", "st")
     np.testing.assert_allclose(node.GetInput("scale").Get(), (0.8,) * 4, rtol=1e-6)
     assert Path(node.GetInput("file").Get().resolvedPath).read_bytes() == ALBEDO
+
+
+@pytest.mark.parametrize("field, value", [
+    ("yfov", 0.0), ("yfov", -0.5), ("znear", 0.0), ("zfar", 0.05), ("aspectRatio", 0.0)])
+def test_a_camera_out_of_the_specs_ranges_is_skipped_with_one_warning(tmp_path, field, value):
+    """A focal length needs 0 < yfov < π and a clipping range 0 < znear < zfar (glTF 2.0
+    §5.13): anything else is named once and left out, never a crash or a negative lens."""
+    source = nested_file(tmp_path)
+    doc = json.loads(source.read_text())
+    doc["cameras"][0]["perspective"][field] = value
+    lights = doc["extensions"]["KHR_lights_punctual"]["lights"]
+    lights[0]["spot"] = {"innerConeAngle": 0.6, "outerConeAngle": 0.5}  # inner > outer
+    source.write_text(json.dumps(doc))
+    out = tmp_path / "out.usda"
+    result = run_cli("bake", source, out, "--method", "none", "--fps", str(FPS),
+                     "--progress", "none", check=True)
+    assert "malformed cameras not written to USD: 1 (nodes[6] (perspective" in result.stderr
+    assert "malformed lights not written to USD: 1 (nodes[7] (spot cone" in result.stderr
+    stage = Usd.Stage.Open(str(out))
+    kinds = {prim.GetTypeName() for prim in stage.Traverse()}
+    assert "Camera" not in kinds and "SphereLight" in kinds  # the point light still crosses

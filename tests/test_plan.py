@@ -115,6 +115,17 @@ def test_plan_loads_nothing_heavy_and_refuses_bad_chunks(tmp_path, cli):
     result = subprocess.run([sys.executable, "-c", plain], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert (tmp_path / "plain.usda").exists() and result.stdout.splitlines()[-1] == "[]"
+    # Nor does a plain hybrid bake whose authored normals turn with the surface (CesiumMan has
+    # normals, and the hybrid moves points off the linear skin, so normals.py runs).
+    hybrid = ("import sys\nfrom volskin_cli.cli import cli\n"
+              f"cli.main(['bake', {str(KHRONOS / 'CesiumMan.gltf')!r}, "
+              f"{str(tmp_path / 'hybrid.usdc')!r}, '--method', 'none', '--skinning', 'hybrid', "
+              "'-q', '--frames', '10-11'], standalone_mode=False)\n"
+              "print(sorted({'numba', 'volskin_cli.normals', 'volskin_cli._kernels'}"
+              " & set(sys.modules)))\n")
+    result = subprocess.run([sys.executable, "-c", hybrid], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines()[-1] == "['volskin_cli.normals']"
     bad = cli("plan", SAMPLES / "elbow.usda", "--chunk", "0")
     assert bad.returncode == 2 and len(bad.stderr.splitlines()) == 1
     missing = cli("plan", tmp_path / "missing.usda", "--chunk", "5")

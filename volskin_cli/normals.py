@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from volskin_cli.volume import cross_rows
+from volskin_cli.vectors import cross_rows
 
 # Unit rest normals closer than this (about 0.06°) at one place are copies of one normal.
 SAME_NORMAL = 1e-3

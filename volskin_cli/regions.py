@@ -64,7 +64,8 @@ from volskin_cli.model import bone_axes
 from volskin_cli.normals import fan_triangles
 from volskin_cli.options import RegionOptions
 from volskin_cli.proximity import CELL_EDGES
-from volskin_cli.volume import CappedVolumes, cross_rows
+from volskin_cli.vectors import cross_rows
+from volskin_cli.volume import CappedVolumes
 
 FORMAT_VERSION = 2
 MAX_STORED_BYTES = 512 * 2**20  # decoded arrays of one saved precompute (~4M-point meshes)

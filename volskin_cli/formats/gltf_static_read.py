@@ -34,16 +34,21 @@ def read_camera(camera: dict) -> Camera:
         far = _number(body["zfar"], "perspective.zfar") if "zfar" in body else math.inf
         aspect = _number(body["aspectRatio"], "perspective.aspectRatio") \
             if "aspectRatio" in body else DEFAULT_ASPECT
+        fov = _number(body.get("yfov"), "perspective.yfov")
+        # The spec's ranges: a focal length needs 0 < yfov < π, a clipping range 0 < near < far.
+        if not (0 < fov < math.pi and aspect > 0 and 0 < near < far):
+            raise ValueError("perspective yfov, aspectRatio, znear or zfar out of range")
         return Camera(projection="perspective", aspect=aspect, near=near, far=far,
-                      vertical_fov=_number(body.get("yfov"), "perspective.yfov"))
+                      vertical_fov=fov)
     if kind == "orthographic":
         body = camera.get("orthographic") or {}
         xmag, ymag = (_number(body.get(k), f"orthographic.{k}") for k in ("xmag", "ymag"))
-        if ymag == 0:
-            raise ValueError("orthographic.ymag is zero")
-        return Camera(projection="orthographic", aspect=abs(xmag / ymag),
-                      near=_number(body.get("znear"), "orthographic.znear"),
-                      far=_number(body.get("zfar"), "orthographic.zfar"), half_height=abs(ymag))
+        near = _number(body.get("znear"), "orthographic.znear")
+        far = _number(body.get("zfar"), "orthographic.zfar")
+        if xmag == 0 or ymag == 0 or not 0 <= near < far:
+            raise ValueError("orthographic xmag, ymag, znear or zfar out of range")
+        return Camera(projection="orthographic", aspect=abs(xmag / ymag), near=near, far=far,
+                      half_height=abs(ymag))
     raise ValueError(f"camera type {kind!r}")
 
 
@@ -61,6 +66,8 @@ def read_light(light: dict) -> tuple[Light, bool]:
         spot = light.get("spot") or {}
         cone = (_number(spot.get("outerConeAngle", math.pi / 4), "spot.outerConeAngle"),
                 _number(spot.get("innerConeAngle", 0.0), "spot.innerConeAngle"))
+        if not 0 <= cone[1] < cone[0] <= math.pi / 2:
+            raise ValueError("spot cone angles out of range (0 <= inner < outer <= pi/2)")
     return (Light(kind=LIGHT_KINDS[kind], color=color,
                   intensity=_number(light.get("intensity", 1.0), "intensity"), cone=cone),
             "range" in light)
