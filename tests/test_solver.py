@@ -486,3 +486,47 @@ def test_crowding_is_zero_under_rigid_motion_and_grows_where_far_points_meet():
     pressed = np.hstack([sheet, sheet + [[0.0], [0.0], [0.02]]])
     crowded = crowding(rest - rest.mean(1, keepdims=True), pressed, weight, 0.2)
     assert crowded.min() > 1.0  # (5 / 2)² / 0.2² ≈ 156 where both sheets share a cube fully
+
+
+def _crowding_by_the_formula(rest, points, weight, cell):
+    """method.md §6.3's crowding, straight from its words with numpy: per shifted grid, every
+    occupied cube's weighted rest spread minus its current spread, read back by nearness."""
+    place = (points - points.min(axis=1)[:, None]) / cell
+    total = np.zeros(points.shape[1])
+    share = np.zeros(points.shape[1])
+    for shift in (0.0, 1 / 3, 2 / 3):
+        grid = np.floor(place + shift)
+        near = 1.0 - np.abs(2.0 * (place + shift - grid) - 1.0).max(axis=0)
+        _, cube = np.unique(grid.T, axis=0, return_inverse=True)
+        cube = cube.ravel()
+        excess = np.zeros(cube.max() + 1)
+        for c in range(len(excess)):
+            members = cube == c
+            w = weight[members] * near[members]
+            if w.sum() <= 0:
+                continue
+
+            def spread(x, w=w, members=members):
+                centre = (x[:, members] * w).sum(axis=1) / w.sum()
+                return (w * ((x[:, members] - centre[:, None]) ** 2).sum(axis=0)).sum() / w.sum()
+            excess[c] = max(spread(rest) - spread(points), 0.0)
+        total += (near + 0.01) * excess[cube]
+        share += near + 0.01
+    return total / (share * cell**2)
+
+
+def test_crowding_matches_its_formula_on_random_points():
+    """The compiled grid (hashed cube numbering, moment sums) against the formula written out
+    per cube, on points spread over many cubes, some crowded, some not."""
+    from volskin_cli.proximity import crowding
+
+    rng = np.random.default_rng(7)
+    rest = rng.uniform(-1, 1, size=(3, 400))
+    points = rest.copy()
+    points[:, :200] *= 0.3  # half the points pressed together
+    weight = rng.uniform(0.5, 1.5, size=400)
+    for cell in (0.15, 0.4):
+        want = _crowding_by_the_formula(rest, points, weight, cell)
+        assert want.max() > 0.01 and (want == 0).any()
+        np.testing.assert_allclose(crowding(rest, points, weight, cell), want,
+                                   rtol=1e-9, atol=1e-12)

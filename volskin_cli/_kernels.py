@@ -1,11 +1,13 @@
-"""Compiled per-frame loops over a mesh (numba): the volume pass and the sparse sums.
+"""Compiled per-frame loops over a mesh (numba): the volume pass, the sparse sums, the shells'
+cubics, the flipped-face test and the contact hold's crowding grid.
 
 A corrected frame evaluates the mesh a few times; in numpy each evaluation was some thirty
 trips through memory (a gather per corner, a temporary per cross-product term, three sparse
 products per sum). Here each evaluation is one loop over the units and one loop per sparse
-sum, reading every input once. The arithmetic is numpy's, operation for operation (the same
-products and differences in the same order, the row sums of scipy's CSR product, numpy's
-pairwise sum per bin), so the results are the bits the numpy passes gave.
+sum, reading every input once. Where a loop replaced a numpy pass its arithmetic is numpy's,
+operation for operation (the same products and differences in the same order, the row sums of
+scipy's CSR product, numpy's pairwise sum per bin), so it gives the bits the numpy pass gave;
+the cubics and the crowding grid were written here first.
 
 The functions release the GIL, so frames corrected on several threads run in parallel with
 no lock. They are compiled on first use and cached (``cache=True``) where numba finds a
