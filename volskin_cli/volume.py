@@ -131,6 +131,8 @@ def sparse_rows(matrix: sp.csr_matrix, x: np.ndarray, out: np.ndarray | None = N
                 ) -> np.ndarray:
     """``matrix @ x[k]`` for the three rows of ``x`` (3, n), into ``out`` (3, m) or a new array:
     one compiled loop over the matrix, bit for bit scipy's product."""
+    if matrix.format != "csr":  # the kernel reads indptr as rows: a CSC matrix would give Aᵀx
+        raise TypeError(f"sparse_rows needs a CSR matrix, not {matrix.format}")
     if out is None:
         out = np.empty((3, matrix.shape[0]))
     _kernels.csr_rows(matrix.indptr, matrix.indices, matrix.data, x, out)

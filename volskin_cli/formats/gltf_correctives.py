@@ -119,8 +119,9 @@ def _add_targets(doc: dict, builder: BufferBuilder, mesh: dict, caches: list[Mes
             points = doc["accessors"][primitive["attributes"]["POSITION"]]["count"]
             values = np.zeros((count, points, 3), np.float32)
         added, indices = [], None
+        sparse = len(moving) > 0 and _sparse_is_smaller(values.shape[1], len(moving), count)
         for value in values:
-            if len(moving) and _sparse_is_smaller(len(value), len(moving), count):
+            if sparse:
                 accessor, indices = builder.add_sparse_rows(value, moving, indices)
             else:
                 accessor = builder.add_accessor(value, target="vertex", bounds=True)
