@@ -97,35 +97,33 @@ def test_frames_stage_for_gltf_is_the_animation_range(tmp_path, cli):
     assert json.loads(report.read_text())["meshes"][0]["frames"] == 49  # 0-48 at 24 fps
 
 
-def test_plan_loads_nothing_heavy_and_refuses_bad_chunks(tmp_path, cli):
+def _run_in_fresh_process(args: list, watched: set[str]) -> list[str]:
+    """stdout lines of ``volskin ARGS`` run in a fresh interpreter, then, last, which of the
+    ``watched`` modules it loaded (sorted)."""
     code = ("import sys\nfrom volskin_cli.cli import cli\n"
-            f"cli.main(['plan', {str(SAMPLES / 'elbow.usda')!r}, '--chunk', '5'], "
-            "standalone_mode=False)\n"
-            "assert 'scipy' not in sys.modules and 'volskin_cli.solver' not in sys.modules\n")
+            f"cli.main({[str(a) for a in args]!r}, standalone_mode=False)\n"
+            f"print(sorted(set({sorted(watched)!r}) & set(sys.modules)))\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.splitlines()[0] == "1-5"
+    return result.stdout.splitlines()
+
+
+def test_plan_loads_nothing_heavy_and_refuses_bad_chunks(tmp_path, cli):
+    lines = _run_in_fresh_process(["plan", SAMPLES / "elbow.usda", "--chunk", "5"],
+                                  {"scipy", "volskin_cli.solver"})
+    assert lines[0] == "1-5" and lines[-1] == "[]"
     # A plain bake skins and writes: no scipy, no solver, no compiled kernels (numba).
-    plain = ("import sys\nfrom volskin_cli.cli import cli\n"
-             f"cli.main(['bake', {str(SAMPLES / 'elbow.usda')!r}, "
-             f"{str(tmp_path / 'plain.usda')!r}, '--method', 'none', '-q', '--frames', '1-2'], "
-             "standalone_mode=False)\n"
-             "print(sorted({'scipy', 'numba', 'volskin_cli.solver', 'volskin_cli._kernels'}"
-             " & set(sys.modules)))\n")
-    result = subprocess.run([sys.executable, "-c", plain], capture_output=True, text=True)
-    assert result.returncode == 0, result.stderr
-    assert (tmp_path / "plain.usda").exists() and result.stdout.splitlines()[-1] == "[]"
+    lines = _run_in_fresh_process(
+        ["bake", SAMPLES / "elbow.usda", tmp_path / "plain.usda", "--method", "none", "-q",
+         "--frames", "1-2"], {"scipy", "numba", "volskin_cli.solver", "volskin_cli._kernels"})
+    assert (tmp_path / "plain.usda").exists() and lines[-1] == "[]"
     # Nor does a plain hybrid bake whose authored normals turn with the surface (CesiumMan has
     # normals, and the hybrid moves points off the linear skin, so normals.py runs).
-    hybrid = ("import sys\nfrom volskin_cli.cli import cli\n"
-              f"cli.main(['bake', {str(KHRONOS / 'CesiumMan.gltf')!r}, "
-              f"{str(tmp_path / 'hybrid.usdc')!r}, '--method', 'none', '--skinning', 'hybrid', "
-              "'-q', '--frames', '10-11'], standalone_mode=False)\n"
-              "print(sorted({'numba', 'volskin_cli.normals', 'volskin_cli._kernels'}"
-              " & set(sys.modules)))\n")
-    result = subprocess.run([sys.executable, "-c", hybrid], capture_output=True, text=True)
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.splitlines()[-1] == "['volskin_cli.normals']"
+    lines = _run_in_fresh_process(
+        ["bake", KHRONOS / "CesiumMan.gltf", tmp_path / "hybrid.usdc", "--method", "none",
+         "--skinning", "hybrid", "-q", "--frames", "10-11"],
+        {"numba", "volskin_cli.normals", "volskin_cli._kernels"})
+    assert lines[-1] == "['volskin_cli.normals']"
     bad = cli("plan", SAMPLES / "elbow.usda", "--chunk", "0")
     assert bad.returncode == 2 and len(bad.stderr.splitlines()) == 1
     missing = cli("plan", tmp_path / "missing.usda", "--chunk", "5")
