@@ -14,7 +14,7 @@ from pxr import Usd, UsdGeom
 from scipy.spatial import cKDTree
 
 from volskin_cli.formats import ReadOptions, read_scene
-from volskin_cli.model import HYBRID, LINEAR
+from volskin_cli.model import DUAL_QUATERNION, HYBRID, LINEAR
 from volskin_cli.skinning import JointPairs, NativeSkinner
 
 
@@ -59,6 +59,26 @@ def test_hybrid_is_linear_blending_bit_for_bit_where_nothing_twists():
     hybrid, linear = NativeSkinner(elbow, HYBRID), NativeSkinner(elbow, LINEAR)
     for frame in range(len(elbow.times)):
         np.testing.assert_array_equal(hybrid.skin_points(frame), linear.skin_points(frame))
+
+
+@pytest.mark.parametrize("source", [SAMPLES / "candy_wrapper.usda", KHRONOS / "CesiumMan.gltf"])
+def test_hybrid_is_the_twist_weighted_blend_of_usdskels_two_kernels(source):
+    """Where points twist the hybrid is ``l + β (d − l)`` of UsdSkel's linear and dual-quaternion
+    kernels run over the whole mesh, bit for bit, whether few points twist (the candy wrapper:
+    a fifth, skinned on their own) or most (CesiumMan)."""
+    mesh = mesh_of(source)
+    hybrid, pairs = NativeSkinner(mesh, HYBRID), JointPairs(mesh)
+    linear, dual = NativeSkinner(mesh, LINEAR), NativeSkinner(mesh, DUAL_QUATERNION)
+    shares = []
+    for frame in range(0, len(mesh.times), 5):
+        beta = pairs.twist(frame)
+        plain, twisted = linear.skin_points(frame), dual.skin_points(frame)
+        want = plain.copy()
+        on = beta > 0
+        want[on] = plain[on] + beta[on, None] * (twisted[on].astype(np.float64) - plain[on])
+        np.testing.assert_array_equal(hybrid.skin_points(frame), want)
+        shares.append(on.mean())
+    assert max(shares) > 0.1
 
 
 def test_joint_bends_point_into_the_bend_on_both_sides_of_the_joint():

@@ -121,24 +121,37 @@ class NativeSkinner:
             return points, points
         linear = self._skin(_METHOD_TOKENS[LINEAR], frame)
         beta = self._twist.twist(frame)
-        twisted = beta > 0
-        if not twisted.any():
+        twisted = np.flatnonzero(beta > 0)
+        if not len(twisted):
             return linear, linear
-        dual = self._skin(_METHOD_TOKENS[DUAL_QUATERNION], frame)
+        # The kernel skins each point on its own, so skinning only the twisted points gives
+        # the same bits; copying their influences out pays while they are a minority.
+        if 2 * len(twisted) < len(beta):
+            dual = self._skin(_METHOD_TOKENS[DUAL_QUATERNION], frame, twisted)
+        else:
+            dual = self._skin(_METHOD_TOKENS[DUAL_QUATERNION], frame)[twisted]
         blended = linear.copy()
         blended[twisted] = (linear[twisted] + beta[twisted, None]
-                            * (dual[twisted].astype(np.float64) - linear[twisted]))
+                            * (dual.astype(np.float64) - linear[twisted]))
         return blended, linear
 
-    def _skin(self, method, frame: int) -> np.ndarray:
+    def _skin(self, method, frame: int, subset: np.ndarray | None = None) -> np.ndarray:
+        """(V, 3) float32 points skinned by ``method``, or only those at ``subset``'s indices."""
         mesh = self.mesh
         source = mesh.posed_rest_points
-        points = (Vt.Vec3fArray.FromNumpy(source[frame]) if source is not None
-                  else Vt.Vec3fArray(self._rest))
+        indices, weights = self._indices, self._weights
+        if subset is not None:
+            rest = source[frame] if source is not None else mesh.rest_points
+            points = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(rest[subset]))
+            indices = Vt.IntArray.FromNumpy(mesh.joint_indices[subset].ravel())
+            weights = Vt.FloatArray.FromNumpy(mesh.joint_weights[subset].ravel())
+        else:
+            points = (Vt.Vec3fArray.FromNumpy(source[frame]) if source is not None
+                      else Vt.Vec3fArray(self._rest))
         ok = UsdSkel.SkinPoints(
             method, Gf.Matrix4d(*mesh.geom_bind[frame].ravel()),
             Vt.Matrix4dArray.FromNumpy(mesh.skinning_xforms[frame]),
-            self._indices, self._weights, mesh.influences_per_point, points, False)
+            indices, weights, mesh.influences_per_point, points, False)
         if not ok:
             raise ValueError(f"{mesh.prim_path}: native skinning failed at frame {frame}")
         return np.array(points, dtype=np.float32)
