@@ -240,7 +240,7 @@ class Precomputed:
             else self.welded_points
         _, length = self.has_edge
         cell = CELL_EDGES * float(np.median(length)) if len(length) else 0.0
-        return _readonly(rest.T), cell
+        return _readonly(np.ascontiguousarray(rest.T)), cell
 
     @cached_property
     def area_weight(self) -> np.ndarray:
