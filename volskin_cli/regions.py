@@ -220,17 +220,18 @@ class Precomputed:
 
 
     @cached_property
-    def zone_sides(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Welded vertices in a zone; their unit bind direction from the zone's joint; the
-        joint's index; 0 on the parent's side of it, 1 on its own bone's side."""
+    def zone_sides(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Welded vertices in a zone (indices); their unit bind direction from the zone's joint;
+        which side of which joint they lie on, ``2 × joint + side`` (side 0 on the parent's,
+        1 on the joint's own bone's), a row of the joints' (J, 2, 3) bends seen as (2J, 3)."""
         zone = self.welded_constraint
-        has = zone >= 0
+        has = np.flatnonzero(zone >= 0)
         towards = self.welded_points[has] - self.constraint_centres[zone[has]]
         length = np.linalg.norm(towards, axis=1, keepdims=True)
         towards = np.divide(towards, length, out=np.zeros_like(towards), where=length > 0)
         side = np.einsum("ij,ij->i", towards, self.constraint_axes[zone[has]]) >= 0
-        return (_readonly(has), _readonly(towards),
-                _readonly(self.constraint_joint_index[zone[has]]), _readonly(side.astype(np.intp)))
+        row = 2 * self.constraint_joint_index[zone[has]] + side
+        return _readonly(has), _readonly(towards), _readonly(row.astype(np.intp))
 
     @cached_property
     def crowding_reference(self) -> tuple[np.ndarray, float]:

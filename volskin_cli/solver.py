@@ -579,8 +579,9 @@ def _bend_squeeze(pre: Precomputed, joint_bends: np.ndarray | None) -> np.ndarra
     squeeze = np.ones(pre.num_welded)
     if joint_bends is None:
         return squeeze
-    has, towards, joint, side = pre.zone_sides
-    inside = np.einsum("ij,ij->i", towards, joint_bends[joint, side])
+    has, towards, row = pre.zone_sides
+    # np.take: a gather of whole rows, several times faster than fancy indexing here.
+    inside = np.einsum("ij,ij->i", towards, np.take(joint_bends.reshape(-1, 3), row, axis=0))
     x = np.clip(INSIDE_GAIN * inside, 0.0, 1.0)
     squeeze[has] = 1.0 - x * x * (3.0 - 2.0 * x)
     return squeeze
