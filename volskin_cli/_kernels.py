@@ -212,9 +212,9 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray, cell
             worst = 0.0
             for k in range(3):
                 shifted = (points[k, i] - low[k]) * inv_cell + shift
-                g = np.floor(shifted)
-                grid[k, i] = np.int64(g)
-                off = abs(2.0 * (shifted - g) - 1.0)
+                # shifted >= 0, so truncation is the floor (and far cheaper than a floor call)
+                grid[k, i] = np.int64(shifted)
+                off = abs(2.0 * (shifted - grid[k, i]) - 1.0)
                 worst = max(worst, off)
                 size[k] = max(size[k], grid[k, i] + 1)
             near[i] = 1.0 - worst
