@@ -38,6 +38,24 @@ def test_csr_rows_are_scipys_products():
         assert np.array_equal(out[k], matrix @ x[k])
 
 
+@pytest.mark.parametrize("passes", [0, 1, 2, 5])
+@pytest.mark.parametrize("shape", [(400,), (3, 400)])
+def test_neighbour_blends_are_numpys_over_scipys_products(passes, shape):
+    """``x ← ½ x + ½ A x`` repeated, as the solver wrote it with scipy, through unsigned
+    index views (the kernels' fast path)."""
+    from volskin_cli.volume import blend_with_neighbours
+
+    matrix = sp.random(400, 400, density=0.015, random_state=4, format="csr")
+    x = np.random.default_rng(5).normal(size=shape)
+    want = x.copy()
+    for _ in range(passes):
+        want = 0.5 * want + 0.5 * (matrix @ want.T).T
+    got = blend_with_neighbours(matrix, x, passes)
+    assert got.shape == shape and np.array_equal(got, want)
+    with pytest.raises(TypeError):
+        blend_with_neighbours(matrix.tocsc(), x, passes)
+
+
 def test_unit_pass_is_the_cross_product_formula():
     """``a · ((c − a) × (d − b))`` and the two triangles' doubled normals, against np.cross."""
     rng = np.random.default_rng(3)

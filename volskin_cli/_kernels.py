@@ -1,5 +1,6 @@
-"""Compiled per-frame loops over a mesh (numba): the volume pass, the sparse sums, the shells'
-cubics, the flipped-face test and the contact hold's crowding grid.
+"""Compiled per-frame loops over a mesh (numba): the volume pass, the sparse sums and
+neighbour blends, the shells' cubics, the flipped-face test and the contact hold's crowding
+grid.
 
 A corrected frame evaluates the mesh a few times; in numpy each evaluation was some thirty
 trips through memory (a gather per corner, a temporary per cross-product term, three sparse
@@ -8,6 +9,10 @@ sum, reading every input once. Where a loop replaced a numpy pass its arithmetic
 operation for operation (the same products and differences in the same order, the row sums of
 scipy's CSR product, numpy's pairwise sum per bin), so it gives the bits the numpy pass gave;
 the cubics and the crowding grid were written here first.
+
+Callers pass index arrays as unsigned views (:func:`volskin_cli.volume.unsigned`): numba
+checks every signed index for a negative (from-the-end) value, which made the loops up to
+twice as slow.
 
 The functions release the GIL, so frames corrected on several threads run in parallel with
 no lock. They are compiled on first use and cached (``cache=True``) where numba finds a
@@ -135,6 +140,26 @@ def csr_rows(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.nd
             s1 += w * x[1, col]
             s2 += w * x[2, col]
         out[0, i], out[1, i], out[2, i] = s0, s1, s2
+
+
+@_compiled
+def csr_blends(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.ndarray,
+               passes: int, spare: np.ndarray) -> None:
+    """``x[k] ← 0.5 x[k] + 0.5 (A @ x[k])``, ``passes`` times, for every row of ``x`` (k, n),
+    in place (``spare`` (k, n) is scratch): numpy's blend of scipy's row sums, bit for bit,
+    with no temporaries."""
+    source, target = x, spare
+    for _ in range(passes):
+        for k in range(x.shape[0]):
+            row, out = source[k], target[k]
+            for i in range(len(indptr) - 1):
+                total = 0.0
+                for j in range(indptr[i], indptr[i + 1]):
+                    total += data[j] * row[indices[j]]
+                out[i] = 0.5 * row[i] + 0.5 * total
+        source, target = target, source
+    if passes % 2:
+        x[:] = source
 
 
 @_compiled

@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from volskin_cli.options import SolveOptions
 from volskin_cli.proximity import crowding
 from volskin_cli.regions import Precomputed
-from volskin_cli.volume import CappedVolumes, sparse_rows
+from volskin_cli.volume import CappedVolumes, blend_with_neighbours
 
 WHOLE_MESH = "(whole mesh)"
 # Neighbour-averaging passes over the shells' steering field, each neighbour weighted by its
@@ -495,10 +495,7 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
             reasons[c] = "no zone that changed volume can move (γ = 0)"
         active &= steered
         if active.any():
-            field = beta[None, :] * u
-            average = pre.close_average
-            for _ in range(FIELD_PASSES):
-                field = 0.5 * field + 0.5 * sparse_rows(average, field)
+            field = blend_with_neighbours(pre.close_average, beta[None, :] * u, FIELD_PASSES)
             field *= (weight > 0) * squeeze  # γ = 0 stays still
             move, vols_after, normals_after, zone_after, iterations = _solve_scales(
                 view, shell_target, active, vols_before, normals_before, zone_before, field,
@@ -599,8 +596,7 @@ def _contact_hold(pre: Precomputed, base: np.ndarray, axes: np.ndarray) -> np.nd
     """
     rest, cell = pre.crowding_reference
     crowded = crowding(rest, axes @ base, pre.vertex_area, cell)
-    for _ in range(CROWD_PASSES):
-        crowded = 0.5 * crowded + 0.5 * (pre.close_average @ crowded)
+    crowded = blend_with_neighbours(pre.close_average, crowded, CROWD_PASSES)
     x = np.clip((crowded - CROWDED_FROM) / (CROWDED_FULL - CROWDED_FROM), 0.0, 1.0)
     return 1.0 - (1.0 - CROWDED_KEEPS) * x * x * (3.0 - 2.0 * x)
 

@@ -127,6 +127,13 @@ def _runs(sorted_bins: np.ndarray, offset: int = 0) -> tuple[np.ndarray, np.ndar
 _NO_NORMALS = np.empty((3, 0))
 
 
+def unsigned(indices: np.ndarray) -> np.ndarray:
+    """The same non-negative indices seen as unsigned integers, without a copy: a compiled
+    loop indexing with them skips the check for negative (from the end) indices, which
+    costs as much as the loop's arithmetic."""
+    return indices.view(np.dtype(f"u{indices.dtype.itemsize}"))
+
+
 def sparse_rows(matrix: sp.csr_matrix, x: np.ndarray, out: np.ndarray | None = None
                 ) -> np.ndarray:
     """``matrix @ x[k]`` for the three rows of ``x`` (3, n), into ``out`` (3, m) or a new array:
@@ -135,8 +142,19 @@ def sparse_rows(matrix: sp.csr_matrix, x: np.ndarray, out: np.ndarray | None = N
         raise TypeError(f"sparse_rows needs a CSR matrix, not {matrix.format}")
     if out is None:
         out = np.empty((3, matrix.shape[0]))
-    _kernels.csr_rows(matrix.indptr, matrix.indices, matrix.data, x, out)
+    _kernels.csr_rows(unsigned(matrix.indptr), unsigned(matrix.indices), matrix.data, x, out)
     return out
+
+
+def blend_with_neighbours(matrix: sp.csr_matrix, x: np.ndarray, passes: int) -> np.ndarray:
+    """``x ← ½ x + ½ matrix @ x``, ``passes`` times, for each row of ``x`` ((k, n) or (n,)),
+    into a new array: one compiled loop per pass and row, bit for bit the numpy form."""
+    if matrix.format != "csr":  # the kernel reads indptr as rows: a CSC matrix would give Aᵀx
+        raise TypeError(f"blend_with_neighbours needs a CSR matrix, not {matrix.format}")
+    out = np.array(x, np.float64, ndmin=2, order="C")
+    _kernels.csr_blends(unsigned(matrix.indptr), unsigned(matrix.indices), matrix.data, out,
+                        passes, np.empty_like(out))
+    return out.reshape(np.shape(x))
 
 
 @dataclass(frozen=True, eq=False)
@@ -339,8 +357,8 @@ class CappedVolumes:
         group of input units (a closed piece of the mesh needs no caps).
         """
         det = np.empty(self.num_units)
-        _kernels.unit_pass(ext, self.units, det, _NO_NORMALS if normals is None else normals,
-                           normals is not None)
+        _kernels.unit_pass(ext, unsigned(self.units), det,
+                           _NO_NORMALS if normals is None else normals, normals is not None)
         vols = np.zeros(self.num_regions + 1)
         for (present, starts), hi in ((self.input_bins, self.num_input_units),
                                       (self.cap_bins, self.num_units)):
@@ -350,7 +368,7 @@ class CappedVolumes:
             return vols
         labels, count = groups
         held = np.zeros((1, count))
-        _kernels.group_sums(det[None, :self.num_input_units], labels, held)
+        _kernels.group_sums(det[None, :self.num_input_units], unsigned(labels), held)
         return vols, held[0] / 6.0
 
     def cubics(self, ext: np.ndarray, field: np.ndarray,
@@ -359,11 +377,11 @@ class CappedVolumes:
         centred and extended; V is trilinear, so a step along a fixed field is cubic). With
         ``groups`` (:meth:`pass_volumes`) the uncapped cubics of the groups instead (4, count)."""
         coef = np.empty((4, self.num_units))
-        _kernels.unit_cubic(ext, field, self.units, coef)
+        _kernels.unit_cubic(ext, field, unsigned(self.units), coef)
         if groups is not None:
             labels, count = groups
             out = np.zeros((4, count))
-            _kernels.group_sums(coef, labels, out)
+            _kernels.group_sums(coef, unsigned(labels), out)
             return out / 6.0
         out = np.zeros((4, self.num_regions + 1))
         for k in range(4):
