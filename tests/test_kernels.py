@@ -62,7 +62,9 @@ def test_unit_pass_is_the_cross_product_formula():
     ext = rng.normal(size=(3, 40))
     units = np.ascontiguousarray(rng.integers(0, 40, size=(4, 25)), dtype=np.intp)
     det, normals = np.empty(25), np.empty((3, 75))
-    _kernels.unit_pass(ext, units, det, normals, True)
+    labels, held = rng.integers(0, 3, size=20), np.zeros(3)
+    _kernels.unit_pass(ext, units, det, normals, True, labels, held)
+    assert np.array_equal(held, np.bincount(labels, weights=det[:20], minlength=3))
     a, b, c, d = (ext[:, units[k]].T for k in range(4))
     total = np.cross(c - a, d - b)
     np.testing.assert_allclose(det, np.einsum("ij,ij->i", a, total), rtol=1e-13, atol=1e-13)
@@ -71,6 +73,26 @@ def test_unit_pass_is_the_cross_product_formula():
                                atol=1e-13)
     np.testing.assert_allclose(normals[:, 50:].T, np.cross(c - a, d - a), rtol=1e-13,
                                atol=1e-13)
+
+
+def test_grouped_cubics_are_the_bincount_of_the_units_cubics():
+    """The shells' cubics summed in the loop equal the per-unit cubics summed by np.bincount,
+    and each unit's cubic is its volume share along the field at three other scales."""
+    rng = np.random.default_rng(6)
+    ext, field = rng.normal(size=(3, 40)), rng.normal(size=(3, 40))
+    units = np.ascontiguousarray(rng.integers(0, 40, size=(4, 25)), dtype=np.intp)
+    coef = np.empty((4, 25))
+    none = np.empty(0, np.int64)
+    _kernels.unit_cubic(ext, field, units, coef, none, np.empty((4, 0)))
+    for scale in (-0.7, 0.3, 1.9):
+        det = np.empty(25)
+        _kernels.unit_pass(ext + scale * field, units, det, np.empty((3, 0)), False, none,
+                           np.empty(0))
+        np.testing.assert_allclose(coef.T @ scale ** np.arange(4), det, rtol=1e-12, atol=1e-12)
+    labels, grouped = rng.integers(0, 3, size=20), np.zeros((4, 3))
+    _kernels.unit_cubic(ext, field, units, np.empty((4, 0)), labels, grouped)
+    for k in range(4):
+        assert np.array_equal(grouped[k], np.bincount(labels, weights=coef[k, :20], minlength=3))
 
 
 PROBE = """

@@ -1,6 +1,6 @@
-"""Compiled per-frame loops over a mesh (numba): the volume pass, the sparse sums and
-neighbour blends, the shells' cubics, the flipped-face test and the contact hold's crowding
-grid.
+"""Compiled per-frame loops over a mesh (numba): the volume pass (and its sums by shell),
+the sparse sums and neighbour blends, the shells' cubics, the flipped-face test and the
+contact hold's crowding grid.
 
 A corrected frame evaluates the mesh a few times; in numpy each evaluation was some thirty
 trips through memory (a gather per corner, a temporary per cross-product term, three sparse
@@ -75,15 +75,18 @@ def pairwise_sum(values: np.ndarray, lo: int, hi: int) -> float:
 
 @_compiled
 def unit_pass(ext: np.ndarray, units: np.ndarray, det: np.ndarray, normals: np.ndarray,
-              with_normals: bool) -> None:
+              with_normals: bool, labels: np.ndarray, held: np.ndarray) -> None:
     """Every unit's ``6 ×`` volume share ``a · N`` into ``det`` and, ``with_normals``, its
-    doubled area normals ``[N | n1 | n2]`` into ``normals`` (3, 3U).
+    doubled area normals ``[N | n1 | n2]`` into ``normals`` (3, 3U); the shares of the first
+    ``len(labels)`` units are also summed by label into ``held``, in unit order, as
+    ``np.bincount`` would.
 
     ``ext`` (3, P) are the centred points; ``units`` (4, U) the corners ``a, b, c, d``
     (``volume.CappedVolumes``): ``N = (c − a) × (d − b)``, ``n1 = (b − a) × (c − a)``,
     ``n2 = N − n1``.
     """
     n_units = units.shape[1]
+    n_labelled = len(labels)
     for u in range(n_units):
         a, b, c, d = units[0, u], units[1, u], units[2, u], units[3, u]
         ax, ay, az = ext[0, a], ext[1, a], ext[2, a]
@@ -97,6 +100,8 @@ def unit_pass(ext: np.ndarray, units: np.ndarray, det: np.ndarray, normals: np.n
         share += ay * ny
         share += az * nz
         det[u] = share
+        if u < n_labelled:
+            held[labels[u]] += share
         if with_normals:
             fx, fy, fz = bx - ax, by - ay, bz - az
             mx = fy * cz - fz * cy
@@ -163,14 +168,18 @@ def csr_blends(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.
 
 
 @_compiled
-def unit_cubic(ext: np.ndarray, field: np.ndarray, units: np.ndarray, coef: np.ndarray) -> None:
+def unit_cubic(ext: np.ndarray, field: np.ndarray, units: np.ndarray, coef: np.ndarray,
+               labels: np.ndarray, grouped: np.ndarray) -> None:
     """Every unit's ``6 ×`` volume share at ``ext + λ field`` as a cubic in λ: ``coef`` (4, U)
-    gets its coefficients of ``1, λ, λ², λ³``.
+    gets its coefficients of ``1, λ, λ², λ³``. With ``labels``, only the first ``len(labels)``
+    units are taken and their coefficients summed by label into ``grouped`` (4, groups), in
+    unit order as ``np.bincount`` would; ``coef`` is then not written.
 
     With ``C = c − a``, ``D = d − b`` and ``F_C``, ``F_D`` the same differences of the field,
     the share ``(a + λ f_a) · ((C + λ F_C) × (D + λ F_D))`` expands term by term.
     """
-    for u in range(units.shape[1]):
+    n_labelled = len(labels)
+    for u in range(n_labelled if n_labelled else units.shape[1]):
         a, b, c, d = units[0, u], units[1, u], units[2, u], units[3, u]
         ax, ay, az = ext[0, a], ext[1, a], ext[2, a]
         gx, gy, gz = field[0, a], field[1, a], field[2, a]
@@ -185,19 +194,18 @@ def unit_cubic(ext: np.ndarray, field: np.ndarray, units: np.ndarray, coef: np.n
         n1y = (cz * kx - cx * kz) + (hz * dx - hx * dz)
         n1z = (cx * ky - cy * kx) + (hx * dy - hy * dx)
         n2x, n2y, n2z = hy * kz - hz * ky, hz * kx - hx * kz, hx * ky - hy * kx
-        coef[0, u] = ax * n0x + ay * n0y + az * n0z
-        coef[1, u] = (gx * n0x + gy * n0y + gz * n0z) + (ax * n1x + ay * n1y + az * n1z)
-        coef[2, u] = (gx * n1x + gy * n1y + gz * n1z) + (ax * n2x + ay * n2y + az * n2z)
-        coef[3, u] = gx * n2x + gy * n2y + gz * n2z
-
-
-@_compiled
-def group_sums(values: np.ndarray, labels: np.ndarray, out: np.ndarray) -> None:
-    """``out[k] += np.bincount(labels, weights=values[k, :len(labels)])`` for every row k, bit
-    for bit (each group summed in order)."""
-    for k in range(values.shape[0]):
-        for i in range(len(labels)):
-            out[k, labels[i]] += values[k, i]
+        c0 = ax * n0x + ay * n0y + az * n0z
+        c1 = (gx * n0x + gy * n0y + gz * n0z) + (ax * n1x + ay * n1y + az * n1z)
+        c2 = (gx * n1x + gy * n1y + gz * n1z) + (ax * n2x + ay * n2y + az * n2z)
+        c3 = gx * n2x + gy * n2y + gz * n2z
+        if n_labelled:
+            g = labels[u]
+            grouped[0, g] += c0
+            grouped[1, g] += c1
+            grouped[2, g] += c2
+            grouped[3, g] += c3
+        else:
+            coef[0, u], coef[1, u], coef[2, u], coef[3, u] = c0, c1, c2, c3
 
 
 @_compiled

@@ -125,6 +125,8 @@ def _runs(sorted_bins: np.ndarray, offset: int = 0) -> tuple[np.ndarray, np.ndar
 
 
 _NO_NORMALS = np.empty((3, 0))
+_NO_CUBICS = np.empty((4, 0))
+_NO_LABELS = np.empty(0, np.int64)
 
 
 def unsigned(indices: np.ndarray) -> np.ndarray:
@@ -357,8 +359,11 @@ class CappedVolumes:
         group of input units (a closed piece of the mesh needs no caps).
         """
         det = np.empty(self.num_units)
+        labels, count = groups if groups is not None else (_NO_LABELS, 0)
+        held = np.zeros(count)
         _kernels.unit_pass(ext, unsigned(self.units), det,
-                           _NO_NORMALS if normals is None else normals, normals is not None)
+                           _NO_NORMALS if normals is None else normals, normals is not None,
+                           unsigned(labels), held)
         vols = np.zeros(self.num_regions + 1)
         for (present, starts), hi in ((self.input_bins, self.num_input_units),
                                       (self.cap_bins, self.num_units)):
@@ -366,23 +371,23 @@ class CappedVolumes:
         vols = vols[:self.num_regions] / 6.0
         if groups is None:
             return vols
-        labels, count = groups
-        held = np.zeros((1, count))
-        _kernels.group_sums(det[None, :self.num_input_units], unsigned(labels), held)
-        return vols, held[0] / 6.0
+        return vols, held / 6.0
 
     def cubics(self, ext: np.ndarray, field: np.ndarray,
                groups: tuple[np.ndarray, int] | None = None) -> np.ndarray:
         """(4, R): each region's volume at ``ext + λ field`` is ``Σ_k out[k] λ^k`` (both (3, V + C),
         centred and extended; V is trilinear, so a step along a fixed field is cubic). With
         ``groups`` (:meth:`pass_volumes`) the uncapped cubics of the groups instead (4, count)."""
-        coef = np.empty((4, self.num_units))
-        _kernels.unit_cubic(ext, field, unsigned(self.units), coef)
         if groups is not None:
             labels, count = groups
             out = np.zeros((4, count))
-            _kernels.group_sums(coef, unsigned(labels), out)
+            if not len(labels):
+                return out
+            _kernels.unit_cubic(ext, field, unsigned(self.units), _NO_CUBICS, unsigned(labels),
+                                out)
             return out / 6.0
+        coef = np.empty((4, self.num_units))
+        _kernels.unit_cubic(ext, field, unsigned(self.units), coef, _NO_LABELS, _NO_CUBICS)
         out = np.zeros((4, self.num_regions + 1))
         for k in range(4):
             for (present, starts), hi in ((self.input_bins, self.num_input_units),
