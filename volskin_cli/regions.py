@@ -64,7 +64,7 @@ from volskin_cli.model import bone_axes
 from volskin_cli.normals import fan_triangles
 from volskin_cli.options import RegionOptions
 from volskin_cli.proximity import CELL_EDGES
-from volskin_cli.vectors import cross_rows
+from volskin_cli.vectors import cross_rows, row_lengths
 from volskin_cli.volume import CappedVolumes
 
 FORMAT_VERSION = 2
@@ -279,10 +279,11 @@ class Precomputed:
         the inverse of its rest edge length, so vertices close together move together."""
         welded = self.num_welded
         edges = self.triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-        key = _sorted_unique(edges.min(axis=1) * np.int64(max(welded, 1)) + edges.max(axis=1))
+        first, second = edges[:, 0], edges[:, 1]
+        key = _sorted_unique(np.minimum(first, second) * np.int64(max(welded, 1))
+                             + np.maximum(first, second))
         edges = np.stack([key // max(welded, 1), key % max(welded, 1)], axis=1)
-        length = np.linalg.norm(self.welded_points[edges[:, 0]] - self.welded_points[edges[:, 1]],
-                                axis=1)
+        length = row_lengths(self.welded_points[edges[:, 0]] - self.welded_points[edges[:, 1]])
         weight = np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)
         adjacency = sp.csr_matrix((np.r_[weight, weight], (np.r_[edges[:, 0], edges[:, 1]],
                                                             np.r_[edges[:, 1], edges[:, 0]])),
@@ -740,7 +741,7 @@ def _lumped_area_and_edge_length(points, triangles, counts, indices, weld_map):
     """Rest lumped vertex area (a third of incident triangle areas) and mean incident edge."""
     n = len(points)
     a, b, c = (points[triangles[:, k]] for k in range(3))
-    area = 0.5 * np.linalg.norm(cross_rows(b - a, c - a), axis=1)
+    area = 0.5 * row_lengths(cross_rows(b - a, c - a))
     lumped = np.bincount(triangles.ravel(), weights=np.repeat(area / 3, 3), minlength=n)
     offsets = np.cumsum(counts) - counts
     face = np.repeat(np.arange(len(counts)), counts)
@@ -751,7 +752,7 @@ def _lumped_area_and_edge_length(points, triangles, counts, indices, weld_map):
     start, end = start[real], end[real]
     key = _sorted_unique(np.minimum(start, end) * np.int64(max(n, 1)) + np.maximum(start, end))
     edges = np.stack([key // max(n, 1), key % max(n, 1)], axis=1)
-    length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
+    length = row_lengths(points[edges[:, 0]] - points[edges[:, 1]])
     total = np.bincount(edges.ravel(), weights=np.repeat(length, 2), minlength=n)
     count = np.bincount(edges.ravel(), minlength=n)
     return lumped, np.divide(total, count, out=np.zeros(n), where=count > 0)
@@ -779,7 +780,7 @@ def degenerate_reason(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
     corners, _ = _triangulate(np.asarray(face_vertex_counts, np.int64),
                               np.asarray(face_vertex_indices, np.int64))
     a, b, c = (points[corners[:, k]] for k in range(3))
-    area = np.linalg.norm(cross_rows(b - a, c - a), axis=1)
+    area = row_lengths(cross_rows(b - a, c - a))
     if not (area > (1e-9 * scale) ** 2).any():
         return "no face has area (zero-area, repeated-index or two-corner faces)"
     return None
