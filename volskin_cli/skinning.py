@@ -281,7 +281,8 @@ class JointPairs:
         return u @ vt  # the rotation part of each joint's motion, scale removed
 
     def _average(self, per_pair: np.ndarray) -> np.ndarray:
-        mixed = np.einsum("vp,vp->v", self._pair_weight, per_pair[self._point_pair])
+        # np.take: several times faster than fancy indexing for this gather, the same values.
+        mixed = np.einsum("vp,vp->v", self._pair_weight, np.take(per_pair, self._point_pair))
         return np.divide(mixed, self._norm, out=np.zeros_like(mixed), where=self._norm > 0)
 
     def twist(self, frame: int) -> np.ndarray:
