@@ -2,9 +2,9 @@
 
 Run: ``/work/venv/bin/python benchmarks/bench_solver.py [--points 100000] [--frames 6]``.
 Prints the precompute time once, then per frame the native ``UsdSkel.SkinPoints`` time, the
-correction time (default options) and their ratio, then the wall time per frame when the
-frames are corrected on one and on two threads, as the bake does. Only this benchmark imports
-``pxr``.
+correction time (default options, with the joints' bends as the bake passes them, so the
+inside of each bend is spared as in a bake) and their ratio, then the wall time per frame
+when the frames are corrected on one and on two threads, as the bake does.
 """
 
 from __future__ import annotations
@@ -16,8 +16,10 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from pxr import Gf, UsdSkel, Vt
 
+from volskin_cli.model import LINEAR, MESH, SkinnedMesh
 from volskin_cli.options import SolveOptions
 from volskin_cli.regions import prepare_mesh
+from volskin_cli.skinning import JointPairs
 from volskin_cli.solver import correct_frame
 
 
@@ -98,15 +100,24 @@ def main() -> None:
                        joint_bind_xforms=binds, joint_parents=parents)
     print(f"precompute: {time.perf_counter() - start:.3f} s, {pre.num_regions} regions")
 
+    poses = np.stack([pose(binds, parents, 0.05 + 0.04 * frame) for frame in range(args.frames)])
+    identity = np.tile(np.eye(4), (args.frames, 1, 1))
+    mesh = SkinnedMesh(
+        prim_path="/tube", kind=MESH, rest_points=points.astype(np.float32),
+        face_vertex_counts=counts, face_vertex_indices=indices, joint_names=names,
+        joint_parents=parents, joint_indices=idx, joint_weights=w, joint_bind_xforms=binds,
+        skinning_method=LINEAR, times=np.arange(args.frames, dtype=np.float64),
+        skinning_xforms=poses, geom_bind=identity, skel_to_mesh=identity,
+        root_motion=poses[:, 0])
+    bends = [JointPairs(mesh).bends(frame) for frame in range(args.frames)]
     ratios, frames = [], []
     options = SolveOptions()
     for frame in range(args.frames):
-        xforms = pose(binds, parents, 0.05 + 0.04 * frame)
-        skinned, native = min((skin_native(points, idx, w, xforms) for _ in range(5)),
+        skinned, native = min((skin_native(points, idx, w, poses[frame]) for _ in range(5)),
                               key=lambda r: r[1])
-        frames.append(skinned)
+        frames.append((skinned, bends[frame]))
         start = time.perf_counter()
-        _, diag = correct_frame(pre, skinned, options=options)
+        _, diag = correct_frame(pre, skinned, options=options, joint_bends=bends[frame])
         cost = time.perf_counter() - start
         ratios.append(cost / native)
         worst = max(abs(r.rel_error_before) for r in diag.constraints)
@@ -118,7 +129,8 @@ def main() -> None:
     for workers in (1, 2):
         with ThreadPoolExecutor(max_workers=workers) as pool:
             start = time.perf_counter()
-            list(pool.map(lambda p: correct_frame(pre, p, options=options), frames * 4))
+            list(pool.map(lambda f: correct_frame(pre, f[0], options=options, joint_bends=f[1]),
+                          frames * 4))
             cost = (time.perf_counter() - start) / (4 * len(frames))
         print(f"{workers} thread(s): {cost * 1e3:.2f} ms per frame (wall)")
 
