@@ -95,6 +95,20 @@ def test_grouped_cubics_are_the_bincount_of_the_units_cubics():
         assert np.array_equal(grouped[k], np.bincount(labels, weights=coef[k, :20], minlength=3))
 
 
+def test_bend_squeeze_is_one_minus_the_smoothstep_of_the_inside():
+    """Vertices well inside a bend give 0, outside 1, between the smoothstep of the dot; the
+    vertices not listed keep what was there."""
+    rng = np.random.default_rng(7)
+    towards, bends = rng.normal(size=(50, 3)), rng.normal(size=(8, 3))
+    row, where = rng.integers(0, 8, size=50), rng.permutation(60)[:50]
+    out = np.full(60, 7.0)
+    _kernels.bend_squeeze(towards, bends, row, where, 0.65, out)
+    x = np.clip(0.65 * np.einsum("ij,ij->i", towards, bends[row]), 0.0, 1.0)
+    np.testing.assert_allclose(out[where], 1.0 - x * x * (3.0 - 2.0 * x), rtol=0, atol=1e-15)
+    assert np.all(np.delete(out, where) == 7.0)
+    assert {0.0, 1.0} <= set(out[where])  # both ends of the clip are reached
+
+
 PROBE = """
 import numpy as np, volskin_cli
 from volskin_cli import _kernels

@@ -209,6 +209,19 @@ def unit_cubic(ext: np.ndarray, field: np.ndarray, units: np.ndarray, coef: np.n
 
 
 @_compiled
+def bend_squeeze(towards: np.ndarray, bends: np.ndarray, row: np.ndarray, where: np.ndarray,
+                 gain: float, out: np.ndarray) -> None:
+    """``out[where[i]] = 1 − S(clip(gain × towards[i] · bends[row[i]], 0, 1))`` with ``S`` the
+    smoothstep ``x² (3 − 2x)`` (:func:`volskin_cli.solver._bend_squeeze`)."""
+    for i in range(len(row)):
+        r = row[i]
+        inside = (towards[i, 0] * bends[r, 0] + towards[i, 1] * bends[r, 1]
+                  + towards[i, 2] * bends[r, 2])
+        x = min(max(gain * inside, 0.0), 1.0)
+        out[where[i]] = 1.0 - x * x * (3.0 - 2.0 * x)
+
+
+@_compiled
 def turned_over(before: np.ndarray, after: np.ndarray, lo: int, hi: int) -> np.ndarray:
     """(hi − lo,) bool: columns ``lo:hi`` of two (3, n) normals buffers whose dot is negative."""
     out = np.empty(hi - lo, np.bool_)

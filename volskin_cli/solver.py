@@ -34,10 +34,11 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from volskin_cli import _kernels
 from volskin_cli.options import SolveOptions
 from volskin_cli.proximity import crowding
 from volskin_cli.regions import Precomputed
-from volskin_cli.volume import CappedVolumes, blend_with_neighbours
+from volskin_cli.volume import CappedVolumes, blend_with_neighbours, unsigned
 
 WHOLE_MESH = "(whole mesh)"
 # Neighbour-averaging passes over the shells' steering field, each neighbour weighted by its
@@ -577,10 +578,8 @@ def _bend_squeeze(pre: Precomputed, joint_bends: np.ndarray | None) -> np.ndarra
     if joint_bends is None:
         return squeeze
     has, towards, row = pre.zone_sides
-    # np.take: a gather of whole rows, several times faster than fancy indexing here.
-    inside = np.einsum("ij,ij->i", towards, np.take(joint_bends.reshape(-1, 3), row, axis=0))
-    x = np.clip(INSIDE_GAIN * inside, 0.0, 1.0)
-    squeeze[has] = 1.0 - x * x * (3.0 - 2.0 * x)
+    _kernels.bend_squeeze(towards, np.ascontiguousarray(joint_bends, np.float64).reshape(-1, 3),
+                          unsigned(row), unsigned(has), INSIDE_GAIN, squeeze)
     return squeeze
 
 
