@@ -495,14 +495,20 @@ def _majority(group: np.ndarray, label: np.ndarray, num_groups: int,
     """
     keep = label >= 0
     group, label = group[keep].astype(np.int64), label[keep].astype(np.int64)
-    score = np.zeros(len(label)) if score is None else np.asarray(score, np.float64)[keep]
     out = np.full(num_groups, -1, np.int64)
     if len(label) == 0:
         return out
     base = int(label.max()) + 1
-    pairs, inverse, count = np.unique(group * base + label, return_inverse=True,
-                                      return_counts=True)
-    total = np.bincount(inverse, weights=score, minlength=len(pairs))
+    if score is None:  # counts only: one plain sort, no inverse (several times faster)
+        keys = np.sort(group * base + label)
+        starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+        pairs, count = keys[starts], np.diff(np.r_[starts, len(keys)])
+        total = np.zeros(len(pairs))
+    else:
+        pairs, inverse, count = np.unique(group * base + label, return_inverse=True,
+                                          return_counts=True)
+        total = np.bincount(inverse, weights=np.asarray(score, np.float64)[keep],
+                            minlength=len(pairs))
     g, lab = pairs // base, pairs % base
     order = np.lexsort((lab, -total, -count, g))
     g, lab = g[order], lab[order]
