@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import OPENUSD, SAMPLES, USD_WG
 from make_samples import Character, write_character
-from pxr import Sdf, Usd, UsdGeom, UsdSkel
+from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 from usdcompare import compare_stages
 
 BASELINES = ["lbs", "dqs", "blendshapesWithNormals"]
@@ -155,3 +155,41 @@ def test_repeated_bakes_are_byte_identical(tmp_path, cli):
     for name in ("a.usdc", "b.usdc"):
         assert cli("bake", SAMPLES / "candy_wrapper.usda", tmp_path / name, "-q").returncode == 0
     assert (tmp_path / "a.usdc").read_bytes() == (tmp_path / "b.usdc").read_bytes()
+
+
+def _signed_zero_clouds():
+    """Point clouds whose bounds are often exactly zero, with -0 and +0 mixed in every order
+    (a limb along an axis from the origin has such bounds), a few large, plus inf and NaN."""
+    rng = np.random.default_rng(7)
+    values = np.array([-0.0, 0.0, 1.5, -2.0, 3e-39, -3e-39], np.float32)  # with subnormals
+    for trial in range(120):
+        size = 150_000 if trial % 40 == 0 else int(rng.integers(1, 30))
+        cloud = values[rng.integers(0, 6, (size, 3))]
+        if trial % 2:
+            cloud = np.abs(cloud) * np.where(rng.random((size, 3)) < 0.5, -1, 1).astype(
+                np.float32)
+        yield cloud
+    yield np.array([[0.0, -np.inf, 1.0], [-0.0, 2.0, np.inf]], np.float32)
+    yield np.array([[np.nan, 0.0, 1.0], [-0.0, 2.0, 3.0]], np.float32)
+
+
+def test_extent_is_usd_compute_extent_bit_for_bit():
+    from volskin_cli.skinning import compute_extent
+
+    for cloud in _signed_zero_clouds():
+        expected = np.array(UsdGeom.PointBased.ComputeExtent(Vt.Vec3fArray.FromNumpy(cloud)),
+                            np.float32)
+        assert compute_extent(cloud).tobytes() == expected.tobytes(), cloud[:4]
+
+
+def test_vec3f_arrays_hold_the_bytes_from_numpy_gives():
+    from volskin_cli.formats.usd_write import vec3f_array
+
+    rng = np.random.default_rng(3)
+    bits = rng.integers(0, 2**32, (5000, 3), dtype=np.uint64).astype(np.uint32)
+    frames = bits.view(np.float32)  # every float32 pattern: NaN payloads, -0, subnormals
+    for values in (frames, frames[::2], frames.T.copy().T, frames[:0]):
+        expected = Vt.Vec3fArray.FromNumpy(values)
+        got = vec3f_array(values)
+        assert len(got) == len(expected)
+        assert np.asarray(got).tobytes() == np.asarray(expected).tobytes()

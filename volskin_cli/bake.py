@@ -666,7 +666,7 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
 
             def turn(values):
                 return rotate_between(values, before, after)
-        points[frame] = skinner.to_mesh_space(skinned, frame)
+        skinner.to_mesh_space(skinned, frame, out=points[frame])
         extents[frame] = compute_extent(points[frame])
         if normals is not None:
             normals[frame] = skinner.skin_normals(frame, turn)

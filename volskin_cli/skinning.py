@@ -38,15 +38,20 @@ def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     return out
 
 
-def transform_points_f32(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    """``float32(GfMatrix4d::Transform(p))``, bit for bit (points float32 or float64).
+def transform_points_f32(points: np.ndarray, matrix: np.ndarray,
+                         out: np.ndarray | None = None) -> np.ndarray:
+    """``float32(GfMatrix4d::Transform(p))``, bit for bit (points float32 or float64), into
+    ``out`` if given (a bake's frame row: no temporary of a frame's size).
 
     For the identity Gf computes ``((x·1 + y·0) + z·0) + 0``, which is exactly ``x + 0``
     for finite points (it only turns -0 into +0), so that common case skips the products.
     """
+    if out is None:
+        out = np.empty(points.shape, np.float32)
     if np.array_equal(matrix, IDENTITY):
-        return (points + points.dtype.type(0.0)).astype(np.float32, copy=False)
-    return transform_points(points, matrix).astype(np.float32)
+        return np.add(points, points.dtype.type(0.0), out=out, casting="same_kind")
+    out[...] = transform_points(points, matrix)
+    return out
 
 
 def transform_directions(vectors: np.ndarray, matrix3: np.ndarray) -> np.ndarray:
@@ -58,11 +63,25 @@ def transform_directions(vectors: np.ndarray, matrix3: np.ndarray) -> np.ndarray
 
 
 def compute_extent(points: np.ndarray) -> np.ndarray:
-    """(2, 3) float32 bounding box, by ``UsdGeom.PointBased.ComputeExtent`` itself."""
+    """(2, 3) float32 bounding box of float32 points, as ``UsdGeom.PointBased.ComputeExtent``.
+
+    A minimum or maximum of finite floats is one of them whatever the order, so numpy's
+    reductions give USD's values; USD keeps the first of equal candidates, so a zero bound
+    carries the sign of its axis' first zero (-0 and +0 compare equal). Non-finite points go
+    to USD itself. Copying a frame into a ``VtArray`` for USD costs four times this (the
+    reductions run on a transposed copy: numpy reduces (V, 3) along V one row at a time).
+    """
     if len(points) == 0:
         return np.zeros((2, 3), np.float32)
-    return np.array(UsdGeom.PointBased.ComputeExtent(Vt.Vec3fArray.FromNumpy(points)),
-                    dtype=np.float32)
+    columns = np.ascontiguousarray(points.T, np.float32)
+    extent = np.stack([columns.min(axis=1), columns.max(axis=1)])
+    if not np.isfinite(extent).all():
+        return np.array(UsdGeom.PointBased.ComputeExtent(Vt.Vec3fArray.FromNumpy(points)),
+                        dtype=np.float32)
+    for row, axis in zip(*np.nonzero(extent == 0), strict=True):
+        column = columns[axis]
+        extent[row, axis] = column[np.argmax(column == 0)]
+    return extent
 
 
 class NativeSkinner:
@@ -141,17 +160,22 @@ class NativeSkinner:
             self._indices, self._weights, mesh.influences_per_point, points, False)
         if not ok:
             raise ValueError(f"{mesh.prim_path}: native skinning failed at frame {frame}")
-        return np.array(points, dtype=np.float32)
+        return np.asarray(points)  # a read-only view that keeps the VtArray alive: no copy
 
-    def to_mesh_space(self, skel_points: np.ndarray, frame: int) -> np.ndarray:
-        """(V, 3) float32 points in the mesh's own space (the bake's ``skelToGprim``).
+    def to_mesh_space(self, skel_points: np.ndarray, frame: int,
+                      out: np.ndarray | None = None) -> np.ndarray:
+        """(V, 3) float32 points in the mesh's own space (the bake's ``skelToGprim``), into
+        ``out`` if given.
 
         ``skel_points`` may be float64 (corrected points): they are transformed in double and
         rounded once, as Gf does for float input.
         """
         if not self.deforms:
-            return skel_points.astype(np.float32)
-        return transform_points_f32(skel_points, self.mesh.skel_to_mesh[frame])
+            if out is None:
+                return skel_points.astype(np.float32)
+            out[...] = skel_points
+            return out
+        return transform_points_f32(skel_points, self.mesh.skel_to_mesh[frame], out)
 
     def skin_normals(self, frame: int, turn=None) -> np.ndarray | None:
         """(N, 3) float32 normals in the mesh's own space, as the bake skins them, or None.

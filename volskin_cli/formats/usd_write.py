@@ -23,6 +23,7 @@ Every output records ``customLayerData["volskin"]`` (the bake's provenance).
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import re
@@ -277,22 +278,45 @@ def _time_codes(times: np.ndarray) -> list[Usd.TimeCode]:
     return [Usd.TimeCode(float(t)) for t in times]
 
 
+def vec3f_array(values: np.ndarray) -> Vt.Vec3fArray:
+    """``Vt.Vec3fArray.FromNumpy(values)`` of (N, 3) float32 values, bit for bit, at the cost of
+    one copy: FromNumpy converts float by float (1.7 ms for a 100k-point frame, four times a
+    copy), while a new VtArray owns its storage alone, so the bytes go in with one memmove."""
+    values = np.ascontiguousarray(values, np.float32).reshape(-1, 3)
+    array = Vt.Vec3fArray(len(values))
+    if len(values):
+        ctypes.memmove(np.asarray(array).ctypes.data, values.ctypes.data, values.nbytes)
+    return array
+
+
+def _set_samples(attr: Usd.Attribute, times: list[Usd.TimeCode], values: np.ndarray) -> None:
+    """Author ``values[i]`` at ``times[i]``: the first through USD, which creates the spec in
+    the edit target as USD would, the rest straight into that layer in one change block (USD's
+    change processing per ``Set`` costs as much as copying a 100k-point frame)."""
+    if not len(times):
+        return
+    attr.Set(vec3f_array(values[0]), times[0])
+    target = attr.GetStage().GetEditTarget()
+    layer, path = target.GetLayer(), target.MapToSpecPath(attr.GetPath())
+    with Sdf.ChangeBlock():
+        for time, value in zip(times[1:], values[1:], strict=True):
+            layer.SetTimeSample(path, time.GetValue(), vec3f_array(value))
+
+
 def _write_points(prim: Usd.Prim, cache: MeshCache) -> None:
     point_based = UsdGeom.PointBased(prim)
     times = _time_codes(cache.times)
-    points_attr = point_based.GetPointsAttr()
-    for time, points in zip(times, cache.points, strict=True):
-        points_attr.Set(Vt.Vec3fArray.FromNumpy(points), time)
+    _set_samples(point_based.GetPointsAttr(), times, cache.points)
     if cache.normals is not None:
-        normals_attr = point_based.GetNormalsAttr()
-        for time, normals in zip(times, cache.normals, strict=True):
-            normals_attr.Set(Vt.Vec3fArray.FromNumpy(normals), time)
+        _set_samples(point_based.GetNormalsAttr(), times, cache.normals)
     extent_attr = point_based.CreateExtentAttr()
+    if cache.mesh.kind == MESH:
+        _set_samples(extent_attr, times, cache.extents)
+        return
     for time, extent in zip(times, cache.extents, strict=True):
-        value = Vt.Vec3fArray.FromNumpy(extent)
-        if cache.mesh.kind != MESH:  # curves and points: widths count, as in the bake
-            value = UsdGeom.Boundable.ComputeExtentFromPlugins(point_based, time) or value
-        extent_attr.Set(value, time)
+        # curves and points: widths count, as in the bake (from the points authored above)
+        value = UsdGeom.Boundable.ComputeExtentFromPlugins(point_based, time)
+        extent_attr.Set(value or vec3f_array(extent), time)
 
 
 def _write_primvars(prim: Usd.Prim, cache: MeshCache) -> None:
