@@ -8,11 +8,15 @@ the same run, alternating, ``--repeat`` times each:
 Prints each median, its ratio to the anchor's and the median peak RSS of each. Before them it
 times one corrected bake with an empty compiled-kernel cache (``NUMBA_CACHE_DIR``, a fresh
 folder): the cold first run, compiling included; the timed runs then use that cache.
+``--only none`` times the anchor and the plain bake alone. volskin's modules are compiled
+first, as an installed package's are (under ``PYTHONDONTWRITEBYTECODE`` every run would
+otherwise compile them again, 0.1 s a process that usd-core's own modules never pay).
 """
 
 from __future__ import annotations
 
 import argparse
+import compileall
 import os
 import statistics
 import subprocess
@@ -50,7 +54,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--frames", type=int, default=48)
+    parser.add_argument("--only", choices=("none",), help="time the anchor and this bake only")
     args = parser.parse_args()
+    compileall.compile_dir(Path(__file__).resolve().parents[1] / "volskin_cli", quiet=1)
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
         source = write_character(folder / "big.usdc", Character(
@@ -63,21 +69,26 @@ def main() -> None:
         env = {**os.environ, "NUMBA_CACHE_DIR": str(folder / "kernels")}
         volskin = [sys.executable, "-m", "volskin_cli", "bake", str(source),
                    str(folder / "volskin.usdc"), "-q"]
-        cold, cold_rss = timed(volskin, env)
+        cold, cold_rss = timed(volskin, env) if args.only is None else (0.0, 0.0)
         commands = {"reference": [sys.executable, "-c", REFERENCE, str(source),
                                   str(folder / "reference.usdc")],
                     "none": [*volskin, "--method", "none"], "corrected": volskin}
+        if args.only is not None:
+            del commands["corrected"]
         runs: dict[str, list[tuple[float, float]]] = {k: [] for k in commands}
         for _ in range(args.repeat):
             for name, command in commands.items():
                 runs[name].append(timed(command, env))
-        (ref, ref_rss), (plain, plain_rss), (corrected, corrected_rss) = (
+        (ref, ref_rss), (plain, plain_rss), *rest = (
             (statistics.median(t for t, _ in runs[k]), statistics.median(m for _, m in runs[k]))
             for k in commands)
         print(f"UsdSkel.BakeSkinning + Export:     {ref:.3f} s (median of {args.repeat})  "
               f"peak RSS {ref_rss:.0f} MB")
         print(f"volskin bake --method none:        {plain:.3f} s  ratio {plain / ref:.2f}  "
               f"peak RSS {plain_rss:.0f} MB ({plain_rss / ref_rss:.2f}x)")
+        if not rest:
+            return
+        (corrected, corrected_rss), = rest
         print(f"volskin bake (default, corrected): {corrected:.3f} s  ratio "
               f"{corrected / ref:.2f}  peak RSS {corrected_rss:.0f} MB "
               f"({corrected_rss / ref_rss:.2f}x)")

@@ -8,6 +8,7 @@ which frames are baked together (farm chunks give identical frames).
 from __future__ import annotations
 
 import fnmatch
+import mmap
 import os
 import time
 from collections.abc import Callable, Iterable
@@ -614,6 +615,24 @@ class _Counter:
             self.progress(self.done, self.total)
 
 
+def frame_buffer(shape: tuple[int, ...]) -> np.ndarray:
+    """An uninitialised float32 array for every frame of a mesh, in small pages.
+
+    numpy asks the kernel for transparent huge pages on large arrays; where free huge pages
+    are short the kernel compacts memory at the first touch of each one, which made writing
+    a 100k-point bake's frames up to eight times slower (1.2 s against 0.15 s for 288 MB).
+    Frames are written and read once, in order, so huge pages save nothing here.
+    """
+    size = int(np.prod(shape)) * 4
+    if size == 0:
+        return np.empty(shape, np.float32)
+    try:
+        pages = mmap.mmap(-1, size)
+    except OSError:
+        raise MemoryError(f"cannot map {size} bytes for the baked frames") from None
+    return np.frombuffer(pages, np.float32).reshape(shape)
+
+
 def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
               step: Callable[[], None], *, source: Path | None = None,
               ) -> tuple[MeshCache, MeshReport]:
@@ -630,10 +649,9 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
     settings = options.settings
     skinner = NativeSkinner(mesh, settings.skinning_method(mesh.skinning_method))
     frames = len(mesh.times)
-    points = np.empty((frames, mesh.num_points, 3), np.float32)
+    points = frame_buffer((frames, mesh.num_points, 3))
     extents = np.empty((frames, 2, 3), np.float32)
-    normals = (None if mesh.normals is None
-               else np.empty((frames, len(mesh.normals), 3), np.float32))
+    normals = None if mesh.normals is None else frame_buffer((frames, len(mesh.normals), 3))
     follow = normals is not None and settings.normals == "follow" and (
         pre is not None or skinner.method == HYBRID)
     if follow:
