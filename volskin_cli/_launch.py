@@ -24,6 +24,9 @@ def _on_early_signal(signum, frame):  # noqa: ARG001 - signal handler signature
 def main() -> None:
     for signum in _EARLY:
         signal.signal(signum, _on_early_signal)
+    from ._memory import keep_freed_memory
+
+    keep_freed_memory()  # a process-wide allocator setting: the command line's to make
     from .cli import main as run
 
     run()

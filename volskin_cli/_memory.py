@@ -14,6 +14,7 @@ limit; elsewhere it is advisory.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import re
 from collections.abc import Iterator
@@ -80,3 +81,28 @@ def describe(limit: int | None) -> str:
         if limit >= _UNITS[unit]:
             return f"{limit / _UNITS[unit]:.3g} {unit}iB"
     return f"{limit} bytes"
+
+
+# glibc's mallopt parameters (malloc.h) and the values a bake wants.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_KEEP_FREE_TOP = 1 << 30
+_MAP_ABOVE = 32 << 20  # glibc's largest mmap threshold on 64-bit systems
+
+
+def keep_freed_memory() -> bool:
+    """Have glibc's malloc keep the memory a frame frees for the next frame; True if it did.
+
+    A corrected frame allocates some fifty arrays of 1 to 10 MB. By default glibc maps the
+    first ones fresh from the kernel and, in the frame threads' arenas, hands freed memory
+    straight back, so every frame faults its pages in again: 1.7 million page faults and
+    6 s of kernel time in a 480-frame, 100k-point bake on two threads (1.9 s on one), against
+    0.35 million and 2 s once freed memory is kept. The memory kept is one frame's working
+    set per thread, and the cap (:func:`capped`) still applies. A no-op where the C library
+    has no ``mallopt`` (macOS, Windows) or ignores it (musl).
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, _MAP_ABOVE) and mallopt(_M_TRIM_THRESHOLD,
+                                                                  _KEEP_FREE_TOP))

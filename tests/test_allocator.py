@@ -1,0 +1,51 @@
+"""The command line keeps freed memory for the next frame (glibc's malloc), so corrected frames
+on two threads stop faulting their temporaries' pages in afresh (README "Performance")."""
+
+from __future__ import annotations
+
+import platform
+import subprocess
+import sys
+
+import pytest
+
+# Two threads allocating and dropping arrays of 1 to 10 MB, as corrected frames do; prints the
+# page faults of a second round, after the first has warmed the allocator up.
+ROUNDS = """
+import resource, sys, threading
+import numpy as np
+if sys.argv[1] == "keep":
+    from volskin_cli._memory import keep_freed_memory
+    assert keep_freed_memory()
+
+def frames(seed):
+    rng = np.random.default_rng(seed)
+    for _ in range(30):
+        temporaries = [np.ones(int(n)) for n in rng.integers(100_000, 1_200_000, size=12)]
+        del temporaries
+
+def round_():
+    threads = [threading.Thread(target=frames, args=(seed,)) for seed in (1, 2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+
+round_()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+round_()
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def faults(mode: str) -> int:
+    result = subprocess.run([sys.executable, "-c", ROUNDS, mode], capture_output=True,
+                            text=True, check=True)
+    return int(result.stdout)
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
+def test_kept_memory_is_reused_instead_of_faulted_in_again():
+    kept, default = faults("keep"), faults("default")
+    assert kept * 5 < default, (kept, default)
+
