@@ -258,8 +258,8 @@ class JointPairs:
         n_joints = len(mesh.joint_names)
         if not slots or n_joints < 2:
             self._pairs = np.zeros((0, 2), np.int64)
-            self._pair_weight = np.zeros((len(idx), 0))
-            self._point_pair = np.zeros((len(idx), 0), np.int64)
+            self._entry_point = self._entry_pair = np.zeros(0, np.int64)
+            self._entry_weight = np.zeros(0)
             self._norm = np.zeros(len(idx))
             return
         a = np.stack([idx[:, k] for k, _ in slots], axis=1)
@@ -269,9 +269,13 @@ class JointPairs:
         lo, hi = np.minimum(a, b), np.maximum(a, b)
         unique, inverse = np.unique(np.where(valid, lo * n_joints + hi, 0), return_inverse=True)
         self._pairs = np.stack([unique // n_joints, unique % n_joints], axis=1)
-        self._point_pair = inverse.reshape(a.shape)
-        self._pair_weight = np.where(valid, weight, 0.0)
-        self._norm = self._pair_weight.sum(axis=1)
+        pair_weight = np.where(valid, weight, 0.0)
+        self._norm = pair_weight.sum(axis=1)
+        # Only the weighted (point, pair) entries, in point order: most slots are empty (a
+        # point of one bone has none), and a frame's average then reads a few percent of them.
+        point, slot = np.nonzero(pair_weight)
+        self._entry_point, self._entry_weight = point, pair_weight[point, slot]
+        self._entry_pair = inverse.reshape(a.shape)[point, slot]
         first, second = self._pairs[:, 0], self._pairs[:, 1]
         self._bone = _unit(positions[second] - positions[first])
 
@@ -305,8 +309,8 @@ class JointPairs:
         return u @ vt  # the rotation part of each joint's motion, scale removed
 
     def _average(self, per_pair: np.ndarray) -> np.ndarray:
-        # np.take: several times faster than fancy indexing for this gather, the same values.
-        mixed = np.einsum("vp,vp->v", self._pair_weight, np.take(per_pair, self._point_pair))
+        mixed = np.bincount(self._entry_point, weights=self._entry_weight
+                            * per_pair[self._entry_pair], minlength=len(self._norm))
         return np.divide(mixed, self._norm, out=np.zeros_like(mixed), where=self._norm > 0)
 
     def twist(self, frame: int) -> np.ndarray:
