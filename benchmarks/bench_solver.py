@@ -72,6 +72,21 @@ def pose(binds: np.ndarray, parents: np.ndarray, angle: float) -> np.ndarray:
     return np.linalg.inv(binds) @ world
 
 
+def joint_bends(rig: tuple, poses: np.ndarray) -> list[np.ndarray]:
+    """Each pose's (J, 2, 3) joint bends, as the bake passes them (``JointPairs.bends``)."""
+    points, counts, indices, idx, w, binds, parents = rig
+    identity = np.tile(np.eye(4), (len(poses), 1, 1))
+    mesh = SkinnedMesh(
+        prim_path="/tube", kind=MESH, rest_points=points.astype(np.float32),
+        face_vertex_counts=counts, face_vertex_indices=indices,
+        joint_names=tuple(f"joint{j}" for j in range(len(binds))), joint_parents=parents,
+        joint_indices=idx, joint_weights=w, joint_bind_xforms=binds, skinning_method=LINEAR,
+        times=np.arange(len(poses), dtype=np.float64), skinning_xforms=poses,
+        geom_bind=identity, skel_to_mesh=identity, root_motion=poses[:, 0])
+    pairs = JointPairs(mesh)
+    return [pairs.bends(frame) for frame in range(len(poses))]
+
+
 def skin_native(points, idx, w, xforms) -> tuple[np.ndarray, float]:
     """``UsdSkel.SkinPoints`` (classic linear) in place on a float32 copy; returns points, secs."""
     pts = Vt.Vec3fArray.FromNumpy(points.astype(np.float32))
@@ -101,15 +116,7 @@ def main() -> None:
     print(f"precompute: {time.perf_counter() - start:.3f} s, {pre.num_regions} regions")
 
     poses = np.stack([pose(binds, parents, 0.05 + 0.04 * frame) for frame in range(args.frames)])
-    identity = np.tile(np.eye(4), (args.frames, 1, 1))
-    mesh = SkinnedMesh(
-        prim_path="/tube", kind=MESH, rest_points=points.astype(np.float32),
-        face_vertex_counts=counts, face_vertex_indices=indices, joint_names=names,
-        joint_parents=parents, joint_indices=idx, joint_weights=w, joint_bind_xforms=binds,
-        skinning_method=LINEAR, times=np.arange(args.frames, dtype=np.float64),
-        skinning_xforms=poses, geom_bind=identity, skel_to_mesh=identity,
-        root_motion=poses[:, 0])
-    bends = [JointPairs(mesh).bends(frame) for frame in range(args.frames)]
+    bends = joint_bends((points, counts, indices, idx, w, binds, parents), poses)
     ratios, frames = [], []
     options = SolveOptions()
     for frame in range(args.frames):

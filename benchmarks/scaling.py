@@ -5,8 +5,9 @@ frame times one native ``UsdSkel.SkinPoints`` pass and the default correction (b
 ``--repeat``), and the wall time per frame when frames are corrected on one and on two
 threads, as the bake does. Then measures this machine's memory bandwidth (a numpy copy of a
 256 MB array, best of 5) and estimates the floor of one corrected frame: the bytes the frame's
-passes over the units and sparse products touch at least (counted by wrapping them; the
-numpy array operations between them are left out), over that bandwidth.
+passes (over the units, and the contact hold's crowding grid) and sparse products touch at
+least (counted by wrapping them; the numpy array operations between them are left out), over
+that bandwidth. The frames are corrected with their joints' bends, as a bake does.
 
 Run: ``python benchmarks/scaling.py [--points 25000,50000,100000,200000] [--out docs/scaling.png]``.
 """
@@ -23,7 +24,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_solver import pose, skin_native, tube  # noqa: E402
+from bench_solver import joint_bends, pose, skin_native, tube  # noqa: E402
 
 from volskin_cli import solver, volume  # noqa: E402
 from volskin_cli.options import SolveOptions  # noqa: E402
@@ -45,13 +46,16 @@ def _timed(work) -> float:
     return time.perf_counter() - start
 
 
-def count_passes(pre, points: np.ndarray, options: SolveOptions) -> tuple[int, int, int]:
-    """Passes over the units (volumes, cubics) and sparse products one correction makes, and
-    the bytes they touch at least: every operand and result read or written once (float64,
-    intp corner indices, int32 matrix indices)."""
+def count_passes(pre, points: np.ndarray, bends: np.ndarray, options: SolveOptions
+                 ) -> tuple[int, int, int]:
+    """Passes over the units (volumes, cubics, the crowding grid) and sparse products (one per
+    row and blend pass) one correction makes, and the bytes they touch at least: every
+    operand and result read or written once (float64, intp corner indices, int32 matrix
+    indices)."""
     counts = [0, 0, 0]
     caps_class = volume.CappedVolumes
-    passes, cubics, rows = caps_class.pass_volumes, caps_class.cubics, volume.sparse_rows
+    passes, cubics = caps_class.pass_volumes, caps_class.cubics
+    rows, blends, crowding = volume.sparse_rows, solver.blend_with_neighbours, solver.crowding
 
     def counted_pass(self, *args, **kwargs):
         counts[0] += 1
@@ -65,18 +69,33 @@ def count_passes(pre, points: np.ndarray, options: SolveOptions) -> tuple[int, i
 
     def counted_rows(matrix, x, out=None):
         counts[1] += 1
-        counts[2] += (matrix.nnz * (8 + 4) + matrix.shape[0] * 4 + x.nbytes
-                      + 3 * matrix.shape[0] * 8)
+        counts[2] += _product_bytes(matrix, x.nbytes, 3 * matrix.shape[0] * 8)
         return rows(matrix, x, out)
 
+    def counted_blends(matrix, x, times):
+        counts[1] += times * (x.shape[0] if x.ndim == 2 else 1)
+        counts[2] += times * _product_bytes(matrix, x.nbytes, x.nbytes)
+        return blends(matrix, x, times)
+
+    def counted_crowding(rest, now, weight, cell):
+        counts[0] += 1
+        counts[2] += rest.nbytes + now.nbytes + 2 * weight.nbytes  # read, and the result
+        return crowding(rest, now, weight, cell)
+
     caps_class.pass_volumes, caps_class.cubics = counted_pass, counted_cubics
-    volume.sparse_rows = solver.sparse_rows = counted_rows
+    volume.sparse_rows = counted_rows
+    solver.blend_with_neighbours, solver.crowding = counted_blends, counted_crowding
     try:
-        correct_frame(pre, points, options=options)
+        correct_frame(pre, points, options=options, joint_bends=bends)
     finally:
         caps_class.pass_volumes, caps_class.cubics = passes, cubics
-        volume.sparse_rows = solver.sparse_rows = rows
+        volume.sparse_rows = rows
+        solver.blend_with_neighbours, solver.crowding = blends, crowding
     return counts[0], counts[1], counts[2]
+
+
+def _product_bytes(matrix, read: int, written: int) -> int:
+    return matrix.nnz * (8 + 4) + matrix.shape[0] * 4 + read + written
 
 
 def _ext_bytes(caps: volume.CappedVolumes) -> int:
@@ -106,24 +125,29 @@ def main() -> None:
                            joint_names=tuple(f"joint{j}" for j in range(20)),
                            joint_bind_xforms=binds, joint_parents=parents)
         precompute = time.perf_counter() - start
+        poses = np.stack([pose(binds, parents, 0.15 + 0.1 * frame)
+                          for frame in range(args.frames)])
+        bends = joint_bends((points, counts, indices, idx, w, binds, parents), poses)
         frames, native, single = [], [], []
+
+        def correct(frame, m=pre):
+            return correct_frame(m, frame[0], options=options, joint_bends=frame[1])
+
         for frame in range(args.frames):
-            xforms = pose(binds, parents, 0.15 + 0.1 * frame)
-            skinned, seconds = min((skin_native(points, idx, w, xforms)
+            skinned, seconds = min((skin_native(points, idx, w, poses[frame])
                                     for _ in range(args.repeat)), key=lambda r: r[1])
-            frames.append(skinned)
+            frames.append((skinned, bends[frame]))
             native.append(seconds)
-            correct_frame(pre, skinned, options=options)  # first use builds the shells
-            single.append(min(_timed(lambda p=skinned, m=pre: correct_frame(m, p, options=options))
+            correct(frames[-1])  # first use builds the shells
+            single.append(min(_timed(lambda f=frames[-1]: correct(f))
                               for _ in range(args.repeat)))
         wall = {}
         for workers in (1, 2):
             with ThreadPoolExecutor(max_workers=workers) as pool:
                 start = time.perf_counter()
-                list(pool.map(lambda p, m=pre: correct_frame(m, p, options=options),
-                              frames * 4))
+                list(pool.map(correct, frames * 4))
                 wall[workers] = (time.perf_counter() - start) / (4 * len(frames))
-        passes, products, touched = count_passes(pre, frames[-1], options)
+        passes, products, touched = count_passes(pre, *frames[-1], options)
         rows.append({"points": len(points), "precompute": precompute,
                      "native": float(np.median(native)), "correction": float(np.median(single)),
                      "wall1": wall[1], "wall2": wall[2], "passes": passes,
@@ -131,7 +155,7 @@ def main() -> None:
     speed = bandwidth()
     print(f"memory bandwidth (numpy copy of 256 MB, read + write): {speed / 1e9:.1f} GB/s\n")
     print("| points | precompute s | SkinPoints ms | correction ms (1 thread) | × SkinPoints "
-          "| wall ms/frame, 1 thread | 2 threads | volume passes | sparse products "
+          "| wall ms/frame, 1 thread | 2 threads | passes | sparse products "
           "| bytes touched MB | floor ms |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:

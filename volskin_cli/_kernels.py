@@ -156,18 +156,10 @@ def csr_blends(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.
     source, target = x, spare
     for _ in range(passes):
         if x.shape[0] == 3:  # a field: one sweep over the matrix for its three rows
-            for i in range(len(indptr) - 1):
-                s0 = 0.0
-                s1 = 0.0
-                s2 = 0.0
-                for j in range(indptr[i], indptr[i + 1]):
-                    w, col = data[j], indices[j]
-                    s0 += w * source[0, col]
-                    s1 += w * source[1, col]
-                    s2 += w * source[2, col]
-                target[0, i] = 0.5 * source[0, i] + 0.5 * s0
-                target[1, i] = 0.5 * source[1, i] + 0.5 * s1
-                target[2, i] = 0.5 * source[2, i] + 0.5 * s2
+            csr_rows(indptr, indices, data, source, target)
+            for k in range(3):
+                for i in range(target.shape[1]):
+                    target[k, i] = 0.5 * source[k, i] + 0.5 * target[k, i]
         else:
             for k in range(x.shape[0]):
                 row, out = source[k], target[k]
