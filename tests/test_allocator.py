@@ -47,5 +47,6 @@ def faults(mode: str) -> int:
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
 def test_kept_memory_is_reused_instead_of_faulted_in_again():
     kept, default = faults("keep"), faults("default")
-    assert kept * 5 < default, (kept, default)
+    # Kept: a few thousand faults; not kept: tens of thousands (3.7x to 80x measured, under load).
+    assert kept * 2 < default, (kept, default)
 

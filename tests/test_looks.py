@@ -54,6 +54,20 @@ def test_twist_weight_is_one_for_a_twist_and_zero_for_a_bend():
     assert np.abs(JointPairs(elbow).twist(len(elbow.times) - 1)).max() < 1e-6
 
 
+def test_twist_is_float_zero_where_no_pair_of_influences_has_weight():
+    """Every point skinned to one joint, though two slots are listed: no weighted pair, so
+    no twist anywhere (and floats, as the hybrid blend needs)."""
+    import dataclasses
+
+    elbow = mesh_of(SAMPLES / "elbow.usda")
+    weights = elbow.joint_weights.copy()
+    weights[:, 1:] = 0.0
+    weights[:, 0] = 1.0
+    single = dataclasses.replace(elbow, joint_weights=weights)
+    twist = JointPairs(single).twist(len(single.times) - 1)
+    assert twist.dtype == np.float64 and not twist.any()
+
+
 def test_hybrid_is_linear_blending_bit_for_bit_where_nothing_twists():
     elbow = mesh_of(SAMPLES / "elbow.usda")
     hybrid, linear = NativeSkinner(elbow, HYBRID), NativeSkinner(elbow, LINEAR)

@@ -311,7 +311,8 @@ class JointPairs:
     def _average(self, per_pair: np.ndarray) -> np.ndarray:
         mixed = np.bincount(self._entry_point, weights=self._entry_weight
                             * per_pair[self._entry_pair], minlength=len(self._norm))
-        return np.divide(mixed, self._norm, out=np.zeros_like(mixed), where=self._norm > 0)
+        # (np.bincount of no entries gives integers: a mesh whose pairs all have zero weight)
+        return np.divide(mixed, self._norm, out=np.zeros(len(self._norm)), where=self._norm > 0)
 
     def twist(self, frame: int) -> np.ndarray:
         """(V,) float64 twist weight of every point at ``frame``."""
