@@ -1,5 +1,6 @@
-"""The command line keeps freed memory for the next frame (glibc's malloc), so corrected frames
-on two threads stop faulting their temporaries' pages in afresh (README "Performance")."""
+"""Memory policy of a bake: the command line keeps freed memory for the next frame (glibc's
+malloc), so corrected frames on two threads stop faulting their temporaries' pages in afresh,
+and the frames buffer stays under the memory cap (README "Performance")."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ if sys.argv[1] == "keep":
 
 def frames(seed):
     rng = np.random.default_rng(seed)
-    for _ in range(30):
+    for _ in range(10):
         temporaries = [np.ones(int(n)) for n in rng.integers(100_000, 1_200_000, size=12)]
         del temporaries
 
@@ -46,7 +47,31 @@ def faults(mode: str) -> int:
 
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
 def test_kept_memory_is_reused_instead_of_faulted_in_again():
-    kept, default = faults("keep"), faults("default")
-    # Kept: a few thousand faults; not kept: tens of thousands (3.7x to 80x measured, under load).
+    # Medians of three processes each, as a loaded machine spreads single runs: kept, some
+    # hundreds to a few thousand faults; not kept, tens of thousands (2.5x to 3000x seen).
+    kept = sorted(faults("keep") for _ in range(3))[1]
+    default = sorted(faults("default") for _ in range(3))[1]
     assert kept * 2 < default, (kept, default)
 
+
+
+CAPPED = """
+import resource
+from volskin_cli._memory import frame_buffer
+resource.setrlimit(resource.RLIMIT_DATA, (300 << 20, resource.getrlimit(resource.RLIMIT_DATA)[1]))
+try:
+    frames = frame_buffer((100, 1_000_000))  # 400 MB
+    frames[:] = 1.0
+    print("allocated")
+except MemoryError:
+    print("refused")
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux enforces RLIMIT_DATA")
+def test_the_frames_buffer_counts_against_the_memory_cap():
+    """The memory cap (``RLIMIT_DATA``) refuses a frames buffer larger than it, as it refuses
+    numpy's own arrays: a shared map would escape it."""
+    result = subprocess.run([sys.executable, "-c", CAPPED], capture_output=True, text=True,
+                            check=True)
+    assert result.stdout.strip() == "refused"

@@ -14,6 +14,7 @@ import pytest
 import scipy.sparse as sp
 
 from volskin_cli import _kernels
+from volskin_cli.volume import unsigned
 
 PACKAGE = Path(__file__).resolve().parents[1] / "volskin_cli"
 
@@ -28,12 +29,13 @@ def test_pairwise_sum_is_numpys(n):
     assert out[1] == np.add.reduceat(values[2:], [0])[0] and out[0] == 0.0
 
 
-def test_csr_rows_are_scipys_products():
+@pytest.mark.parametrize("view", [np.asarray, unsigned])
+def test_csr_rows_are_scipys_products(view):
     rng = np.random.default_rng(1)
     matrix = sp.random(300, 500, density=0.02, random_state=2, format="csr")
     x = rng.normal(size=(3, 500))
     out = np.empty((3, 300))
-    _kernels.csr_rows(matrix.indptr, matrix.indices, matrix.data, x, out)
+    _kernels.csr_rows(view(matrix.indptr), view(matrix.indices), matrix.data, x, out)
     for k in range(3):
         assert np.array_equal(out[k], matrix @ x[k])
 
@@ -56,14 +58,16 @@ def test_neighbour_blends_are_numpys_over_scipys_products(passes, shape):
         blend_with_neighbours(matrix.tocsc(), x, passes)
 
 
-def test_unit_pass_is_the_cross_product_formula():
-    """``a · ((c − a) × (d − b))`` and the two triangles' doubled normals, against np.cross."""
+@pytest.mark.parametrize("view", [np.asarray, unsigned])
+def test_unit_pass_is_the_cross_product_formula(view):
+    """``a · ((c − a) × (d − b))`` and the two triangles' doubled normals, against np.cross,
+    with signed indices and with the unsigned views the callers pass."""
     rng = np.random.default_rng(3)
     ext = rng.normal(size=(3, 40))
     units = np.ascontiguousarray(rng.integers(0, 40, size=(4, 25)), dtype=np.intp)
     det, normals = np.empty(25), np.empty((3, 75))
     labels, held = rng.integers(0, 3, size=20), np.zeros(3)
-    _kernels.unit_pass(ext, units, det, normals, True, labels, held)
+    _kernels.unit_pass(ext, view(units), det, normals, True, view(labels), held)
     assert np.array_equal(held, np.bincount(labels, weights=det[:20], minlength=3))
     a, b, c, d = (ext[:, units[k]].T for k in range(4))
     total = np.cross(c - a, d - b)
@@ -75,12 +79,13 @@ def test_unit_pass_is_the_cross_product_formula():
                                atol=1e-13)
 
 
-def test_grouped_cubics_are_the_bincount_of_the_units_cubics():
+@pytest.mark.parametrize("view", [np.asarray, unsigned])
+def test_grouped_cubics_are_the_bincount_of_the_units_cubics(view):
     """The shells' cubics summed in the loop equal the per-unit cubics summed by np.bincount,
     and each unit's cubic is its volume share along the field at three other scales."""
     rng = np.random.default_rng(6)
     ext, field = rng.normal(size=(3, 40)), rng.normal(size=(3, 40))
-    units = np.ascontiguousarray(rng.integers(0, 40, size=(4, 25)), dtype=np.intp)
+    units = view(np.ascontiguousarray(rng.integers(0, 40, size=(4, 25)), dtype=np.intp))
     coef = np.empty((4, 25))
     none = np.empty(0, np.int64)
     _kernels.unit_cubic(ext, field, units, coef, none, np.empty((4, 0)))
@@ -90,7 +95,7 @@ def test_grouped_cubics_are_the_bincount_of_the_units_cubics():
                            np.empty(0))
         np.testing.assert_allclose(coef.T @ scale ** np.arange(4), det, rtol=1e-12, atol=1e-12)
     labels, grouped = rng.integers(0, 3, size=20), np.zeros((4, 3))
-    _kernels.unit_cubic(ext, field, units, np.empty((4, 0)), labels, grouped)
+    _kernels.unit_cubic(ext, field, units, np.empty((4, 0)), view(labels), grouped)
     for k in range(4):
         assert np.array_equal(grouped[k], np.bincount(labels, weights=coef[k, :20], minlength=3))
 

@@ -377,6 +377,15 @@ def test_a_singular_system_leaves_the_frame_as_skinned_and_says_why(direction, m
     assert len(diag.uncorrected) == 3
 
 
+@pytest.mark.parametrize("shape", [(1, 2, 3), (2, 3), (2, 3, 3)])
+def test_joint_bends_of_the_wrong_shape_are_refused(shape):
+    """The bend squeeze's compiled loop reads no bounds: a bends array that does not cover
+    every zone's joint and side is a ValueError, not a read past its end."""
+    case = bent(16, 24, angle=2.0)
+    with pytest.raises(ValueError, match="joint_bends"):
+        correct_frame(case.prepare(), case.skinned, joint_bends=np.zeros(shape))
+
+
 def test_the_inside_of_a_bend_takes_no_volume():
     """A 2-bone tube along +y bends by 2 rad about +z at its joint (y = 2): the bend's inside
     is the sum of the two unit bones leaving the joint, brought back to bind time on each side.

@@ -8,7 +8,6 @@ which frames are baked together (farm chunks give identical frames).
 from __future__ import annotations
 
 import fnmatch
-import mmap
 import os
 import time
 from collections.abc import Callable, Iterable
@@ -21,7 +20,7 @@ import numpy as np
 
 from ._atomic import atomic_outputs
 from ._memory import MINIMUM as MINIMUM_MEMORY_CAP
-from ._memory import capped, describe
+from ._memory import capped, describe, frame_buffer
 from .config import Settings
 from .errors import (
     InputError,
@@ -613,24 +612,6 @@ class _Counter:
         self.done += 1
         if self.progress is not None:
             self.progress(self.done, self.total)
-
-
-def frame_buffer(shape: tuple[int, ...]) -> np.ndarray:
-    """An uninitialised float32 array for every frame of a mesh, in small pages.
-
-    numpy asks the kernel for transparent huge pages on large arrays; where free huge pages
-    are short the kernel compacts memory at the first touch of each one, which made writing
-    a 100k-point bake's frames up to eight times slower (1.2 s against 0.15 s for 288 MB).
-    Frames are written and read once, in order, so huge pages save nothing here.
-    """
-    size = int(np.prod(shape)) * 4
-    if size == 0:
-        return np.empty(shape, np.float32)
-    try:
-        pages = mmap.mmap(-1, size)
-    except OSError:
-        raise MemoryError(f"cannot map {size} bytes for the baked frames") from None
-    return np.frombuffer(pages, np.float32).reshape(shape)
 
 
 def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,

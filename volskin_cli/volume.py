@@ -127,6 +127,7 @@ def _runs(sorted_bins: np.ndarray, offset: int = 0) -> tuple[np.ndarray, np.ndar
 _NO_NORMALS = np.empty((3, 0))
 _NO_CUBICS = np.empty((4, 0))
 _NO_LABELS = np.empty(0, np.int64)
+_NO_LABELS.flags.writeable = False  # as the shells' labels are: one compiled signature
 
 
 def unsigned(indices: np.ndarray) -> np.ndarray:
@@ -150,7 +151,8 @@ def sparse_rows(matrix: sp.csr_matrix, x: np.ndarray, out: np.ndarray | None = N
 
 def blend_with_neighbours(matrix: sp.csr_matrix, x: np.ndarray, passes: int) -> np.ndarray:
     """``x ← ½ x + ½ matrix @ x``, ``passes`` times, for each row of ``x`` ((k, n) or (n,)),
-    into a new array: one compiled loop per pass and row, bit for bit the numpy form."""
+    into a new array, bit for bit the numpy form: one compiled sweep of the matrix per pass
+    (for all three rows of a field) or per pass and row."""
     if matrix.format != "csr":  # the kernel reads indptr as rows: a CSC matrix would give Aᵀx
         raise TypeError(f"blend_with_neighbours needs a CSR matrix, not {matrix.format}")
     out = np.array(x, np.float64, ndmin=2, order="C")
@@ -360,6 +362,8 @@ class CappedVolumes:
         """
         det = np.empty(self.num_units)
         labels, count = groups if groups is not None else (_NO_LABELS, 0)
+        if len(labels) > self.num_input_units:  # the kernel reads no bounds
+            raise ValueError(f"groups: {len(labels)} labels for {self.num_input_units} units")
         held = np.zeros(count)
         _kernels.unit_pass(ext, unsigned(self.units), det,
                            _NO_NORMALS if normals is None else normals, normals is not None,
@@ -380,6 +384,8 @@ class CappedVolumes:
         ``groups`` (:meth:`pass_volumes`) the uncapped cubics of the groups instead (4, count)."""
         if groups is not None:
             labels, count = groups
+            if len(labels) > self.num_input_units:  # the kernel reads no bounds
+                raise ValueError(f"groups: {len(labels)} labels for {self.num_input_units} units")
             out = np.zeros((4, count))
             if not len(labels):
                 return out

@@ -284,6 +284,8 @@ def vec3f_array(values: np.ndarray) -> Vt.Vec3fArray:
     copy), while a new VtArray owns its storage alone, so the bytes go in with one memmove."""
     values = np.ascontiguousarray(values, np.float32).reshape(-1, 3)
     array = Vt.Vec3fArray(len(values))
+    # numpy sees the array's buffer as read-only; writing it is safe only because the array
+    # is new and its storage shared with no other VtArray (the test checks the bytes).
     if len(values):
         ctypes.memmove(np.asarray(array).ctypes.data, values.ctypes.data, values.nbytes)
     return array
@@ -292,7 +294,8 @@ def vec3f_array(values: np.ndarray) -> Vt.Vec3fArray:
 def _set_samples(attr: Usd.Attribute, times: list[Usd.TimeCode], values: np.ndarray) -> None:
     """Author ``values[i]`` at ``times[i]``: the first through USD, which creates the spec in
     the edit target as USD would, the rest straight into that layer in one change block (USD's
-    change processing per ``Set`` costs as much as copying a 100k-point frame)."""
+    change processing per ``Set`` costs as much as copying a 100k-point frame). The times go
+    in unmapped: right for the cache layer, the root layer, which has no time offset."""
     if not len(times):
         return
     attr.Set(vec3f_array(values[0]), times[0])
