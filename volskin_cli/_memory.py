@@ -9,6 +9,9 @@ into a ``MemoryError``. The limit is held only while files are decoded or writte
 loaded with scipy for the solve, retries a failed allocation forever, so the numerical phase
 must never run under it (its arrays are bounded by the frame cap instead). Linux enforces the
 limit; elsewhere it is advisory.
+
+Also here, the bake's other memory policy: the frames buffer (small pages, under the cap) and
+the allocator setting that keeps a frame's freed temporaries for the next frame.
 """
 
 from __future__ import annotations
