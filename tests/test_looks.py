@@ -7,6 +7,8 @@ it trusts volskin's own measures.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import KHRONOS, SAMPLES, USD_WG
@@ -57,8 +59,6 @@ def test_twist_weight_is_one_for_a_twist_and_zero_for_a_bend():
 def test_twist_is_float_zero_where_no_pair_of_influences_has_weight():
     """Every point skinned to one joint, though two slots are listed: no weighted pair, so
     no twist anywhere (and floats, as the hybrid blend needs)."""
-    import dataclasses
-
     elbow = mesh_of(SAMPLES / "elbow.usda")
     weights = elbow.joint_weights.copy()
     weights[:, 1:] = 0.0
@@ -75,12 +75,19 @@ def test_hybrid_is_linear_blending_bit_for_bit_where_nothing_twists():
         np.testing.assert_array_equal(hybrid.skin_points(frame), linear.skin_points(frame))
 
 
-@pytest.mark.parametrize("source", [SAMPLES / "candy_wrapper.usda", KHRONOS / "CesiumMan.gltf"])
-def test_hybrid_is_the_twist_weighted_blend_of_usdskels_two_kernels(source):
+@pytest.mark.parametrize("source, shapes", [(SAMPLES / "candy_wrapper.usda", False),
+                                            (SAMPLES / "candy_wrapper.usda", True),
+                                            (KHRONOS / "CesiumMan.gltf", False)])
+def test_hybrid_is_the_twist_weighted_blend_of_usdskels_two_kernels(source, shapes):
     """Where points twist the hybrid is ``l + β (d − l)`` of UsdSkel's linear and dual-quaternion
     kernels run over the whole mesh, bit for bit, whether few points twist (the candy wrapper:
-    a fifth, skinned on their own) or most (CesiumMan)."""
+    a fifth, skinned on their own) or most (CesiumMan), and when blend shapes move the points
+    before skinning (``posed_rest_points``, a different rest shape every frame)."""
     mesh = mesh_of(source)
+    if shapes:
+        wave = np.sin(np.arange(len(mesh.times))[:, None, None] * 0.3
+                      + mesh.rest_points[None] * 2.0).astype(np.float32)
+        mesh = dataclasses.replace(mesh, posed_rest_points=mesh.rest_points[None] + 0.05 * wave)
     hybrid, pairs = NativeSkinner(mesh, HYBRID), JointPairs(mesh)
     linear, dual = NativeSkinner(mesh, LINEAR), NativeSkinner(mesh, DUAL_QUATERNION)
     shares = []
