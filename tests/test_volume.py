@@ -207,3 +207,20 @@ def test_region_volumes_along_a_field_are_the_cubics():
     for step in (-1.5, 0.4, 2.0):
         want = meshgen.reference_region_volumes(mesh.points + step * field, mesh, face_regions, 3)
         np.testing.assert_allclose(np.polyval(cubics[::-1], step), want, rtol=1e-12)
+
+
+@pytest.mark.parametrize("labels, count", [([0, 1, 2, 0], 2), ([0, -1], 2), (list(range(13)), 2)])
+def test_group_labels_a_compiled_sum_cannot_hold_are_refused(labels, count):
+    """Sums by shell are taken in the compiled passes, which read no bounds: a label outside
+    ``[0, count)`` or more labels than units is a ValueError, for volumes and cubics alike.
+    The box's shell volume by one valid label is its closed-form volume."""
+    mesh = meshgen.box((2.0, 3.0, 4.0))
+    tris = triangles(mesh)
+    caps = CappedVolumes.build(tris, np.zeros(len(tris), np.int64), 1, len(mesh.points))
+    ext = caps.centred(np.asarray(mesh.points, np.float64))
+    for pass_ in (lambda g: caps.pass_volumes(ext, None, g),
+                  lambda g: caps.cubics(ext, np.zeros_like(ext), g)):
+        with pytest.raises(ValueError, match="groups"):
+            pass_((np.array(labels, np.int64), count))
+    _, held = caps.pass_volumes(ext, None, (np.zeros(caps.num_input_units, np.int64), 1))
+    assert held[0] == pytest.approx(24.0, rel=1e-12)

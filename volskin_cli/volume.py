@@ -361,9 +361,7 @@ class CappedVolumes:
         group of input units (a closed piece of the mesh needs no caps).
         """
         det = np.empty(self.num_units)
-        labels, count = groups if groups is not None else (_NO_LABELS, 0)
-        if len(labels) > self.num_input_units:  # the kernel reads no bounds
-            raise ValueError(f"groups: {len(labels)} labels for {self.num_input_units} units")
+        labels, count = self._checked(groups) if groups is not None else (_NO_LABELS, 0)
         held = np.zeros(count)
         _kernels.unit_pass(ext, unsigned(self.units), det,
                            _NO_NORMALS if normals is None else normals, normals is not None,
@@ -377,15 +375,23 @@ class CappedVolumes:
             return vols
         return vols, held / 6.0
 
+    def _checked(self, groups: tuple[np.ndarray, int]) -> tuple[np.ndarray, int]:
+        """``groups`` refused unless every label is an input unit's and in ``[0, count)``: the
+        compiled loops that sum by label read and write no bounds."""
+        labels, count = groups
+        if len(labels) > self.num_input_units:
+            raise ValueError(f"groups: {len(labels)} labels for {self.num_input_units} units")
+        if len(labels) and not (labels.min() >= 0 and labels.max() < count):
+            raise ValueError(f"groups: labels outside [0, {count})")
+        return labels, count
+
     def cubics(self, ext: np.ndarray, field: np.ndarray,
                groups: tuple[np.ndarray, int] | None = None) -> np.ndarray:
         """(4, R): each region's volume at ``ext + λ field`` is ``Σ_k out[k] λ^k`` (both (3, V + C),
         centred and extended; V is trilinear, so a step along a fixed field is cubic). With
         ``groups`` (:meth:`pass_volumes`) the uncapped cubics of the groups instead (4, count)."""
         if groups is not None:
-            labels, count = groups
-            if len(labels) > self.num_input_units:  # the kernel reads no bounds
-                raise ValueError(f"groups: {len(labels)} labels for {self.num_input_units} units")
+            labels, count = self._checked(groups)
             out = np.zeros((4, count))
             if not len(labels):
                 return out
