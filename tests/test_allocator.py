@@ -75,3 +75,49 @@ def test_the_frames_buffer_counts_against_the_memory_cap():
     result = subprocess.run([sys.executable, "-c", CAPPED], capture_output=True, text=True,
                             check=True)
     assert result.stdout.strip() == "refused"
+
+
+# Runs the command line's entry point (or, as the control, the click command alone) on
+# ``--help``, then asks glibc what happens to an 8 MB block: mapped on its own (mallinfo2's
+# hblkhd) or taken from the heap, and whether the heap still holds it once it is freed.
+ENTRY = """
+import ctypes, sys
+class Info(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks",
+                "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+libc = ctypes.CDLL(None)
+libc.mallinfo2.restype = Info
+libc.malloc.restype = ctypes.c_void_p
+libc.free.argtypes = [ctypes.c_void_p]
+if sys.argv[1] == "entry point":
+    from volskin_cli._launch import main
+else:
+    from volskin_cli.cli import main
+sys.argv = ["volskin", "--help"]
+try:
+    main()
+except SystemExit:
+    pass
+SIZE = 8 << 20
+before = libc.mallinfo2()
+block = libc.malloc(SIZE)
+mapped = libc.mallinfo2().hblkhd - before.hblkhd >= SIZE
+libc.free(block)
+kept = libc.mallinfo2().fordblks >= SIZE  # the heap's free bytes: the block, not trimmed
+print(mapped, kept, file=sys.stderr)
+"""
+
+
+def _block_fate(how: str) -> str:
+    result = subprocess.run([sys.executable, "-c", ENTRY, how], capture_output=True,
+                            text=True, check=True)
+    return result.stderr.strip()
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
+def test_the_volskin_entry_point_keeps_freed_memory():
+    """``volskin`` (``_launch.main``) sets glibc's thresholds before the command runs: a frame-
+    sized block then comes from the heap and stays there once freed, where glibc's defaults
+    (the click command run directly, as the control) map it on its own and unmap it."""
+    assert _block_fate("entry point") == "False True"
+    assert _block_fate("control").startswith("True")
