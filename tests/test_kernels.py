@@ -3,6 +3,7 @@ works from a read-only install (issue 12)."""
 
 from __future__ import annotations
 
+import ast
 import os
 import shutil
 import subprocess
@@ -29,13 +30,12 @@ def test_pairwise_sum_is_numpys(n):
     assert out[1] == np.add.reduceat(values[2:], [0])[0] and out[0] == 0.0
 
 
-@pytest.mark.parametrize("view", [np.asarray, unsigned])
-def test_csr_rows_are_scipys_products(view):
+def test_csr_rows_are_scipys_products():
     rng = np.random.default_rng(1)
     matrix = sp.random(300, 500, density=0.02, random_state=2, format="csr")
     x = rng.normal(size=(3, 500))
     out = np.empty((3, 300))
-    _kernels.csr_rows(view(matrix.indptr), view(matrix.indices), matrix.data, x, out)
+    _kernels.csr_rows(unsigned(matrix.indptr), unsigned(matrix.indices), matrix.data, *x, *out)
     for k in range(3):
         assert np.array_equal(out[k], matrix @ x[k])
 
@@ -58,16 +58,15 @@ def test_neighbour_blends_are_numpys_over_scipys_products(passes, shape):
         blend_with_neighbours(matrix.tocsc(), x, passes)
 
 
-@pytest.mark.parametrize("view", [np.asarray, unsigned])
-def test_unit_pass_is_the_cross_product_formula(view):
+def test_unit_pass_is_the_cross_product_formula():
     """``a · ((c − a) × (d − b))`` and the two triangles' doubled normals, against np.cross,
-    with signed indices and with the unsigned views the callers pass."""
+    through the unsigned views the callers pass (the signature a bake compiles)."""
     rng = np.random.default_rng(3)
     ext = rng.normal(size=(3, 40))
     units = np.ascontiguousarray(rng.integers(0, 40, size=(4, 25)), dtype=np.intp)
     det, normals = np.empty(25), np.empty((3, 75))
     labels, held = rng.integers(0, 3, size=20), np.zeros(3)
-    _kernels.unit_pass(ext, view(units), det, normals, True, view(labels), held)
+    _kernels.unit_pass(ext, unsigned(units), det, normals, True, unsigned(labels), held)
     assert np.array_equal(held, np.bincount(labels, weights=det[:20], minlength=3))
     a, b, c, d = (ext[:, units[k]].T for k in range(4))
     total = np.cross(c - a, d - b)
@@ -79,15 +78,14 @@ def test_unit_pass_is_the_cross_product_formula(view):
                                atol=1e-13)
 
 
-@pytest.mark.parametrize("view", [np.asarray, unsigned])
-def test_grouped_cubics_are_the_bincount_of_the_units_cubics(view):
+def test_grouped_cubics_are_the_bincount_of_the_units_cubics():
     """The shells' cubics summed in the loop equal the per-unit cubics summed by np.bincount,
     and each unit's cubic is its volume share along the field at three other scales."""
     rng = np.random.default_rng(6)
     ext, field = rng.normal(size=(3, 40)), rng.normal(size=(3, 40))
-    units = view(np.ascontiguousarray(rng.integers(0, 40, size=(4, 25)), dtype=np.intp))
+    units = unsigned(np.ascontiguousarray(rng.integers(0, 40, size=(4, 25)), dtype=np.intp))
     coef = np.empty((4, 25))
-    none = np.empty(0, np.int64)
+    none = unsigned(np.empty(0, np.int64))
     _kernels.unit_cubic(ext, field, units, coef, none, np.empty((4, 0)))
     for scale in (-0.7, 0.3, 1.9):
         det = np.empty(25)
@@ -95,7 +93,7 @@ def test_grouped_cubics_are_the_bincount_of_the_units_cubics(view):
                            np.empty(0))
         np.testing.assert_allclose(coef.T @ scale ** np.arange(4), det, rtol=1e-12, atol=1e-12)
     labels, grouped = rng.integers(0, 3, size=20), np.zeros((4, 3))
-    _kernels.unit_cubic(ext, field, units, np.empty((4, 0)), view(labels), grouped)
+    _kernels.unit_cubic(ext, field, units, np.empty((4, 0)), unsigned(labels), grouped)
     for k in range(4):
         assert np.array_equal(grouped[k], np.bincount(labels, weights=coef[k, :20], minlength=3))
 
@@ -107,11 +105,34 @@ def test_bend_squeeze_is_one_minus_the_smoothstep_of_the_inside():
     towards, bends = rng.normal(size=(50, 3)), rng.normal(size=(8, 3))
     row, where = rng.integers(0, 8, size=50), rng.permutation(60)[:50]
     out = np.full(60, 7.0)
-    _kernels.bend_squeeze(towards, bends, row, where, 0.65, out)
+    _kernels.bend_squeeze(_kernels.frozen(towards), _kernels.frozen(bends), unsigned(row),
+                          unsigned(where), 0.65, out)
     x = np.clip(0.65 * np.einsum("ij,ij->i", towards, bends[row]), 0.0, 1.0)
     np.testing.assert_allclose(out[where], 1.0 - x * x * (3.0 - 2.0 * x), rtol=0, atol=1e-15)
     assert np.all(np.delete(out, where) == 7.0)
     assert {0.0, 1.0} <= set(out[where])  # both ends of the clip are reached
+
+
+ONE_EACH = """
+import sys, numba
+from volskin_cli import BakeOptions, _kernels, bake
+bake(sys.argv[1], sys.argv[2], BakeOptions())
+print({name: len(kernel.signatures) for name, kernel in vars(_kernels).items()
+       if isinstance(kernel, numba.core.registry.CPUDispatcher)})
+"""
+
+
+def test_a_corrected_bake_compiles_every_kernel_once(tmp_path):
+    """numba compiles a kernel (or loads it from the cache) once per dtype, layout and
+    read-only flag of its arguments: a bake's callers give each kernel one signature, so a
+    first run compiles each once. ``pairwise_sum`` is called only inside ``bin_sums``: it
+    has a signature of its own where it was compiled, none where ``bin_sums`` was loaded."""
+    source = Path(__file__).resolve().parents[1] / "samples" / "elbow.usda"
+    result = subprocess.run([sys.executable, "-c", ONE_EACH, source, tmp_path / "out.usdc"],
+                            capture_output=True, text=True, check=True)
+    counts = ast.literal_eval(result.stdout.strip().splitlines()[-1])
+    assert counts.pop("pairwise_sum") <= 1
+    assert counts == dict.fromkeys(counts, 1) and len(counts) == 8, counts
 
 
 PROBE = """

@@ -39,6 +39,15 @@ def _compiled(function):
         return numba.njit(nogil=True)(function)
 
 
+def frozen(values: np.ndarray) -> np.ndarray:
+    """``values`` as a C-contiguous, read-only float64 view (copied only if it is not C-ordered
+    float64 already): numba compiles a loop once per dtype, layout and read-only flag of
+    every argument, so inputs passed this way share one compiled signature."""
+    view = np.ascontiguousarray(values, np.float64).view()
+    view.flags.writeable = False
+    return view
+
+
 @_compiled
 def pairwise_sum(values: np.ndarray, lo: int, hi: int) -> float:
     """``np.add.reduce(values[lo:hi])`` bit for bit: numpy's pairwise summation."""
@@ -131,20 +140,23 @@ def bin_sums(det: np.ndarray, present: np.ndarray, starts: np.ndarray, hi: int,
 
 
 @_compiled
-def csr_rows(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.ndarray,
-             out: np.ndarray) -> None:
-    """``out[k] = A @ x[k]`` for the three rows of ``x`` (3, n), A in CSR form, summed in
-    scipy's order (each row's entries in turn, from zero)."""
+def csr_rows(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x0: np.ndarray,
+             x1: np.ndarray, x2: np.ndarray, out0: np.ndarray, out1: np.ndarray,
+             out2: np.ndarray) -> None:
+    """``out_k = A @ x_k`` for three rows, A in CSR form, summed in scipy's order (each row's
+    entries in turn, from zero). The rows come one by one: a row of a (3, n) array is
+    contiguous even where the array is a column slice, so every caller gives this one
+    compiled signature."""
     for i in range(len(indptr) - 1):
         s0 = 0.0
         s1 = 0.0
         s2 = 0.0
         for j in range(indptr[i], indptr[i + 1]):
             w, col = data[j], indices[j]
-            s0 += w * x[0, col]
-            s1 += w * x[1, col]
-            s2 += w * x[2, col]
-        out[0, i], out[1, i], out[2, i] = s0, s1, s2
+            s0 += w * x0[col]
+            s1 += w * x1[col]
+            s2 += w * x2[col]
+        out0[i], out1[i], out2[i] = s0, s1, s2
 
 
 @_compiled
@@ -156,7 +168,8 @@ def csr_blends(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.
     source, target = x, spare
     for _ in range(passes):
         if x.shape[0] == 3:  # a field: one sweep over the matrix for its three rows
-            csr_rows(indptr, indices, data, source, target)
+            csr_rows(indptr, indices, data, source[0], source[1], source[2], target[0],
+                     target[1], target[2])
             for k in range(3):
                 for i in range(target.shape[1]):
                     target[k, i] = 0.5 * source[k, i] + 0.5 * target[k, i]
@@ -169,8 +182,10 @@ def csr_blends(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.
                         total += data[j] * row[indices[j]]
                     out[i] = 0.5 * row[i] + 0.5 * total
         source, target = target, source
-    if passes % 2:
-        x[:] = source
+    if passes % 2:  # element by element: ``x[:] = source`` compiled in 3 s, for its error text
+        for k in range(x.shape[0]):
+            for i in range(x.shape[1]):
+                x[k, i] = source[k, i]
 
 
 @_compiled

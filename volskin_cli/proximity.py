@@ -43,8 +43,7 @@ def crowding(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
     out = np.zeros(count)
     if count == 0 or not cell > 0:
         return out
-    _kernels.crowding_grid(np.ascontiguousarray(rest, np.float64),
-                           np.ascontiguousarray(points, np.float64),
-                           np.ascontiguousarray(weight, np.float64), float(cell),
-                           np.array(GRID_SHIFTS), READ_FLOOR, out)
+    _kernels.crowding_grid(_kernels.frozen(rest), _kernels.frozen(points),
+                           _kernels.frozen(weight), float(cell),
+                           _kernels.frozen(GRID_SHIFTS), READ_FLOOR, out)
     return out

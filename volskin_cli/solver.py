@@ -582,7 +582,7 @@ def _bend_squeeze(pre: Precomputed, joint_bends: np.ndarray | None) -> np.ndarra
     if joint_bends.ndim != 3 or joint_bends.shape[1:] != (2, 3) or len(joint_bends) < joints:
         raise ValueError(f"joint_bends: expected (J, 2, 3) with J >= {joints}, got "
                          f"{joint_bends.shape}")
-    _kernels.bend_squeeze(towards, np.ascontiguousarray(joint_bends, np.float64).reshape(-1, 3),
+    _kernels.bend_squeeze(_kernels.frozen(towards), _kernels.frozen(joint_bends).reshape(-1, 3),
                           unsigned(row), unsigned(has), INSIDE_GAIN, squeeze)
     return squeeze
 

@@ -127,25 +127,30 @@ def _runs(sorted_bins: np.ndarray, offset: int = 0) -> tuple[np.ndarray, np.ndar
 _NO_NORMALS = np.empty((3, 0))
 _NO_CUBICS = np.empty((4, 0))
 _NO_LABELS = np.empty(0, np.int64)
-_NO_LABELS.flags.writeable = False  # as the shells' labels are: one compiled signature
 
 
 def unsigned(indices: np.ndarray) -> np.ndarray:
     """The same non-negative indices seen as unsigned integers, without a copy: a compiled
     loop indexing with them skips the check for negative (from the end) indices, which
-    costs as much as the loop's arithmetic."""
-    return indices.view(np.dtype(f"u{indices.dtype.itemsize}"))
+    costs as much as the loop's arithmetic. The view is read-only whatever the array is, as
+    numba compiles a loop once per read-only flag too."""
+    view = indices.view(np.dtype(f"u{indices.dtype.itemsize}"))
+    view.flags.writeable = False
+    return view
 
 
 def sparse_rows(matrix: sp.csr_matrix, x: np.ndarray, out: np.ndarray | None = None
                 ) -> np.ndarray:
     """``matrix @ x[k]`` for the three rows of ``x`` (3, n), into ``out`` (3, m) or a new array:
-    one compiled loop over the matrix, bit for bit scipy's product."""
+    one compiled loop over the matrix, bit for bit scipy's product. The rows go to the loop
+    one by one, contiguous (a strided row, of a transposed ``x``, as a copy), so views and
+    whole arrays share one compiled signature, the one the neighbour blends use too."""
     if matrix.format != "csr":  # the kernel reads indptr as rows: a CSC matrix would give Aᵀx
         raise TypeError(f"sparse_rows needs a CSR matrix, not {matrix.format}")
     if out is None:
         out = np.empty((3, matrix.shape[0]))
-    _kernels.csr_rows(unsigned(matrix.indptr), unsigned(matrix.indices), matrix.data, x, out)
+    _kernels.csr_rows(unsigned(matrix.indptr), unsigned(matrix.indices), matrix.data,
+                      *map(np.ascontiguousarray, x), *out)
     return out
 
 
@@ -399,7 +404,8 @@ class CappedVolumes:
                                 out)
             return out / 6.0
         coef = np.empty((4, self.num_units))
-        _kernels.unit_cubic(ext, field, unsigned(self.units), coef, _NO_LABELS, _NO_CUBICS)
+        _kernels.unit_cubic(ext, field, unsigned(self.units), coef, unsigned(_NO_LABELS),
+                            _NO_CUBICS)
         out = np.zeros((4, self.num_regions + 1))
         for k in range(4):
             for (present, starts), hi in ((self.input_bins, self.num_input_units),
