@@ -12,7 +12,10 @@ the cubics and the crowding grid were written here first.
 
 Callers pass index arrays as unsigned views (:func:`volskin_cli.volume.unsigned`): numba
 checks every signed index for a negative (from-the-end) value, which made the loops up to
-twice as slow.
+twice as slow. numba compiles a function once per dtype, layout (C, strided) and read-only
+flag of each argument, some 0.15 to 1.7 s each, so every caller passes one form: unsigned
+read-only index views, read-only contiguous inputs (:func:`frozen`), the sparse sums' rows
+one by one. A bake then compiles each function once (``tests/test_kernels.py``).
 
 The functions release the GIL, so frames corrected on several threads run in parallel with
 no lock. They are compiled on first use and cached (``cache=True``) where numba finds a
