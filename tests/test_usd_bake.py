@@ -193,3 +193,61 @@ def test_vec3f_arrays_hold_the_bytes_from_numpy_gives():
         got = vec3f_array(values)
         assert len(got) == len(expected)
         assert np.asarray(got).tobytes() == np.asarray(expected).tobytes()
+
+
+# A mesh under a transform of its own: the points go to its space by a full product.
+_PLACED = np.array([[0.0, 1.0, 0.0, 0.0], [-2.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0],
+                    [0.5, -1.0, 3.0, 1.0]])
+
+
+@pytest.mark.parametrize("mesh_xform", [None, _PLACED], ids=["identity", "placed"])
+def test_a_baked_frame_is_authored_as_the_vtarray_it_was_skinned_into(tmp_path, mesh_xform):
+    """The kernel's points are moved to the mesh's space in place and the writer authors
+    that VtArray itself; other points (corrected, float64) go into a VtArray of their own.
+    Either way the values are what ``to_mesh_space`` gives from a separate copy, and moving
+    one frame in place leaves the next frames' skinning untouched."""
+    from volskin_cli import read_scene
+    from volskin_cli.formats.usd_write import native_points
+    from volskin_cli.skinning import NativeSkinner
+
+    source = write_character(tmp_path / "arm.usda", Character(frames=4, mesh_xform=mesh_xform))
+    mesh = read_scene(source).meshes[0]
+    assert np.array_equal(mesh.skel_to_mesh[0], np.eye(4)) == (mesh_xform is None)
+    skinner = NativeSkinner(mesh)
+    first = skinner.skin_points(1).copy()
+    for frame in range(4):
+        skinned = skinner.skin_points(frame)
+        expected = skinner.to_mesh_space(skinned.copy(), frame)
+        kept = skinner.mesh_space_frame(skinned, frame)
+        assert kept.base.obj is native_points(kept)  # the very VtArray, shared
+        assert kept.tobytes() == expected.tobytes() and not kept.flags.writeable
+        corrected = skinner.mesh_space_frame(skinned.astype(np.float64) * 1.01, frame)
+        assert corrected.tobytes() == skinner.to_mesh_space(
+            skinned.astype(np.float64) * 1.01, frame).tobytes()
+    assert skinner.skin_points(1).tobytes() == first.tobytes()
+    copied = native_points(first)
+    assert np.asarray(copied).tobytes() == first.tobytes()
+    first[0] += 1.0  # a plain array is copied: the authored value does not follow it
+    assert np.asarray(copied).tobytes() != first.tobytes()
+
+
+def test_a_plain_bake_holds_each_frame_once(tmp_path):
+    """Peak memory grows by one copy of the frames, not two (numpy frames and the VtArrays
+    authored from them): measured as the growth between a 10- and a 130-frame bake of a
+    30k-point arm, in fresh processes."""
+    import os
+    import subprocess
+    import sys
+
+    def peak(frames: int) -> int:
+        source = write_character(tmp_path / f"arm{frames}.usdc",
+                                 Character(rings=299, sides=100, frames=frames, bones=3))
+        process = subprocess.Popen([sys.executable, "-m", "volskin_cli", "bake", str(source),
+                                    str(tmp_path / "out.usdc"), "--method", "none", "-q"])
+        _, status, usage = os.wait4(process.pid, 0)
+        assert os.waitstatus_to_exitcode(status) == 0
+        return usage.ru_maxrss * 1024 if sys.platform != "darwin" else usage.ru_maxrss
+
+    frames_bytes = 120 * 300 * 100 * 12  # 120 more frames of 30,000 float32 points
+    growth = peak(130) - peak(10)
+    assert growth < 1.5 * frames_bytes, growth / frames_bytes

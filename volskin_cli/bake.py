@@ -630,7 +630,7 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
     settings = options.settings
     skinner = NativeSkinner(mesh, settings.skinning_method(mesh.skinning_method))
     frames = len(mesh.times)
-    points = frame_buffer((frames, mesh.num_points, 3))
+    points: list[np.ndarray | None] = [None] * frames
     extents = np.empty((frames, 2, 3), np.float32)
     normals = None if mesh.normals is None else frame_buffer((frames, len(mesh.normals), 3))
     follow = normals is not None and settings.normals == "follow" and (
@@ -665,7 +665,7 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
 
             def turn(values):
                 return rotate_between(values, before, after)
-        skinner.to_mesh_space(skinned, frame, out=points[frame])
+        points[frame] = skinner.mesh_space_frame(skinned, frame)
         extents[frame] = compute_extent(points[frame])
         if normals is not None:
             normals[frame] = skinner.skin_normals(frame, turn)

@@ -16,6 +16,7 @@ Conventions (shared by every format):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -426,7 +427,9 @@ class Scene:
 class MeshCache:
     """Baked result for one ``SkinnedMesh``: what a writer stores as a point cache.
 
-    ``points`` (T, V, 3) float32 in the mesh's own space; ``extents`` (T, 2, 3) float32;
+    ``points``: T frames of (V, 3) float32 points in the mesh's own space, an array or a list
+    (a bake's frames are read-only views of the VtArrays they were skinned into, which the USD
+    writer authors as they are: a frame is never held twice); ``extents`` (T, 2, 3) float32;
     ``normals`` (T, N, 3) float32 or None. ``face_regions`` (F,) int32, ``face_zones`` (F,)
     int32 and ``point_gamma`` (V,) float32 are the correction's segmentation, the volume
     constraints (joint zones) whose losses it restores, and its γ map, when a correction ran.
@@ -434,7 +437,7 @@ class MeshCache:
     """
 
     mesh: SkinnedMesh
-    points: np.ndarray
+    points: Sequence[np.ndarray]
     extents: np.ndarray
     normals: np.ndarray | None = None
     face_regions: np.ndarray | None = None

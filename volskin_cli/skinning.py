@@ -7,6 +7,8 @@ The transforms to the mesh's space replay Gf's operation order so the result mat
 
 from __future__ import annotations
 
+import ctypes
+
 import numpy as np
 from pxr import Gf, UsdGeom, UsdSkel, Vt
 
@@ -23,6 +25,23 @@ _NO_TWIST = 1e-9
 
 
 IDENTITY = np.eye(4)
+
+
+def _in_a_vtarray(points: np.ndarray) -> bool:
+    """Whether ``points`` is the whole storage of a ``Vt.Vec3fArray`` (``np.asarray`` of it)."""
+    base = points.base
+    return (isinstance(base, memoryview) and isinstance(base.obj, Vt.Vec3fArray)
+            and points.dtype == np.float32 and points.shape == (len(base.obj), 3))
+
+
+def _writable(points: np.ndarray) -> np.ndarray:
+    """A writable alias of a VtArray's storage, which numpy sees as read-only. Writing it is
+    safe only while that VtArray shares its storage with no other (a new one, or the one the
+    kernel just skinned into); the alias does not keep it alive."""
+    if not len(points):
+        return np.empty((0, 3), np.float32)
+    storage = (ctypes.c_float * points.size).from_address(points.ctypes.data)
+    return np.ctypeslib.as_array(storage).reshape(points.shape)
 
 
 def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
@@ -189,6 +208,20 @@ class NativeSkinner:
             out[...] = skel_points
             return out
         return transform_points_f32(skel_points, self.mesh.skel_to_mesh[frame], out)
+
+    def mesh_space_frame(self, skel_points: np.ndarray, frame: int) -> np.ndarray:
+        """:meth:`to_mesh_space` as a read-only view of a ``Vt.Vec3fArray``, which the USD
+        writer authors as it is (``usd_write.native_points``): a baked frame is neither held
+        twice nor copied on its way out.
+
+        Points in a VtArray are taken to be the kernel's own output (:meth:`skin_with_reference`
+        returns them so, in storage of their own) and are moved in place; others (corrected
+        points, float64) go into a new VtArray.
+        """
+        kept = skel_points if _in_a_vtarray(skel_points) else np.asarray(
+            Vt.Vec3fArray(len(skel_points)))
+        self.to_mesh_space(skel_points, frame, out=_writable(kept))
+        return kept
 
     def skin_normals(self, frame: int, turn=None) -> np.ndarray | None:
         """(N, 3) float32 normals in the mesh's own space, as the bake skins them, or None.

@@ -77,8 +77,9 @@ def write_correctives(doc: dict, builder: BufferBuilder, source: GltfFile,
 def _part(cache: MeshCache) -> Part:
     mesh = cache.mesh
     pre = mesh.rest_points if mesh.posed_rest_points is None else mesh.posed_rest_points
-    return Part(corrected=cache.points, pre_skin=pre, skinning_xforms=mesh.skinning_xforms,
-                joint_indices=mesh.joint_indices, joint_weights=mesh.joint_weights,
+    return Part(corrected=np.asarray(cache.points), pre_skin=pre,
+                skinning_xforms=mesh.skinning_xforms, joint_indices=mesh.joint_indices,
+                joint_weights=mesh.joint_weights,
                 triangles=fan_triangles(mesh.face_vertex_counts, mesh.face_vertex_indices))
 
 

@@ -27,6 +27,7 @@ import ctypes
 import json
 import os
 import re
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -291,19 +292,31 @@ def vec3f_array(values: np.ndarray) -> Vt.Vec3fArray:
     return array
 
 
-def _set_samples(attr: Usd.Attribute, times: list[Usd.TimeCode], values: np.ndarray) -> None:
+def native_points(values: np.ndarray) -> Vt.Vec3fArray:
+    """The VtArray a baked frame already lives in (``NativeSkinner.mesh_space_frame``:
+    ``values`` is the whole of its storage), shared with no copy; else :func:`vec3f_array`'s
+    copy."""
+    base = values.base
+    owner = base.obj if isinstance(base, memoryview) else None
+    if isinstance(owner, Vt.Vec3fArray) and values.shape == (len(owner), 3):
+        return owner
+    return vec3f_array(values)
+
+
+def _set_samples(attr: Usd.Attribute, times: list[Usd.TimeCode],
+                 values: Sequence[np.ndarray]) -> None:
     """Author ``values[i]`` at ``times[i]``: the first through USD, which creates the spec in
     the edit target as USD would, the rest straight into that layer in one change block (USD's
     change processing per ``Set`` costs as much as copying a 100k-point frame). The times go
     in unmapped: right for the cache layer, the root layer, which has no time offset."""
     if not len(times):
         return
-    attr.Set(vec3f_array(values[0]), times[0])
+    attr.Set(native_points(values[0]), times[0])
     target = attr.GetStage().GetEditTarget()
     layer, path = target.GetLayer(), target.MapToSpecPath(attr.GetPath())
     with Sdf.ChangeBlock():
         for time, value in zip(times[1:], values[1:], strict=True):
-            layer.SetTimeSample(path, time.GetValue(), vec3f_array(value))
+            layer.SetTimeSample(path, time.GetValue(), native_points(value))
 
 
 def _write_points(prim: Usd.Prim, cache: MeshCache) -> None:
