@@ -1,6 +1,6 @@
 """Memory policy of a bake: the command line keeps freed memory for the next frame (glibc's
 malloc), so corrected frames on two threads stop faulting their temporaries' pages in afresh,
-and the frames buffer stays under the memory cap (README "Performance")."""
+and the baked frames (in VtArrays) stay under the memory cap (README "Performance")."""
 
 from __future__ import annotations
 
@@ -57,11 +57,12 @@ def test_kept_memory_is_reused_instead_of_faulted_in_again():
 
 CAPPED = """
 import resource
-from volskin_cli._memory import frame_buffer
+import numpy as np
+from volskin_cli.skinning import in_vtarray
 resource.setrlimit(resource.RLIMIT_DATA, (300 << 20, resource.getrlimit(resource.RLIMIT_DATA)[1]))
+frame = np.ones((1_000_000, 3), np.float32)
 try:
-    frames = frame_buffer((100, 1_000_000))  # 400 MB
-    frames[:] = 1.0
+    frames = [in_vtarray(frame) for _ in range(100)]  # 1.2 GB
     print("allocated")
 except MemoryError:
     print("refused")
@@ -69,9 +70,10 @@ except MemoryError:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux enforces RLIMIT_DATA")
-def test_the_frames_buffer_counts_against_the_memory_cap():
-    """The memory cap (``RLIMIT_DATA``) refuses a frames buffer larger than it, as it refuses
-    numpy's own arrays: a shared map would escape it."""
+def test_baked_frames_count_against_the_memory_cap():
+    """The memory cap (``RLIMIT_DATA``) refuses frames kept past it, as it refuses numpy's own
+    arrays: a bake's frames live in VtArrays, which usd-core allocates from the heap, and an
+    allocation refused there is a ``MemoryError`` (not an abort)."""
     result = subprocess.run([sys.executable, "-c", CAPPED], capture_output=True, text=True,
                             check=True)
     assert result.stdout.strip() == "refused"

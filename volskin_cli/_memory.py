@@ -10,23 +10,18 @@ loaded with scipy for the solve, retries a failed allocation forever, so the num
 must never run under it (its arrays are bounded by the frame cap instead). Linux enforces the
 limit; elsewhere it is advisory.
 
-Also here, the bake's other memory policy: the frames buffer (small pages, under the cap) and
-the allocator setting that keeps a frame's freed temporaries for the next frame.
+Also here, the bake's other memory policy: the allocator setting that keeps a frame's freed
+temporaries for the next frame.
 """
 
 from __future__ import annotations
 
 import contextlib
 import ctypes
-import mmap
 import os
 import re
 import sys
 from collections.abc import Iterator
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:  # numpy is imported where it is used: the entry point imports this first
-    import numpy as np
 
 DEFAULT_SHARE = 0.8  # of physical memory: the default cap leaves room for the rest of the node
 MINIMUM = 512 << 20  # below what the process holds before any input, usd-core can crash
@@ -117,27 +112,3 @@ def keep_freed_memory() -> bool:
         return False
     return bool(mallopt(_M_MMAP_THRESHOLD, _MAP_ABOVE) and mallopt(_M_TRIM_THRESHOLD,
                                                                   _KEEP_FREE_TOP))
-
-
-def frame_buffer(shape: tuple[int, ...]) -> np.ndarray:
-    """An uninitialised float32 array for every frame of a mesh, in small pages.
-
-    numpy asks the kernel for transparent huge pages on large arrays; where free huge pages
-    are short the kernel compacts memory at the first touch of each one, which made writing
-    a 100k-point bake's frames up to eight times slower (1.2 s against 0.15 s for 288 MB).
-    Frames are written and read once, in order, so huge pages save nothing here. The map is
-    private, so the memory cap (:func:`capped`, ``RLIMIT_DATA``) counts it as it counts numpy's
-    own arrays (a shared map would escape it).
-    """
-    import numpy as np
-
-    size = int(np.prod(shape)) * 4
-    if size == 0 or not hasattr(mmap, "MAP_PRIVATE"):  # Windows: no such map, numpy's own
-        return np.empty(shape, np.float32)
-    try:
-        pages = mmap.mmap(-1, size, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
-    except OSError:
-        raise MemoryError(f"cannot map {size} bytes for the baked frames") from None
-    if hasattr(mmap, "MADV_NOHUGEPAGE"):
-        pages.madvise(mmap.MADV_NOHUGEPAGE)
-    return np.frombuffer(pages, np.float32).reshape(shape)

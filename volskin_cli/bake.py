@@ -20,7 +20,7 @@ import numpy as np
 
 from ._atomic import atomic_outputs
 from ._memory import MINIMUM as MINIMUM_MEMORY_CAP
-from ._memory import capped, describe, frame_buffer
+from ._memory import capped, describe
 from .config import Settings
 from .errors import (
     InputError,
@@ -622,7 +622,8 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
     Last guard, whatever the format: a frame whose points, normals or extent are not finite
     (finite input that overflows) is refused, naming the prim and time, and nothing is written.
     """
-    from .skinning import NativeSkinner, compute_extent  # usd-core: only when frames are skinned
+    # usd-core: only when frames are skinned
+    from .skinning import NativeSkinner, compute_extent, in_vtarray
 
     if pre is not None:
         from .solver import correct_frame
@@ -632,7 +633,7 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
     frames = len(mesh.times)
     points: list[np.ndarray | None] = [None] * frames
     extents = np.empty((frames, 2, 3), np.float32)
-    normals = None if mesh.normals is None else frame_buffer((frames, len(mesh.normals), 3))
+    normals: list[np.ndarray | None] | None = None if mesh.normals is None else [None] * frames
     follow = normals is not None and settings.normals == "follow" and (
         pre is not None or skinner.method == HYBRID)
     if follow:
@@ -668,7 +669,7 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
         points[frame] = skinner.mesh_space_frame(skinned, frame)
         extents[frame] = compute_extent(points[frame])
         if normals is not None:
-            normals[frame] = skinner.skin_normals(frame, turn)
+            normals[frame] = in_vtarray(skinner.skin_normals(frame, turn))
         for name, values in (("points", points), ("extent", extents), ("normals", normals)):
             if values is not None and not np.isfinite(values[frame]).all():
                 raise InputError(source, f"time {mesh.times[frame]:g}: skinned {name} are not "

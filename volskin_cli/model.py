@@ -427,19 +427,20 @@ class Scene:
 class MeshCache:
     """Baked result for one ``SkinnedMesh``: what a writer stores as a point cache.
 
-    ``points``: T frames of (V, 3) float32 points in the mesh's own space, an array or a list
-    (a bake's frames are read-only views of the VtArrays they were skinned into, which the USD
-    writer authors as they are: a frame is never held twice); ``extents`` (T, 2, 3) float32;
-    ``normals`` (T, N, 3) float32 or None. ``face_regions`` (F,) int32, ``face_zones`` (F,)
-    int32 and ``point_gamma`` (V,) float32 are the correction's segmentation, the volume
-    constraints (joint zones) whose losses it restores, and its γ map, when a correction ran.
+    ``points``: T frames of (V, 3) float32 points in the mesh's own space, and ``normals``: T
+    frames of (N, 3) float32 normals or None, each an array or a list of frames (a bake's
+    frames are read-only views of VtArrays, which the USD writer authors as they are: a frame
+    is never held twice); ``extents`` (T, 2, 3) float32. ``face_regions`` (F,) int32,
+    ``face_zones`` (F,) int32 and ``point_gamma`` (V,) float32 are the correction's
+    segmentation, the volume constraints (joint zones) whose losses it restores, and its γ
+    map, when a correction ran.
     ``point_colors`` (V, 3) float32: optional display colours for viewers.
     """
 
     mesh: SkinnedMesh
     points: Sequence[np.ndarray]
     extents: np.ndarray
-    normals: np.ndarray | None = None
+    normals: Sequence[np.ndarray] | None = None
     face_regions: np.ndarray | None = None
     face_zones: np.ndarray | None = None
     point_gamma: np.ndarray | None = None

@@ -34,6 +34,14 @@ def _in_a_vtarray(points: np.ndarray) -> bool:
             and points.dtype == np.float32 and points.shape == (len(base.obj), 3))
 
 
+def in_vtarray(values: np.ndarray) -> np.ndarray:
+    """(N, 3) ``values`` as float32 in a new ``Vt.Vec3fArray``, seen read-only: what a bake
+    keeps of a frame, which the USD writer authors as it is (``usd_write.native_points``)."""
+    kept = np.asarray(Vt.Vec3fArray(len(values)))
+    _writable(kept)[...] = values
+    return kept
+
+
 def _writable(points: np.ndarray) -> np.ndarray:
     """A writable alias of a VtArray's storage, which numpy sees as read-only. Writing it is
     safe only while that VtArray shares its storage with no other (a new one, or the one the

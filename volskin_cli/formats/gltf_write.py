@@ -661,10 +661,15 @@ def _corner_normals(cache: MeshCache) -> np.ndarray | None:
     split key: corners of one point with one rest normal turn together), else None."""
     mesh = cache.mesh
     if (cache.normals is None or mesh.kind != MESH or mesh.normals_interpolation != "faceVarying"
-            or cache.normals.shape[1] != len(mesh.face_vertex_indices)
+            or _per_frame(cache.normals) != len(mesh.face_vertex_indices)
             or mesh.normals is None or len(mesh.normals) != len(mesh.face_vertex_indices)):
         return None
     return np.asarray(mesh.normals, np.float32)
+
+
+def _per_frame(frames) -> int:
+    """How many values each of ``frames`` holds (an array or a list of them, as a bake's)."""
+    return len(frames[0]) if len(frames) else 0
 
 
 def _first_corners(split: VertexSplit) -> np.ndarray:
@@ -678,7 +683,7 @@ def _vertex_normals(cache: MeshCache) -> np.ndarray | None:
     """(T, V, 3) unit per-vertex normals, or None when the mesh has none per vertex."""
     mesh = cache.mesh
     if (cache.normals is None or mesh.normals_interpolation not in ("vertex", "varying")
-            or cache.normals.shape[1] != mesh.num_points):
+            or _per_frame(cache.normals) != mesh.num_points):
         return None
     return _unit(np.asarray(cache.normals, np.float64))
 
