@@ -141,7 +141,7 @@ def main() -> None:
 
             def turn(values, before=before, after=after):
                 return rotate_between(values, before, after)
-        out = timed("to mesh space", lambda c=corrected, f=frame: skinner.to_mesh_space(c, f))
+        out = timed("to mesh space", lambda c=corrected, f=frame: skinner.mesh_space_frame(c, f))
         timed("extent", lambda o=out: compute_extent(o))
         if mesh.normals is not None:
             timed("skin + turn normals", lambda f=frame, t=turn: skinner.skin_normals(f, t))

@@ -123,3 +123,28 @@ def test_the_volskin_entry_point_keeps_freed_memory():
     (the click command run directly, as the control) map it on its own and unmap it."""
     assert _block_fate("entry point") == "False True"
     assert _block_fate("control").startswith("True")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="VmData is read from /proc")
+def test_frames_held_past_the_cap_are_out_of_memory_before_anything_is_written(tmp_path):
+    """A bake's frames are made under no cap but count against it once writing starts: past
+    it, writing is refused as out of memory at once, where usd-core's first refused
+    allocation, reading the source again, would have called the source corrupt."""
+    import numpy as np
+    from conftest import SAMPLES
+
+    from volskin_cli._memory import data_size
+    from volskin_cli.bake import write_baked
+    from volskin_cli.formats import ReadOptions, read_scene
+    from volskin_cli.model import BakedScene, MeshCache
+
+    scene = read_scene(SAMPLES / "elbow.usda", ReadOptions(frames=(1.0, 2.0)))
+    (mesh,) = scene.meshes
+    cache = MeshCache(mesh=mesh, points=np.zeros((2, mesh.num_points, 3), np.float32),
+                      extents=np.zeros((2, 2, 3), np.float32))
+    baked = BakedScene(scene=scene, meshes=(cache,))
+    with pytest.raises(MemoryError, match="already take .* leaving nothing to write them"):
+        write_baked(baked, tmp_path / "o.usdc", max_memory=data_size() // 2)
+    assert list(tmp_path.iterdir()) == []
+    write_baked(baked, tmp_path / "o.usdc", max_memory=data_size() + (512 << 20))
+    assert [path.name for path in tmp_path.iterdir()] == ["o.usdc"]

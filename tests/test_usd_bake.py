@@ -250,4 +250,4 @@ def test_a_plain_bake_holds_each_frame_once(tmp_path):
 
     frames_bytes = 120 * 300 * 100 * 12  # 120 more frames of 30,000 float32 points
     growth = peak(130) - peak(10)
-    assert growth < 1.5 * frames_bytes, growth / frames_bytes
+    assert growth < 1.3 * frames_bytes, growth / frames_bytes  # 1.02-1.04 measured, 1.6-2.0 before

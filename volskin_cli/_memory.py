@@ -78,6 +78,19 @@ def capped(limit: int | None) -> Iterator[None]:
             resource.setrlimit(resource.RLIMIT_DATA, previous)
 
 
+def data_size() -> int | None:
+    """This process's data segment (``VmData``, what ``RLIMIT_DATA`` is checked against) in
+    bytes, or None where ``/proc`` does not tell."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmData:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 def describe(limit: int | None) -> str:
     if limit is None:
         return "no cap"

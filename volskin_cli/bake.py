@@ -20,7 +20,7 @@ import numpy as np
 
 from ._atomic import atomic_outputs
 from ._memory import MINIMUM as MINIMUM_MEMORY_CAP
-from ._memory import capped, describe
+from ._memory import capped, data_size, describe
 from .config import Settings
 from .errors import (
     InputError,
@@ -593,6 +593,12 @@ def write_baked(baked: BakedScene, target: Path, layout: str = "flatten",
     """
     fmt = format_of(target, for_writing=True)
     load_code(target, for_writing=True)
+    # The frames were baked under no cap but count against it now. Over it, the first refused
+    # allocation could land inside usd-core's reading of the source, reported as corrupt.
+    held = data_size()
+    if max_memory is not None and held is not None and held >= max_memory:
+        raise MemoryError(f"the baked frames and the process already take {describe(held)}, "
+                          "leaving nothing to write them with")
     try:
         with capped(max_memory):
             if fmt.publish is not None:

@@ -429,11 +429,11 @@ class MeshCache:
 
     ``points``: T frames of (V, 3) float32 points in the mesh's own space, and ``normals``: T
     frames of (N, 3) float32 normals or None, each an array or a list of frames (a bake's
-    frames are read-only views of VtArrays, which the USD writer authors as they are: a frame
-    is never held twice); ``extents`` (T, 2, 3) float32. ``face_regions`` (F,) int32,
-    ``face_zones`` (F,) int32 and ``point_gamma`` (V,) float32 are the correction's
-    segmentation, the volume constraints (joint zones) whose losses it restores, and its γ
-    map, when a correction ran.
+    frames are read-only views of VtArrays, which the USD writer authors as they are, so a USD
+    output never holds a frame twice; the glTF writer stacks them where it needs an array);
+    ``extents`` (T, 2, 3) float32. ``face_regions`` (F,) int32, ``face_zones`` (F,) int32 and
+    ``point_gamma`` (V,) float32 are the correction's segmentation, the volume constraints
+    (joint zones) whose losses it restores, and its γ map, when a correction ran.
     ``point_colors`` (V, 3) float32: optional display colours for viewers.
     """
 

@@ -68,7 +68,8 @@ def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
 def transform_points_f32(points: np.ndarray, matrix: np.ndarray,
                          out: np.ndarray | None = None) -> np.ndarray:
     """``float32(GfMatrix4d::Transform(p))``, bit for bit (points float32 or float64), into
-    ``out`` if given (a bake's frame row: no temporary of a frame's size).
+    ``out`` if given (a bake's frame, in place or in its VtArray: no temporary of a frame's
+    size).
 
     For the identity Gf computes ``((x·1 + y·0) + z·0) + 0``, which is exactly ``x + 0``
     for finite points (it only turns -0 into +0), so that common case skips the products.
