@@ -16,6 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from pxr import Gf, UsdSkel, Vt
 
+from volskin_cli._memory import keep_freed_memory
 from volskin_cli.model import LINEAR, MESH, SkinnedMesh
 from volskin_cli.options import SolveOptions
 from volskin_cli.regions import prepare_mesh
@@ -104,6 +105,7 @@ def main() -> None:
     parser.add_argument("--regions", type=int, default=20)
     parser.add_argument("--frames", type=int, default=6)
     args = parser.parse_args()
+    keep_freed_memory()  # as the command line does: frames reuse freed memory
     n_seg = 100
     points, counts, indices, idx, w, binds, parents = tube(
         n_seg, max(1, args.points // n_seg - 1), args.regions)

@@ -31,6 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "samples"))
 from make_samples import Character, write_character  # noqa: E402
 
+from volskin_cli._memory import keep_freed_memory  # noqa: E402
 from volskin_cli.bake import BakeOptions, prepare_scene_mesh, read_input  # noqa: E402
 from volskin_cli.normals import rotate_between, smooth_fans  # noqa: E402
 from volskin_cli.skinning import NativeSkinner, compute_extent  # noqa: E402
@@ -82,6 +83,7 @@ def main() -> None:
     parser.add_argument("--top", type=int, default=15, help="cProfile rows to print")
     parser.add_argument("--startup", action="store_true", help="import costs instead")
     args = parser.parse_args()
+    keep_freed_memory()  # as the command line does: frames reuse freed memory
     if args.startup:
         startup()
         return

@@ -27,6 +27,7 @@ import numpy as np  # noqa: E402
 from bench_solver import joint_bends, pose, skin_native, tube  # noqa: E402
 
 from volskin_cli import solver, volume  # noqa: E402
+from volskin_cli._memory import keep_freed_memory  # noqa: E402
 from volskin_cli.options import SolveOptions  # noqa: E402
 from volskin_cli.regions import prepare_mesh  # noqa: E402
 from volskin_cli.solver import correct_frame  # noqa: E402
@@ -116,6 +117,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--out", type=Path, default=Path("docs/scaling.png"))
     args = parser.parse_args()
+    keep_freed_memory()  # as the command line does: frames reuse freed memory
     options = SolveOptions()
     rows = []
     for count in (int(x) for x in args.points.split(",")):
