@@ -58,7 +58,7 @@ def test_kept_memory_is_reused_instead_of_faulted_in_again():
 CAPPED = """
 import resource
 import numpy as np
-from volskin_cli.skinning import in_vtarray
+from volskin_cli._vt import in_vtarray
 resource.setrlimit(resource.RLIMIT_DATA, (300 << 20, resource.getrlimit(resource.RLIMIT_DATA)[1]))
 frame = np.ones((1_000_000, 3), np.float32)
 try:

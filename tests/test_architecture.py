@@ -14,7 +14,7 @@ PURE = {"volume.py", "regions.py", "solver.py", "options.py", "model.py", "frame
         "errors.py", "normals.py", "correctives.py", "diff.py", "_kernels.py",
         "proximity.py", "vectors.py"}
 COMPILED = {"_kernels.py"}  # the per-frame hot path may also use numba (issue 12)
-PXR_ALLOWED = {"skinning.py"}
+PXR_ALLOWED = {"skinning.py", "_vt.py"}
 
 
 def imported_modules(path: Path) -> set[str]:

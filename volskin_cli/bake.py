@@ -629,7 +629,8 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
     (finite input that overflows) is refused, naming the prim and time, and nothing is written.
     """
     # usd-core: only when frames are skinned
-    from .skinning import NativeSkinner, compute_extent, in_vtarray
+    from ._vt import in_vtarray
+    from .skinning import NativeSkinner, compute_extent
 
     if pre is not None:
         from .solver import correct_frame

@@ -7,11 +7,10 @@ The transforms to the mesh's space replay Gf's operation order so the result mat
 
 from __future__ import annotations
 
-import ctypes
-
 import numpy as np
 from pxr import Gf, UsdGeom, UsdSkel, Vt
 
+from ._vt import vtarray_of, writable
 from .model import DUAL_QUATERNION, HYBRID, LINEAR, SkinnedMesh, bone_axes
 
 _METHOD_TOKENS = {
@@ -25,31 +24,6 @@ _NO_TWIST = 1e-9
 
 
 IDENTITY = np.eye(4)
-
-
-def _in_a_vtarray(points: np.ndarray) -> bool:
-    """Whether ``points`` is the whole storage of a ``Vt.Vec3fArray`` (``np.asarray`` of it)."""
-    base = points.base
-    return (isinstance(base, memoryview) and isinstance(base.obj, Vt.Vec3fArray)
-            and points.dtype == np.float32 and points.shape == (len(base.obj), 3))
-
-
-def in_vtarray(values: np.ndarray) -> np.ndarray:
-    """(N, 3) ``values`` as float32 in a new ``Vt.Vec3fArray``, seen read-only: what a bake
-    keeps of a frame, which the USD writer authors as it is (``usd_write.native_points``)."""
-    kept = np.asarray(Vt.Vec3fArray(len(values)))
-    _writable(kept)[...] = values
-    return kept
-
-
-def _writable(points: np.ndarray) -> np.ndarray:
-    """A writable alias of a VtArray's storage, which numpy sees as read-only. Writing it is
-    safe only while that VtArray shares its storage with no other (a new one, or the one the
-    kernel just skinned into); the alias does not keep it alive."""
-    if not len(points):
-        return np.empty((0, 3), np.float32)
-    storage = (ctypes.c_float * points.size).from_address(points.ctypes.data)
-    return np.ctypeslib.as_array(storage).reshape(points.shape)
 
 
 def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
@@ -220,16 +194,15 @@ class NativeSkinner:
 
     def mesh_space_frame(self, skel_points: np.ndarray, frame: int) -> np.ndarray:
         """:meth:`to_mesh_space` as a read-only view of a ``Vt.Vec3fArray``, which the USD
-        writer authors as it is (``usd_write.native_points``): a baked frame is neither held
-        twice nor copied on its way out.
+        writer authors as it is (:mod:`volskin_cli._vt`).
 
         Points in a VtArray are taken to be the kernel's own output (:meth:`skin_with_reference`
         returns them so, in storage of their own) and are moved in place; others (corrected
         points, float64) go into a new VtArray.
         """
-        kept = skel_points if _in_a_vtarray(skel_points) else np.asarray(
+        kept = skel_points if vtarray_of(skel_points) is not None else np.asarray(
             Vt.Vec3fArray(len(skel_points)))
-        self.to_mesh_space(skel_points, frame, out=_writable(kept))
+        self.to_mesh_space(skel_points, frame, out=writable(kept))
         return kept
 
     def skin_normals(self, frame: int, turn=None) -> np.ndarray | None:

@@ -23,7 +23,6 @@ Every output records ``customLayerData["volskin"]`` (the bake's provenance).
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import re
@@ -33,6 +32,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 
+from .._vt import in_vtarray, vtarray_of
 from ..errors import InputError, native_message
 from ..model import MESH, BakedScene, MeshCache, StageInfo
 from . import WriteOptions, relative_path
@@ -280,27 +280,16 @@ def _time_codes(times: np.ndarray) -> list[Usd.TimeCode]:
 
 
 def vec3f_array(values: np.ndarray) -> Vt.Vec3fArray:
-    """``Vt.Vec3fArray.FromNumpy(values)`` of (N, 3) float32 values, bit for bit, at the cost of
-    one copy: FromNumpy converts float by float (1.7 ms for a 100k-point frame, four times a
-    copy), while a new VtArray owns its storage alone, so the bytes go in with one memmove."""
-    values = np.ascontiguousarray(values, np.float32).reshape(-1, 3)
-    array = Vt.Vec3fArray(len(values))
-    # numpy sees the array's buffer as read-only; writing it is safe only because the array
-    # is new and its storage shared with no other VtArray (the test checks the bytes).
-    if len(values):
-        ctypes.memmove(np.asarray(array).ctypes.data, values.ctypes.data, values.nbytes)
-    return array
+    """``Vt.Vec3fArray.FromNumpy(values)`` of (N, 3) float32 values, bit for bit, by one copy
+    (:func:`volskin_cli._vt.in_vtarray`)."""
+    return vtarray_of(in_vtarray(np.asarray(values, np.float32).reshape(-1, 3)))
 
 
 def native_points(values: np.ndarray) -> Vt.Vec3fArray:
-    """The VtArray a baked frame already lives in (``NativeSkinner.mesh_space_frame``:
-    ``values`` is the whole of its storage), shared with no copy; else :func:`vec3f_array`'s
-    copy."""
-    base = values.base
-    owner = base.obj if isinstance(base, memoryview) else None
-    if isinstance(owner, Vt.Vec3fArray) and values.shape == (len(owner), 3):
-        return owner
-    return vec3f_array(values)
+    """The VtArray a baked frame already lives in, shared with no copy
+    (:mod:`volskin_cli._vt`); else :func:`vec3f_array`'s copy."""
+    owner = vtarray_of(values)
+    return vec3f_array(values) if owner is None else owner
 
 
 def _set_samples(attr: Usd.Attribute, times: list[Usd.TimeCode],
