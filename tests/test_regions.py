@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from volskin_cli.options import GammaMix, JointOverride, RegionOptions
-from volskin_cli.regions import Precomputed, compute_fingerprint, prepare_mesh
+from volskin_cli.regions import Precomputed, compute_fingerprint, degenerate_reason, prepare_mesh
 from volskin_cli.volume import compute_volume
 
 
@@ -256,6 +256,20 @@ def test_inputs_are_not_mutated_and_outputs_are_read_only():
     pre = prepare_mesh(**args)
     assert not pre.gamma.flags.writeable and not pre.face_regions.flags.writeable
     assert pre.face_regions.dtype == np.int32
+
+
+def test_a_mesh_with_area_only_past_its_first_faces_is_not_degenerate():
+    """The check looks at the first faces before all of them: area found only far along the
+    face list still counts, and a mesh without any is still named."""
+    sphere = meshgen.uv_sphere(40, 80)
+    counts, indices = np.asarray(sphere.counts), np.asarray(sphere.indices)
+    starts = np.cumsum(counts) - counts
+    flat = indices.copy()
+    flat[:starts[-1]] = indices[starts[:-1]].repeat(counts[:-1])  # all but the last: one point
+    assert len(counts) > 3000
+    assert degenerate_reason(sphere.points, counts, flat) is None
+    flat[starts[-1]:] = indices[starts[-1]]
+    assert "no face has area" in degenerate_reason(sphere.points, counts, flat)
 
 
 def test_open_degenerate_and_unreferenced_input():

@@ -69,6 +69,7 @@ from volskin_cli.volume import CappedVolumes
 
 FORMAT_VERSION = 2
 MAX_STORED_BYTES = 512 * 2**20  # decoded arrays of one saved precompute (~4M-point meshes)
+_FIRST_FACES = 1024  # faces the degenerate check looks at before it looks at all
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
@@ -783,13 +784,17 @@ def degenerate_reason(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
         return "the bind-pose shape is too large to measure"
     if scale == 0:
         return "all bind-pose points coincide (zero scale or singular geomBindTransform)"
-    corners, _ = _triangulate(np.asarray(face_vertex_counts, np.int64),
-                              np.asarray(face_vertex_indices, np.int64))
-    a, b, c = (points[corners[:, k]] for k in range(3))
-    area = row_lengths(cross_rows(b - a, c - a))
-    if not (area > (1e-9 * scale) ** 2).any():
-        return "no face has area (zero-area, repeated-index or two-corner faces)"
-    return None
+    counts = np.asarray(face_vertex_counts, np.int64)
+    indices = np.asarray(face_vertex_indices, np.int64)
+    # A mesh worth correcting shows a face with area among its first few: look there before
+    # triangulating the whole mesh, which only a degenerate one needs.
+    first = min(len(counts), _FIRST_FACES)
+    for faces in dict.fromkeys((first, len(counts))):
+        corners = fan_triangles(counts[:faces], indices[:int(counts[:faces].sum())])
+        a, b, c = (points[corners[:, k]] for k in range(3))
+        if (row_lengths(cross_rows(b - a, c - a)) > (1e-9 * scale) ** 2).any():
+            return None
+    return "no face has area (zero-area, repeated-index or two-corner faces)"
 
 
 def prepare_mesh(bind_points: np.ndarray, face_vertex_counts: np.ndarray,
