@@ -277,20 +277,25 @@ class JointPairs:
             self._entry_weight = np.zeros(0)
             self._norm = np.zeros(len(idx))
             return
-        a = np.stack([idx[:, k] for k, _ in slots], axis=1)
-        b = np.stack([idx[:, m] for _, m in slots], axis=1)
-        weight = np.stack([w[:, k] * w[:, m] for k, m in slots], axis=1)
-        valid = (weight > 0) & (a != b) & (a >= 0) & (b >= 0) & (a < n_joints) & (b < n_joints)
-        lo, hi = np.minimum(a, b), np.maximum(a, b)
-        unique, inverse = np.unique(np.where(valid, lo * n_joints + hi, 0), return_inverse=True)
-        self._pairs = np.stack([unique // n_joints, unique % n_joints], axis=1)
-        pair_weight = np.where(valid, weight, 0.0)
-        self._norm = pair_weight.sum(axis=1)
         # Only the weighted (point, pair) entries, in point order: most slots are empty (a
         # point of one bone has none), and a frame's average then reads a few percent of them.
-        point, slot = np.nonzero(pair_weight)
-        self._entry_point, self._entry_weight = point, pair_weight[point, slot]
-        self._entry_pair = inverse.reshape(a.shape)[point, slot]
+        # Gathered slot by slot, so nothing of the size of all slots is allocated.
+        codes, keys, weights = [], [], []
+        for slot, (k, m) in enumerate(slots):
+            a, b, weight = idx[:, k], idx[:, m], w[:, k] * w[:, m]
+            rows = np.flatnonzero((weight > 0) & (a != b) & (np.minimum(a, b) >= 0)
+                                  & (np.maximum(a, b) < n_joints))
+            a, b = a[rows], b[rows]
+            codes.append(rows * len(slots) + slot)
+            keys.append(np.minimum(a, b) * n_joints + np.maximum(a, b))
+            weights.append(weight[rows])
+        order = np.argsort(np.concatenate(codes))
+        unique, self._entry_pair = np.unique(np.concatenate(keys)[order], return_inverse=True)
+        self._pairs = np.stack([unique // n_joints, unique % n_joints], axis=1)
+        self._entry_point = np.concatenate(codes)[order] // len(slots)
+        self._entry_weight = np.concatenate(weights)[order]
+        self._norm = np.bincount(self._entry_point, weights=self._entry_weight,
+                                 minlength=len(idx)).astype(np.float64)
         first, second = self._pairs[:, 0], self._pairs[:, 1]
         self._bone = _unit(positions[second] - positions[first])
 
