@@ -202,8 +202,9 @@ _PLACED = np.array([[0.0, 1.0, 0.0, 0.0], [-2.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0,
 
 @pytest.mark.parametrize("mesh_xform", [None, _PLACED], ids=["identity", "placed"])
 def test_a_baked_frame_is_authored_as_the_vtarray_it_was_skinned_into(tmp_path, mesh_xform):
-    """The kernel's points are moved to the mesh's space in place and the writer authors
-    that VtArray itself; other points (corrected, float64) go into a VtArray of their own.
+    """The kernel's points, when the caller reuses them, are moved to the mesh's space in
+    place and the writer authors that VtArray itself; otherwise, and for other points
+    (corrected, float64), they go into a VtArray of their own.
     Either way the values are what ``to_mesh_space`` gives from a separate copy, and moving
     one frame in place leaves the next frames' skinning untouched."""
     from volskin_cli import read_scene
@@ -217,9 +218,13 @@ def test_a_baked_frame_is_authored_as_the_vtarray_it_was_skinned_into(tmp_path, 
     first = skinner.skin_points(1).copy()
     for frame in range(4):
         skinned = skinner.skin_points(frame)
-        expected = skinner.to_mesh_space(skinned.copy(), frame)
-        kept = skinner.mesh_space_frame(skinned, frame)
-        assert kept.base.obj is native_points(kept)  # the very VtArray, shared
+        before = skinned.copy()
+        expected = skinner.to_mesh_space(before, frame)
+        apart = skinner.mesh_space_frame(skinned, frame)  # not reused: left as it was
+        assert apart.base.obj is not skinned.base.obj and skinned.tobytes() == before.tobytes()
+        kept = skinner.mesh_space_frame(skinned, frame, reuse=True)
+        assert kept.base.obj is skinned.base.obj is native_points(kept)  # the very VtArray
+        assert apart.tobytes() == kept.tobytes()
         assert kept.tobytes() == expected.tobytes() and not kept.flags.writeable
         corrected = skinner.mesh_space_frame(skinned.astype(np.float64) * 1.01, frame)
         assert corrected.tobytes() == skinner.to_mesh_space(

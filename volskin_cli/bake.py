@@ -673,7 +673,7 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
 
             def turn(values):
                 return rotate_between(values, before, after)
-        points[frame] = skinner.mesh_space_frame(skinned, frame)
+        points[frame] = skinner.mesh_space_frame(skinned, frame, reuse=True)
         extents[frame] = compute_extent(points[frame])
         if normals is not None:
             normals[frame] = in_vtarray(skinner.skin_normals(frame, turn))

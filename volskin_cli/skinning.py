@@ -192,15 +192,17 @@ class NativeSkinner:
             return out
         return transform_points_f32(skel_points, self.mesh.skel_to_mesh[frame], out)
 
-    def mesh_space_frame(self, skel_points: np.ndarray, frame: int) -> np.ndarray:
+    def mesh_space_frame(self, skel_points: np.ndarray, frame: int, *,
+                         reuse: bool = False) -> np.ndarray:
         """:meth:`to_mesh_space` as a read-only view of a ``Vt.Vec3fArray``, which the USD
         writer authors as it is (:mod:`volskin_cli._vt`).
 
-        Points in a VtArray are taken to be the kernel's own output (:meth:`skin_with_reference`
-        returns them so, in storage of their own) and are moved in place; others (corrected
-        points, float64) go into a new VtArray.
+        With ``reuse`` the caller says it is done with ``skel_points``: points that are a
+        VtArray's whole storage (the kernel's output, as :meth:`skin_with_reference` returns
+        it, in storage of its own) are then moved in place. Other points (corrected, float64),
+        or any without ``reuse``, go into a new VtArray.
         """
-        kept = skel_points if vtarray_of(skel_points) is not None else np.asarray(
+        kept = skel_points if reuse and vtarray_of(skel_points) is not None else np.asarray(
             Vt.Vec3fArray(len(skel_points)))
         self.to_mesh_space(skel_points, frame, out=writable(kept))
         return kept
