@@ -36,6 +36,16 @@ def run_cli(*args: str | os.PathLike, check: bool = False, **kwargs) -> subproce
     return result
 
 
+def peak_rss_of_cli(*args: str | os.PathLike) -> int:
+    """Peak RSS in bytes of one ``volskin`` run in a fresh process (``wait4``), which must
+    succeed."""
+    process = subprocess.Popen([sys.executable, "-m", "volskin_cli", *map(str, args)],
+                               stdin=subprocess.DEVNULL)
+    _, status, usage = os.wait4(process.pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0, args
+    return usage.ru_maxrss * (1 if sys.platform == "darwin" else 1024)
+
+
 @pytest.fixture
 def cli():
     return run_cli

@@ -13,8 +13,9 @@ from urllib.parse import quote, unquote
 
 import numpy as np
 import pytest
-from conftest import KHRONOS, OPENUSD, run_cli
+from conftest import KHRONOS, OPENUSD, peak_rss_of_cli, run_cli
 from gltf_reference import Reference, glb_chunks, validator_errors, validator_report
+from make_samples import Character, write_character
 from pxr import Usd, UsdGeom
 from scipy.spatial import cKDTree
 from test_gltf_read import FPS, SAMPLES, expected_prim_path
@@ -152,6 +153,22 @@ def test_keep_source_animation_keeps_the_clips_without_moving_the_cache(tmp_path
         np.testing.assert_allclose(out.global_(node, 1, frame / FPS), out.global_(node, 0, 0))
     for joint in ref.gltf.skins[0].joints:
         np.testing.assert_allclose(out.global_(joint, 1, 0.5), ref.global_(joint, 0, 0.5))
+
+
+def test_a_glb_bake_holds_its_buffer_once(tmp_path):
+    """A glTF output's buffer (a morph target per frame) is held once and written piece by
+    piece: peak memory grows by the frames and their targets, not by copies of the whole
+    buffer for each step on its way out. Measured as the growth between a 10- and a 130-frame
+    bake of a 30k-point arm to .glb, in fresh processes."""
+    def peak(frames: int) -> int:
+        source = write_character(tmp_path / f"arm{frames}.usdc",
+                                 Character(rings=299, sides=100, frames=frames, bones=3))
+        return peak_rss_of_cli("bake", source, tmp_path / "out.glb", "--method", "none", "-q")
+
+    frames_bytes = 120 * 300 * 100 * 12  # 120 more frames of 30,000 float32 points
+    growth = peak(130) - peak(10)
+    # the frames and their targets: 2.0-2.1 measured; 5.1 when the buffer was joined and copied
+    assert growth < 2.6 * frames_bytes, growth / frames_bytes
 
 
 def published_pair(target) -> tuple[str, bytes]:

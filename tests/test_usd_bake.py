@@ -7,7 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import OPENUSD, SAMPLES, USD_WG
+from conftest import OPENUSD, SAMPLES, USD_WG, peak_rss_of_cli
 from make_samples import Character, write_character
 from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 from usdcompare import compare_stages
@@ -240,18 +240,10 @@ def test_a_plain_bake_holds_each_frame_once(tmp_path):
     """Peak memory grows by one copy of the frames, not two (numpy frames and the VtArrays
     authored from them): measured as the growth between a 10- and a 130-frame bake of a
     30k-point arm, in fresh processes."""
-    import os
-    import subprocess
-    import sys
-
     def peak(frames: int) -> int:
         source = write_character(tmp_path / f"arm{frames}.usdc",
                                  Character(rings=299, sides=100, frames=frames, bones=3))
-        process = subprocess.Popen([sys.executable, "-m", "volskin_cli", "bake", str(source),
-                                    str(tmp_path / "out.usdc"), "--method", "none", "-q"])
-        _, status, usage = os.wait4(process.pid, 0)
-        assert os.waitstatus_to_exitcode(status) == 0
-        return usage.ru_maxrss * 1024 if sys.platform != "darwin" else usage.ru_maxrss
+        return peak_rss_of_cli("bake", source, tmp_path / "out.usdc", "--method", "none", "-q")
 
     frames_bytes = 120 * 300 * 100 * 12  # 120 more frames of 30,000 float32 points
     growth = peak(130) - peak(10)

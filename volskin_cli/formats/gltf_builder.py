@@ -7,6 +7,11 @@ Khronos validator agree with what is written.
 
 from __future__ import annotations
 
+import bisect
+import hashlib
+from collections.abc import Iterator
+from typing import BinaryIO
+
 import numpy as np
 
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -15,11 +20,53 @@ _COMPONENTS = {np.dtype(np.float32): 5126, np.dtype(np.uint32): 5125,
 _TYPES = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4", 16: "MAT4"}
 
 
+class Blob:
+    """One buffer's bytes as the pieces it was built from, never joined: a long bake's buffer
+    is held once and written piece by piece, not copied whole for each step on its way out."""
+
+    def __init__(self, pieces: list[memoryview]):
+        self._pieces = pieces
+        self._starts = []
+        size = 0
+        for piece in pieces:
+            self._starts.append(size)
+            size += len(piece)
+        self.size = size
+
+    def __len__(self) -> int:
+        return self.size
+
+    def pieces(self) -> Iterator[memoryview]:
+        return iter(self._pieces)
+
+    def view(self, start: int, length: int) -> memoryview:
+        """Bytes ``start:start + length``, without a copy when one piece holds them all (a
+        bufferView always lies in the piece it was appended as)."""
+        if length <= 0:
+            return memoryview(b"")
+        k = bisect.bisect_right(self._starts, start) - 1
+        first = start - self._starts[k]
+        if first + length <= len(self._pieces[k]):
+            return self._pieces[k][first:first + length]
+        last = bisect.bisect_left(self._starts, start + length)
+        return memoryview(b"".join(self._pieces[k:last]))[first:first + length]
+
+    def write_to(self, file: BinaryIO) -> None:
+        for piece in self._pieces:
+            file.write(piece)
+
+    def sha256(self) -> str:
+        digest = hashlib.sha256()
+        for piece in self._pieces:
+            digest.update(piece)
+        return digest.hexdigest()
+
+
 class BufferBuilder:
     """Accumulates one binary buffer (buffer 0) and the JSON bufferViews/accessors into it."""
 
     def __init__(self):
-        self._chunks: list[bytes] = []
+        self._pieces: list[memoryview] = []
         self._size = 0
         self.doc: dict = {}
 
@@ -27,22 +74,26 @@ class BufferBuilder:
         """Append views and accessors to ``doc`` (the document being written)."""
         self.doc = doc
 
-    def data(self) -> bytes:
-        return b"".join(self._chunks)
+    def blob(self) -> Blob:
+        return Blob(self._pieces)
 
-    def append_raw(self, data: bytes, phase: int = 0) -> int:
-        """Append ``data`` at the next offset that is ``phase`` past an 8-byte boundary (data
-        copied from another buffer keeps its alignment); return its offset."""
+    def append_raw(self, data, phase: int = 0) -> int:
+        """Append ``data`` (bytes-like, which nothing changes afterwards: it is kept, not
+        copied) at the next offset that is ``phase`` past an 8-byte boundary (data copied from
+        another buffer keeps its alignment); return its offset."""
         padding = (phase - self._size) % 8
-        self._chunks.append(b"\0" * padding)
-        self._size += padding
+        if padding:
+            self._pieces.append(memoryview(bytes(padding)))
+            self._size += padding
         offset = self._size
-        self._chunks.append(bytes(data))
-        self._size += len(data)
+        piece = memoryview(data).cast("B")
+        self._pieces.append(piece)
+        self._size += len(piece)
         return offset
 
-    def add_view(self, data: bytes, target: int | None = None) -> int:
-        view = {"buffer": 0, "byteOffset": self.append_raw(data), "byteLength": len(data)}
+    def add_view(self, data, target: int | None = None) -> int:
+        start = self.append_raw(data)
+        view = {"buffer": 0, "byteOffset": start, "byteLength": self._size - start}
         if target is not None:
             view["target"] = target
         views = self.doc.setdefault("bufferViews", [])
@@ -60,8 +111,8 @@ class BufferBuilder:
         array = np.ascontiguousarray(array)
         width = 1 if array.ndim == 1 else array.shape[1]
         view_target = {"vertex": ARRAY_BUFFER, "index": ELEMENT_ARRAY_BUFFER}.get(target)
-        accessor = {"bufferView": self.add_view(array.astype(array.dtype.newbyteorder("<"))
-                                                .tobytes(), view_target),
+        stored = array.astype(array.dtype.newbyteorder("<"))  # a copy of its own: kept as is
+        accessor = {"bufferView": self.add_view(stored, view_target),
                     "componentType": _COMPONENTS[array.dtype], "count": len(array),
                     "type": _TYPES[width]}
         if bounds:

@@ -11,7 +11,7 @@ left as it is, apart from the removed nodes.
 
 from __future__ import annotations
 
-from .gltf_builder import BufferBuilder
+from .gltf_builder import Blob, BufferBuilder
 
 # Extensions whose data never names an accessor, bufferView, mesh, skin or node by index.
 SAFE_EXTENSIONS = frozenset({
@@ -25,10 +25,10 @@ SAFE_EXTENSIONS = frozenset({
 })
 
 
-def compact(doc: dict, blob: bytes, removed_nodes: set[int]) -> bytes:
+def compact(doc: dict, blob: Blob, removed_nodes: set[int]) -> Blob:
     """Remove ``removed_nodes`` and the skins, meshes, accessors, bufferViews and animation
     samplers nothing uses from ``doc`` (views into one buffer, ``blob``); return the buffer
-    with only the bytes still used."""
+    with only the bytes still used (views of ``blob``'s, not copies)."""
     nodes = doc.get("nodes", [])
     _drop_unused(doc, "skins", {n["skin"] for n in nodes if "skin" in n},
                  [(n, "skin") for n in nodes])
@@ -48,10 +48,10 @@ def compact(doc: dict, blob: bytes, removed_nodes: set[int]) -> bytes:
     builder.bind(doc)
     for view in doc.get("bufferViews", []):
         start = view.get("byteOffset", 0)
-        view["byteOffset"] = builder.append_raw(blob[start:start + view["byteLength"]],
+        view["byteOffset"] = builder.append_raw(blob.view(start, view["byteLength"]),
                                                 phase=start % 8)
         view["buffer"] = 0
-    return builder.data()
+    return builder.blob()
 
 
 def _remove_nodes(doc: dict, removed: set[int]) -> None:

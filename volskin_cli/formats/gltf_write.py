@@ -19,7 +19,6 @@ under a root node that converts the stage's units and up axis to glTF's metres a
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import math
 import os
@@ -48,7 +47,7 @@ from ..model import (
     MeshCache,
     StaticGeometry,
 )
-from .gltf_builder import BufferBuilder, triangulate
+from .gltf_builder import Blob, BufferBuilder, triangulate
 from .gltf_compact import compact
 from .gltf_correctives import write_correctives
 from .gltf_file import GltfFile
@@ -84,7 +83,7 @@ def publish_gltf(baked: BakedScene, target: Path) -> dict[str, dict]:
         with atomic_outputs([target]) as (temporary,):
             _save_glb(baked, doc, blob, temporary)
         return notes
-    digest = hashlib.sha256(blob).hexdigest()[:DIGEST_CHARS]
+    digest = blob.sha256()[:DIGEST_CHARS]
     buffer = target.with_name(f"{_buffer_stem(target)}.{digest}.bin")
     doc["buffers"] = [{"byteLength": len(blob), "uri": quote(buffer.name)}]
     text = _json(baked, doc, indent=1)
@@ -95,7 +94,8 @@ def publish_gltf(baked: BakedScene, target: Path) -> dict[str, dict]:
         published = False
         try:
             with atomic_outputs([buffer, target]) as (buffer_temporary, temporary):
-                buffer_temporary.write_bytes(blob)
+                with open(buffer_temporary, "wb") as file:
+                    blob.write_to(file)
                 temporary.write_text(text)
             published = True
         finally:
@@ -153,7 +153,7 @@ def _folder_lock(folder: Path) -> Iterator[None]:
         os.close(fd)  # releases the lock
 
 
-def _document(baked: BakedScene) -> tuple[dict, bytes, dict[str, dict]]:
+def _document(baked: BakedScene) -> tuple[dict, Blob, dict[str, dict]]:
     """The output JSON (without ``buffers``), the bytes of its one buffer, and per prim what
     the layout chose (for the report)."""
     builder = BufferBuilder()
@@ -169,7 +169,7 @@ def _document(baked: BakedScene) -> tuple[dict, bytes, dict[str, dict]]:
         extras = doc["asset"].get("extras")
         doc["asset"]["extras"] = {**(extras if isinstance(extras, dict) else {}),
                                   "volskin": _jsonable(baked.provenance)}
-    return doc, compact(doc, builder.data(), removed), notes
+    return doc, compact(doc, builder.blob(), removed), notes
 
 
 # -- documents ------------------------------------------------------------------------------
@@ -520,15 +520,21 @@ def _add_cache_primitive(doc: dict, builder: BufferBuilder, cache: MeshCache, me
     with np.errstate(over="ignore", invalid="ignore"):
         base = np.asarray(source_mesh.rest_points if source_mesh.bind_shape is None
                           else source_mesh.bind_shape, np.float64)[source]
+    # Each frame's normals are taken as the frame is written: stacking them all (in float64)
+    # would hold several copies of a long bake's normals at once.
+    normals_at = None
     if corner_normals is not None:  # faceVarying: each vertex takes its first corner's
         first = _first_corners(split)
-        normals = _unit(np.asarray(cache.normals, np.float64)[:, first])
+
+        def normals_at(frame):
+            return _unit(np.asarray(cache.normals[frame], np.float64)[first])
         base_normals = corner_normals[first].astype(np.float64)
+    elif _has_vertex_normals(cache):
+        def normals_at(frame):
+            return _unit(np.asarray(cache.normals[frame], np.float64))[source]
+        base_normals = np.asarray(source_mesh.normals, np.float64)[source]
     else:
-        normals = _vertex_normals(cache)
-        normals = None if normals is None else normals[:, source]
-        base_normals = None if normals is None else \
-            np.asarray(source_mesh.normals, np.float64)[source]
+        base_normals = None
     if to_local is not None:
         base, base_normals = to_local(base, base_normals, None)
     base = base.astype(np.float32)
@@ -548,7 +554,7 @@ def _add_cache_primitive(doc: dict, builder: BufferBuilder, cache: MeshCache, me
     targets = []
     for frame in range(len(cache.points)):
         points = cache.points[frame][source]
-        frame_normals = None if normals is None else normals[frame]
+        frame_normals = None if normals_at is None else normals_at(frame)
         if to_local is not None:
             with np.errstate(over="ignore", invalid="ignore"):
                 points, frame_normals = to_local(points.astype(np.float64), frame_normals,
@@ -679,13 +685,11 @@ def _first_corners(split: VertexSplit) -> np.ndarray:
     return np.where(first < len(split.corners), first, 0)
 
 
-def _vertex_normals(cache: MeshCache) -> np.ndarray | None:
-    """(T, V, 3) unit per-vertex normals, or None when the mesh has none per vertex."""
+def _has_vertex_normals(cache: MeshCache) -> bool:
+    """Whether the baked normals are per vertex (one per point each frame)."""
     mesh = cache.mesh
-    if (cache.normals is None or mesh.normals_interpolation not in ("vertex", "varying")
-            or _per_frame(cache.normals) != mesh.num_points):
-        return None
-    return _unit(np.asarray(cache.normals, np.float64))
+    return (cache.normals is not None and mesh.normals_interpolation in ("vertex", "varying")
+            and _per_frame(cache.normals) == mesh.num_points)
 
 
 def _unit(normals: np.ndarray) -> np.ndarray:
@@ -724,11 +728,16 @@ def _json(baked: BakedScene, doc: dict, **layout) -> str:
                                              f"({error})") from None
 
 
-def _save_glb(baked: BakedScene, doc: dict, blob: bytes, path: Path) -> None:
+def _save_glb(baked: BakedScene, doc: dict, blob: Blob, path: Path) -> None:
+    """The GLB container (SPEC §GLB File Format), its binary chunk written piece by piece."""
     doc["buffers"] = [{"byteLength": len(blob)}]
     text = _json(baked, doc, separators=(",", ":")).encode()
     text += b" " * (-len(text) % 4)
-    blob += b"\0" * (-len(blob) % 4)
-    chunks = (struct.pack("<II", len(text), 0x4E4F534A) + text
-              + struct.pack("<II", len(blob), 0x004E4942) + blob)
-    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks)
+    padding = b"\0" * (-len(blob) % 4)
+    binary = len(blob) + len(padding)
+    with open(path, "wb") as file:
+        file.write(struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(text) + 8 + binary))
+        file.write(struct.pack("<II", len(text), 0x4E4F534A) + text)
+        file.write(struct.pack("<II", binary, 0x004E4942))
+        blob.write_to(file)
+        file.write(padding)
