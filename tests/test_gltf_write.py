@@ -155,20 +155,40 @@ def test_keep_source_animation_keeps_the_clips_without_moving_the_cache(tmp_path
         np.testing.assert_allclose(out.global_(joint, 1, 0.5), ref.global_(joint, 0, 0.5))
 
 
-def test_a_glb_bake_holds_its_buffer_once(tmp_path):
+@pytest.mark.parametrize("suffix", [".glb", ".gltf"])
+def test_a_gltf_bake_holds_its_buffer_once(suffix, tmp_path):
     """A glTF output's buffer (a morph target per frame) is held once and written piece by
-    piece: peak memory grows by the frames and their targets, not by copies of the whole
-    buffer for each step on its way out. Measured as the growth between a 10- and a 130-frame
-    bake of a 30k-point arm to .glb, in fresh processes."""
+    piece (the .glb, or the .gltf's .bin): peak memory grows by the frames and their targets,
+    not by copies of the whole buffer for each step on its way out. Measured as the growth
+    between a 10- and a 130-frame bake of a 20k-point arm, in fresh processes."""
     def peak(frames: int) -> int:
         source = write_character(tmp_path / f"arm{frames}.usdc",
-                                 Character(rings=299, sides=100, frames=frames, bones=3))
-        return peak_rss_of_cli("bake", source, tmp_path / "out.glb", "--method", "none", "-q")
+                                 Character(rings=199, sides=100, frames=frames, bones=3))
+        return peak_rss_of_cli("bake", source, tmp_path / f"out{suffix}", "--method", "none",
+                               "-q")
 
-    frames_bytes = 120 * 300 * 100 * 12  # 120 more frames of 30,000 float32 points
+    frames_bytes = 120 * 200 * 100 * 12  # 120 more frames of 20,000 float32 points
     growth = peak(130) - peak(10)
-    # the frames and their targets: 2.0-2.1 measured; 5.1 when the buffer was joined and copied
+    # the frames and their targets: 2.0 measured; 4.99 when the buffer was joined and copied
     assert growth < 2.6 * frames_bytes, growth / frames_bytes
+
+
+def test_a_glb_over_4_gib_is_refused_naming_the_output(tmp_path, monkeypatch):
+    """A GLB's length is a uint32 (SPEC §GLB File Format): a bake whose .glb would not fit is
+    refused with the way out, as a .gltf (its buffer in a .bin) is not limited so. The limit
+    is lowered to below this bake's size to reach it."""
+    import volskin_cli
+    from volskin_cli.errors import OutputError
+    from volskin_cli.formats import gltf_write
+
+    monkeypatch.setattr(gltf_write, "GLB_MAX_BYTES", 10_000)
+    target = tmp_path / "big.glb"
+    with pytest.raises(OutputError, match=r"at most 4 GiB .* write a \.gltf") as refused:
+        volskin_cli.bake(KHRONOS / "RiggedSimple.gltf", target)
+    assert refused.value.exit_code == 73 and str(target) in str(refused.value)
+    assert list(tmp_path.iterdir()) == []  # no output, no temporary
+    volskin_cli.bake(KHRONOS / "RiggedSimple.gltf", tmp_path / "big.gltf")
+    assert (tmp_path / "big.gltf").stat().st_size > 0
 
 
 def published_pair(target) -> tuple[str, bytes]:

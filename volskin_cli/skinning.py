@@ -291,13 +291,17 @@ class JointPairs:
             codes.append(rows * len(slots) + slot)
             keys.append(np.minimum(a, b) * n_joints + np.maximum(a, b))
             weights.append(weight[rows])
-        order = np.argsort(np.concatenate(codes))
+        code = np.concatenate(codes)
+        order = np.argsort(code)
         unique, self._entry_pair = np.unique(np.concatenate(keys)[order], return_inverse=True)
         self._pairs = np.stack([unique // n_joints, unique % n_joints], axis=1)
-        self._entry_point = np.concatenate(codes)[order] // len(slots)
+        self._entry_point = code[order] // len(slots)
         self._entry_weight = np.concatenate(weights)[order]
-        self._norm = np.bincount(self._entry_point, weights=self._entry_weight,
-                                 minlength=len(idx)).astype(np.float64)
+        # Summed over the slots as one (V, slots) row each, as numpy sums a row (pairwise from
+        # eight slots on), so the norm does not depend on how the entries were gathered.
+        pair_weight = np.zeros((len(idx), len(slots)))
+        pair_weight.flat[code] = np.concatenate(weights)
+        self._norm = pair_weight.sum(axis=1)
         first, second = self._pairs[:, 0], self._pairs[:, 1]
         self._bone = _unit(positions[second] - positions[first])
 

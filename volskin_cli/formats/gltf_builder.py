@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import bisect
 import hashlib
-from collections.abc import Iterator
 from typing import BinaryIO
 
 import numpy as np
@@ -25,7 +24,7 @@ class Blob:
     is held once and written piece by piece, not copied whole for each step on its way out."""
 
     def __init__(self, pieces: list[memoryview]):
-        self._pieces = pieces
+        self._pieces = list(pieces)  # later appends to a builder are not this blob's
         self._starts = []
         size = 0
         for piece in pieces:
@@ -36,13 +35,11 @@ class Blob:
     def __len__(self) -> int:
         return self.size
 
-    def pieces(self) -> Iterator[memoryview]:
-        return iter(self._pieces)
-
     def view(self, start: int, length: int) -> memoryview:
-        """Bytes ``start:start + length``, without a copy when one piece holds them all (a
-        bufferView always lies in the piece it was appended as)."""
-        if length <= 0:
+        """Bytes ``start:start + length`` (cut short at the end, as slicing bytes is), without a
+        copy when one piece holds them all: a view of the builder's own does, and so does a
+        source's view that lies within its buffer; others are joined from their pieces."""
+        if length <= 0 or start >= self.size:
             return memoryview(b"")
         k = bisect.bisect_right(self._starts, start) - 1
         first = start - self._starts[k]
@@ -77,7 +74,7 @@ class BufferBuilder:
     def blob(self) -> Blob:
         return Blob(self._pieces)
 
-    def append_raw(self, data, phase: int = 0) -> int:
+    def append_raw(self, data: bytes | memoryview | np.ndarray, phase: int = 0) -> int:
         """Append ``data`` (bytes-like, which nothing changes afterwards: it is kept, not
         copied) at the next offset that is ``phase`` past an 8-byte boundary (data copied from
         another buffer keeps its alignment); return its offset."""
@@ -86,12 +83,13 @@ class BufferBuilder:
             self._pieces.append(memoryview(bytes(padding)))
             self._size += padding
         offset = self._size
-        piece = memoryview(data).cast("B")
+        piece = memoryview(data)
+        piece = piece.cast("B") if piece.nbytes else memoryview(b"")  # (0, 3) cannot be cast
         self._pieces.append(piece)
         self._size += len(piece)
         return offset
 
-    def add_view(self, data, target: int | None = None) -> int:
+    def add_view(self, data: bytes | memoryview | np.ndarray, target: int | None = None) -> int:
         start = self.append_raw(data)
         view = {"buffer": 0, "byteOffset": start, "byteLength": self._size - start}
         if target is not None:

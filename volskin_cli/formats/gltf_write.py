@@ -37,7 +37,7 @@ except ImportError:  # not POSIX: no folder lock (see _folder_lock)
     fcntl = None
 
 from .._atomic import atomic_outputs
-from ..errors import InputError
+from ..errors import InputError, OutputError
 from ..model import (
     COLOR,
     MESH,
@@ -63,6 +63,7 @@ IMAGE_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg",
 DIGEST_CHARS = 16  # of the .bin's SHA-256 in its name: ``<stem>.<digest>.bin``
 MAX_PREVIOUS_JSON = 1 << 30  # a bigger file at the target is not a .gltf volskin wrote
 NAME_MAX = 255  # bytes in a file name (POSIX file systems)
+GLB_MAX_BYTES = 2**32 - 1  # the GLB header's length is a uint32
 
 
 def publish_gltf(baked: BakedScene, target: Path) -> dict[str, dict]:
@@ -81,7 +82,7 @@ def publish_gltf(baked: BakedScene, target: Path) -> dict[str, dict]:
     doc, blob, notes = _document(baked)
     if target.suffix.lower() == ".glb":
         with atomic_outputs([target]) as (temporary,):
-            _save_glb(baked, doc, blob, temporary)
+            _save_glb(baked, doc, blob, temporary, target)
         return notes
     digest = blob.sha256()[:DIGEST_CHARS]
     buffer = target.with_name(f"{_buffer_stem(target)}.{digest}.bin")
@@ -728,15 +729,20 @@ def _json(baked: BakedScene, doc: dict, **layout) -> str:
                                              f"({error})") from None
 
 
-def _save_glb(baked: BakedScene, doc: dict, blob: Blob, path: Path) -> None:
+def _save_glb(baked: BakedScene, doc: dict, blob: Blob, path: Path, target: Path) -> None:
     """The GLB container (SPEC §GLB File Format), its binary chunk written piece by piece."""
     doc["buffers"] = [{"byteLength": len(blob)}]
     text = _json(baked, doc, separators=(",", ":")).encode()
     text += b" " * (-len(text) % 4)
     padding = b"\0" * (-len(blob) % 4)
     binary = len(blob) + len(padding)
+    length = 12 + 8 + len(text) + 8 + binary
+    if length > GLB_MAX_BYTES:
+        raise OutputError(target, f"a .glb holds at most 4 GiB (its length is 32-bit) and this "
+                          f"bake's would take {length:,} bytes: write a .gltf (its buffer goes "
+                          "to a .bin) or bake fewer frames")
     with open(path, "wb") as file:
-        file.write(struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(text) + 8 + binary))
+        file.write(struct.pack("<4sII", b"glTF", 2, length))
         file.write(struct.pack("<II", len(text), 0x4E4F534A) + text)
         file.write(struct.pack("<II", binary, 0x004E4942))
         blob.write_to(file)
