@@ -136,21 +136,30 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
     splits = 3 * starts[1:-1]
     shells = [part.shells() for part in parts]
 
-    def shown(k: int, t: int, frame_weights: np.ndarray) -> list[tuple[np.ndarray, list]]:
-        """Per part: the engine's points at frame ``t`` and their derivatives by weight."""
+    def skinned(blocks: list[np.ndarray], t: int) -> list[tuple[np.ndarray, list]]:
+        """Per part at frame ``t``: the engine's points with no corrective weight, and its
+        skinning of each of ``blocks``' targets (what a weight moves the points by). They do
+        not depend on the weights, so a frame's refit and its error share them."""
         result = []
-        for part, block in zip(parts, np.split(np.asarray(targets[:k], np.float64), splits,
-                                               axis=1), strict=True):
+        for part, block in zip(parts, blocks, strict=True):
             linear, offset = part.skin(t)
             base = part.pre(t).astype(np.float32).astype(np.float64)
             moved = [np.einsum("vi,vij->vj", b.reshape(-1, 3), linear) for b in block]
-            points = np.einsum("vi,vij->vj", base, linear) + offset
+            result.append((np.einsum("vi,vij->vj", base, linear) + offset, moved))
+        return result
+
+    def shown(frame: list[tuple[np.ndarray, list]], frame_weights: np.ndarray
+              ) -> list[tuple[np.ndarray, list]]:
+        """Per part: the engine's points at a frame (:func:`skinned`) and their derivatives by
+        weight."""
+        result = []
+        for points, moved in frame:
             for weight, direction in zip(frame_weights, moved, strict=True):
                 points = points + weight * direction
             result.append((points, moved))
         return result
 
-    def refit(k: int, t: int) -> np.ndarray:
+    def refit(k: int, t: int, frame: list[tuple[np.ndarray, list]]) -> np.ndarray:
         """Frame ``t``'s weights, moved as little as possible to give every shell the
         corrected points' volume (float32, as stored)."""
         frame_weights = np.array(weights[t, :k], np.float64)
@@ -159,7 +168,7 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
                   for shell in part_shells]
         for _ in range(VOLUME_STEPS if k and wanted else 0):
             rows, misses = [], []
-            for (points, moved), part_shells in zip(shown(k, t, frame_weights), shells,
+            for (points, moved), part_shells in zip(shown(frame, frame_weights), shells,
                                                     strict=True):
                 for shell in part_shells:
                     gradient = _volume_gradient(points, shell)
@@ -173,25 +182,36 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
         return frame_weights.astype(np.float32)
 
     def error(k: int) -> tuple[float, np.ndarray]:
-        fitted = np.array([refit(k, t) for t in range(frames)], np.float32).reshape(frames, k)
+        blocks = np.split(np.asarray(targets[:k], np.float64), splits, axis=1)
+        fitted = np.empty((frames, k), np.float32)
         worst = 0.0
         for t in range(frames):
-            for (points, _), part in zip(shown(k, t, fitted[t].astype(np.float64)), parts,
+            frame = skinned(blocks, t)
+            fitted[t] = refit(k, t, frame)
+            for (points, _), part in zip(shown(frame, fitted[t].astype(np.float64)), parts,
                                          strict=True):
                 miss = np.linalg.norm(points - part.corrected[t], axis=1).max(initial=0.0)
                 worst = max(worst, float(miss) / diagonals[t])
         return worst, fitted
 
+    # The smallest count within the tolerance (the error falls with it), by bisection. The
+    # full count, the dearest to measure, is measured first only with no tolerance (every
+    # component kept unless none is needed); otherwise only when no smaller count passes.
     low, high = 0, len(s)
-    best, best_weights = error(high)
-    if best <= tolerance:
-        while low < high:  # the smallest k within tolerance (the error falls with k)
-            middle = (low + high) // 2
-            found, found_weights = error(middle)
-            if found <= tolerance:
-                high, best, best_weights = middle, found, found_weights
-            else:
-                low = middle + 1
+    best = best_weights = None
+    if not tolerance > 0:
+        best, best_weights = error(high)
+        if best > tolerance:
+            low = high
+    while low < high:
+        middle = (low + high) // 2
+        found, found_weights = error(middle)
+        if found <= tolerance:
+            high, best, best_weights = middle, found, found_weights
+        else:
+            low = middle + 1
+    if best is None:
+        best, best_weights = error(high)
     per_part = np.split(targets[:high], splits, axis=1)
     return Correctives(targets=tuple(t.reshape(high, len(part.corrected[0]), 3)
                                      for t, part in zip(per_part, parts, strict=True)),
