@@ -175,20 +175,33 @@ def test_a_gltf_bake_holds_its_buffer_once(suffix, tmp_path):
 
 def test_a_glb_over_4_gib_is_refused_naming_the_output(tmp_path, monkeypatch):
     """A GLB's length is a uint32 (SPEC §GLB File Format): a bake whose .glb would not fit is
-    refused with the way out, as a .gltf (its buffer in a .bin) is not limited so. The limit
-    is lowered to below this bake's size to reach it."""
+    refused with the way out, as a .gltf (its buffer in a .bin) is not limited so. When its
+    morph targets alone are too many (12 bytes per frame and point a face uses) that happens
+    before any frame is baked; otherwise when its exact length is known. The limit is lowered
+    to reach both."""
     import volskin_cli
     from volskin_cli.errors import OutputError
     from volskin_cli.formats import gltf_write
 
-    monkeypatch.setattr(gltf_write, "GLB_MAX_BYTES", 10_000)
+    source = KHRONOS / "RiggedSimple.gltf"
+    scene = volskin_cli.read_scene(source)
+    targets_bytes = sum(12 * len(m.times) * len(np.unique(m.face_vertex_indices))
+                        for m in scene.meshes)
     target = tmp_path / "big.glb"
-    with pytest.raises(OutputError, match=r"at most 4 GiB .* write a \.gltf") as refused:
-        volskin_cli.bake(KHRONOS / "RiggedSimple.gltf", target)
-    assert refused.value.exit_code == 73 and str(target) in str(refused.value)
-    assert list(tmp_path.iterdir()) == []  # no output, no temporary
-    volskin_cli.bake(KHRONOS / "RiggedSimple.gltf", tmp_path / "big.gltf")
-    assert (tmp_path / "big.gltf").stat().st_size > 0
+    frames_baked: list[int] = []
+    for limit, said in ((targets_bytes - 1, "at least"), (targets_bytes, "")):
+        monkeypatch.setattr(gltf_write, "GLB_MAX_BYTES", limit)
+        frames_baked.clear()
+        with pytest.raises(OutputError, match=rf"at most 4 GiB .*take {said}.*write a \.gltf"
+                           ) as refused:
+            volskin_cli.bake(source, target,
+                             progress=lambda done, total: frames_baked.append(done))
+        assert refused.value.exit_code == 73 and str(target) in str(refused.value)
+        assert (frames_baked == []) == (said == "at least")  # refused before baking, or after
+        assert list(tmp_path.iterdir()) == []  # no output, no temporary
+    volskin_cli.bake(source, tmp_path / "big.gltf")
+    (buffer,) = tmp_path.glob("big.*.bin")
+    assert buffer.stat().st_size > targets_bytes
 
 
 def published_pair(target) -> tuple[str, bytes]:

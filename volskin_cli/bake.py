@@ -395,6 +395,10 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
         from .formats.gltf_looks import gltf_scene_warnings  # the glTF reader's: glTF only
 
         report.warnings.extend(gltf_scene_warnings(scene))
+        if target.suffix.lower() == ".glb" and options.gltf_layout == "cache":
+            from .formats.gltf_write import refuse_a_glb_too_big
+
+            refuse_a_glb_too_big(scene, target)
     degenerate = degenerate_meshes(scene) if options.corrects else {}
     report.warnings.extend(f"{prim}: baked as skinned (uncorrected): {reason}"
                            for prim, reason in degenerate.items())

@@ -45,6 +45,7 @@ from ..model import (
     BakedScene,
     CornerPrimvar,
     MeshCache,
+    Scene,
     StaticGeometry,
 )
 from .gltf_builder import Blob, BufferBuilder, triangulate
@@ -729,6 +730,22 @@ def _json(baked: BakedScene, doc: dict, **layout) -> str:
                                              f"({error})") from None
 
 
+def refuse_a_glb_too_big(scene: Scene, target: Path) -> None:
+    """Before baking: a cache ``.glb`` whose morph targets alone would pass the GLB's 4 GiB
+    (every frame moves every point a face uses, 12 bytes each) is refused now, not after the
+    whole bake; :func:`_save_glb` checks the exact length."""
+    least = sum(12 * len(mesh.times) * len(np.unique(mesh.face_vertex_indices))
+                for mesh in scene.meshes if mesh.kind == MESH)
+    if least > GLB_MAX_BYTES:
+        raise _too_big_for_glb(target, f"at least {least:,} bytes")
+
+
+def _too_big_for_glb(target: Path, size: str) -> OutputError:
+    return OutputError(target, f"a .glb holds at most 4 GiB (its length is 32-bit) and this "
+                               f"bake's would take {size}: write a .gltf (its buffer goes to a "
+                               ".bin) or bake fewer frames")
+
+
 def _save_glb(baked: BakedScene, doc: dict, blob: Blob, path: Path, target: Path) -> None:
     """The GLB container (SPEC §GLB File Format), its binary chunk written piece by piece."""
     doc["buffers"] = [{"byteLength": len(blob)}]
@@ -738,9 +755,7 @@ def _save_glb(baked: BakedScene, doc: dict, blob: Blob, path: Path, target: Path
     binary = len(blob) + len(padding)
     length = 12 + 8 + len(text) + 8 + binary
     if length > GLB_MAX_BYTES:
-        raise OutputError(target, f"a .glb holds at most 4 GiB (its length is 32-bit) and this "
-                          f"bake's would take {length:,} bytes: write a .gltf (its buffer goes "
-                          "to a .bin) or bake fewer frames")
+        raise _too_big_for_glb(target, f"{length:,} bytes")
     with open(path, "wb") as file:
         file.write(struct.pack("<4sII", b"glTF", 2, length))
         file.write(struct.pack("<II", len(text), 0x4E4F534A) + text)
