@@ -281,7 +281,7 @@ class JointPairs:
             return
         # Only the weighted (point, pair) entries, in point order: most slots are empty (a
         # point of one bone has none), and a frame's average then reads a few percent of them.
-        # Gathered slot by slot, so nothing of the size of all slots is allocated.
+        # Gathered slot by slot: of the size of all slots, only the norm's weights are held.
         codes, keys, weights = [], [], []
         for slot, (k, m) in enumerate(slots):
             a, b, weight = idx[:, k], idx[:, m], w[:, k] * w[:, m]
@@ -291,16 +291,16 @@ class JointPairs:
             codes.append(rows * len(slots) + slot)
             keys.append(np.minimum(a, b) * n_joints + np.maximum(a, b))
             weights.append(weight[rows])
-        code = np.concatenate(codes)
+        code, gathered = np.concatenate(codes), np.concatenate(weights)
         order = np.argsort(code)
         unique, self._entry_pair = np.unique(np.concatenate(keys)[order], return_inverse=True)
         self._pairs = np.stack([unique // n_joints, unique % n_joints], axis=1)
         self._entry_point = code[order] // len(slots)
-        self._entry_weight = np.concatenate(weights)[order]
+        self._entry_weight = gathered[order]
         # Summed over the slots as one (V, slots) row each, as numpy sums a row (pairwise from
         # eight slots on), so the norm does not depend on how the entries were gathered.
         pair_weight = np.zeros((len(idx), len(slots)))
-        pair_weight.flat[code] = np.concatenate(weights)
+        pair_weight.flat[code] = gathered
         self._norm = pair_weight.sum(axis=1)
         first, second = self._pairs[:, 0], self._pairs[:, 1]
         self._bone = _unit(positions[second] - positions[first])

@@ -27,7 +27,7 @@ class Blob:
         self._pieces = list(pieces)  # later appends to a builder are not this blob's
         self._starts = []
         size = 0
-        for piece in pieces:
+        for piece in self._pieces:
             self._starts.append(size)
             size += len(piece)
         self.size = size
