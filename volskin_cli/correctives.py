@@ -136,7 +136,7 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
     splits = 3 * starts[1:-1]
     shells = [part.shells() for part in parts]
 
-    def skinned(blocks: list[np.ndarray], t: int) -> list[tuple[np.ndarray, list]]:
+    def skinned(blocks: list[np.ndarray], t: int) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per part at frame ``t``: the engine's points with no corrective weight, and its
         skinning of each of ``blocks``' targets (what a weight moves the points by). They do
         not depend on the weights, so a frame's refit and its error share them."""
@@ -144,22 +144,23 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
         for part, block in zip(parts, blocks, strict=True):
             linear, offset = part.skin(t)
             base = part.pre(t).astype(np.float32).astype(np.float64)
-            moved = [np.einsum("vi,vij->vj", b.reshape(-1, 3), linear) for b in block]
-            result.append((np.einsum("vi,vij->vj", base, linear) + offset, moved))
+            result.append((np.einsum("vi,vij->vj", base, linear) + offset,
+                           _through(linear, block.reshape(len(block), len(linear), 3))))
         return result
 
-    def shown(frame: list[tuple[np.ndarray, list]], frame_weights: np.ndarray
-              ) -> list[tuple[np.ndarray, list]]:
+    def shown(frame: list[tuple[np.ndarray, np.ndarray]], frame_weights: np.ndarray
+              ) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per part: the engine's points at a frame (:func:`skinned`) and their derivatives by
         weight."""
         result = []
         for points, moved in frame:
+            points = points.copy()
             for weight, direction in zip(frame_weights, moved, strict=True):
-                points = points + weight * direction
+                points += weight * direction
             result.append((points, moved))
         return result
 
-    def refit(k: int, t: int, frame: list[tuple[np.ndarray, list]]) -> np.ndarray:
+    def refit(k: int, t: int, frame: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         """Frame ``t``'s weights, moved as little as possible to give every shell the
         corrected points' volume (float32, as stored)."""
         frame_weights = np.array(weights[t, :k], np.float64)
@@ -171,9 +172,9 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
             for (points, moved), part_shells in zip(shown(frame, frame_weights), shells,
                                                     strict=True):
                 for shell in part_shells:
-                    gradient = _volume_gradient(points, shell)
-                    rows.append([float(np.sum(gradient * m)) for m in moved])
-                    misses.append(_volume(points, shell))
+                    volume, gradient = _volume_and_gradient(points, shell)
+                    rows.append((moved * gradient).reshape(len(moved), -1).sum(axis=1))
+                    misses.append(volume)
             residual = np.array(wanted) - np.array(misses)
             if np.all(np.abs(residual) <= 1e-12 * np.maximum(np.abs(wanted), 1e-300)):
                 break
@@ -181,17 +182,25 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
             frame_weights += step
         return frame_weights.astype(np.float32)
 
-    def error(k: int) -> tuple[float, np.ndarray]:
+    # Frames with the largest corrections first: a count that misses the tolerance
+    # usually misses it there, and is given up at the first frame that does.
+    order = np.argsort(-np.einsum("ij,ij->i", matrix, matrix), kind="stable")
+
+    def error(k: int, give_up_above: float | None = None) -> tuple[float, np.ndarray | None]:
+        """The worst error with ``k`` targets and their refitted weights; ``(error, None)``
+        as soon as a frame's error passes ``give_up_above``."""
         blocks = np.split(np.asarray(targets[:k], np.float64), splits, axis=1)
         fitted = np.empty((frames, k), np.float32)
         worst = 0.0
-        for t in range(frames):
+        for t in order:
             frame = skinned(blocks, t)
             fitted[t] = refit(k, t, frame)
             for (points, _), part in zip(shown(frame, fitted[t].astype(np.float64)), parts,
                                          strict=True):
                 miss = np.linalg.norm(points - part.corrected[t], axis=1).max(initial=0.0)
                 worst = max(worst, float(miss) / diagonals[t])
+            if give_up_above is not None and worst > give_up_above:
+                return worst, None
         return worst, fitted
 
     # The smallest count within the tolerance (the error falls with it), by bisection. The
@@ -205,7 +214,7 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
             low = high
     while low < high:
         middle = (low + high) // 2
-        found, found_weights = error(middle)
+        found, found_weights = error(middle, give_up_above=tolerance)
         if found <= tolerance:
             high, best, best_weights = middle, found, found_weights
         else:
@@ -216,6 +225,16 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
     return Correctives(targets=tuple(t.reshape(high, len(part.corrected[0]), 3)
                                      for t, part in zip(per_part, parts, strict=True)),
                        rows=rows, weights=best_weights, error=best, tolerance=tolerance)
+
+
+def _through(linear: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """(k, V, 3): each of the (k, V, 3) ``vectors`` through its point's (V, 3, 3) ``linear``
+    map, row-vector form: ``np.einsum("vi,vij->vj")`` of each, bit for bit (the same three
+    products summed in the same order), for all k in three passes."""
+    moved = vectors[..., 0:1] * linear[:, 0]
+    for axis in (1, 2):
+        moved += vectors[..., axis:axis + 1] * linear[:, axis]
+    return moved
 
 
 def _moving_rows(part: Part, corrections: np.ndarray, diagonals: np.ndarray,
@@ -244,13 +263,18 @@ def _volume(points: np.ndarray, triangles: np.ndarray) -> float:
     return float(np.einsum("ij,ij->", a, np.cross(b, c))) / 6.0
 
 
-def _volume_gradient(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """(V, 3) derivative of ``_volume`` by each point."""
-    gradient = np.zeros_like(points)
+def _volume_and_gradient(points: np.ndarray, triangles: np.ndarray) -> tuple[float, np.ndarray]:
+    """:func:`_volume` and its (V, 3) derivative by each point, from one gather of the
+    corners. Each point's terms are summed corner by corner in triangle order, as
+    ``np.add.at`` would, by one ``np.bincount`` per axis (which is many times faster)."""
     a, b, c = (points[triangles[:, i]] for i in range(3))
-    for corner, (p, q) in enumerate(((b, c), (c, a), (a, b))):
-        np.add.at(gradient, triangles[:, corner], np.cross(p, q) / 6.0)
-    return gradient
+    across = np.cross(b, c)
+    volume = float(np.einsum("ij,ij->", a, across)) / 6.0
+    terms = np.concatenate([across, np.cross(c, a), np.cross(a, b)]) / 6.0
+    corners = triangles.T.ravel()
+    gradient = np.stack([np.bincount(corners, weights=terms[:, axis], minlength=len(points))
+                         for axis in range(3)], axis=1)
+    return volume, gradient
 
 
 def _diagonals(points: np.ndarray) -> np.ndarray:
