@@ -69,3 +69,34 @@ def test_points_with_a_negligible_correction_get_none_and_the_bound_holds():
                              part.joint_weights)
         diagonal = np.linalg.norm(np.ptp(corrected[t], axis=0))
         assert np.linalg.norm(shown - corrected[t], axis=1).max() <= 1e-3 * diagonal
+
+
+def test_a_shells_volume_gradient_is_the_derivative_summed_as_add_at_sums_it():
+    """The refit's gradient: central differences of the volume, and the per-corner
+    ``np.add.at`` sum (triangle order, corner by corner) bit for bit, on a closed box of
+    twelve triangles and on random triangles."""
+    from volskin_cli.correctives import _volume, _volume_and_gradient
+
+    rng = np.random.default_rng(11)
+    box = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
+                    [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float) * [2.0, 3.0, 5.0]
+    quads = [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]]
+    triangles = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    volume, _ = _volume_and_gradient(box, triangles)
+    assert abs(volume - 30.0) < 1e-12
+    for points, tris in ((box + 0.1 * rng.standard_normal(box.shape), triangles),
+                         (rng.standard_normal((50, 3)), rng.integers(0, 50, (400, 3)))):
+        volume, gradient = _volume_and_gradient(points, tris)
+        assert volume == _volume(points, tris)
+        summed = np.zeros_like(points)
+        a, b, c = (points[tris[:, i]] for i in range(3))
+        for corner, (p, q) in enumerate(((b, c), (c, a), (a, b))):
+            np.add.at(summed, tris[:, corner], np.cross(p, q) / 6.0)
+        np.testing.assert_array_equal(gradient, summed)
+        step = 1e-6
+        for v, axis in ((0, 0), (3, 1), (7, 2)):
+            up, down = points.copy(), points.copy()
+            up[v, axis] += step
+            down[v, axis] -= step
+            slope = (_volume(up, tris) - _volume(down, tris)) / (2 * step)
+            assert abs(slope - gradient[v, axis]) < 1e-6 * max(1.0, abs(slope))
