@@ -136,31 +136,27 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
     splits = 3 * starts[1:-1]
     shells = [part.shells() for part in parts]
 
-    def skinned(blocks: list[np.ndarray], t: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Per part at frame ``t``: the engine's points with no corrective weight, and its
-        skinning of each of ``blocks``' targets (what a weight moves the points by). They do
-        not depend on the weights, so a frame's refit and its error share them."""
+    def skinned(t: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per part at frame ``t``: the engine's points with no corrective weight, and each
+        point's (3, 3) linear map. They do not depend on the targets or weights, so every
+        step of a frame's refit and its error share them."""
         result = []
-        for part, block in zip(parts, blocks, strict=True):
+        for part in parts:
             linear, offset = part.skin(t)
             base = part.pre(t).astype(np.float32).astype(np.float64)
-            result.append((np.einsum("vi,vij->vj", base, linear) + offset,
-                           _through(linear, block.reshape(len(block), len(linear), 3))))
+            result.append((np.einsum("vi,vij->vj", base, linear) + offset, linear))
         return result
 
-    def shown(frame: list[tuple[np.ndarray, np.ndarray]], frame_weights: np.ndarray
-              ) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Per part: the engine's points at a frame (:func:`skinned`) and their derivatives by
-        weight."""
-        result = []
-        for points, moved in frame:
-            points = points.copy()
-            for weight, direction in zip(frame_weights, moved, strict=True):
-                points += weight * direction
-            result.append((points, moved))
-        return result
+    def shown(frame: list[tuple[np.ndarray, np.ndarray]], blocks: list[np.ndarray],
+              frame_weights: np.ndarray) -> list[np.ndarray]:
+        """Per part: the engine's points at a frame (:func:`skinned`) with ``frame_weights``
+        on ``blocks``' targets. The skin is linear in the pre-skinning points, so the weighted
+        targets are summed first and skinned once, as the engine sums them before skinning."""
+        return [points + np.einsum("vi,vij->vj", (frame_weights @ block).reshape(-1, 3), linear)
+                for (points, linear), block in zip(frame, blocks, strict=True)]
 
-    def refit(k: int, t: int, frame: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    def refit(k: int, t: int, frame: list[tuple[np.ndarray, np.ndarray]],
+              blocks: list[np.ndarray]) -> np.ndarray:
         """Frame ``t``'s weights, moved as little as possible to give every shell the
         corrected points' volume (float32, as stored)."""
         frame_weights = np.array(weights[t, :k], np.float64)
@@ -169,11 +165,13 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
                   for shell in part_shells]
         for _ in range(VOLUME_STEPS if k and wanted else 0):
             rows, misses = [], []
-            for (points, moved), part_shells in zip(shown(frame, frame_weights), shells,
-                                                    strict=True):
+            for points, (_, linear), block, part_shells in zip(
+                    shown(frame, blocks, frame_weights), frame, blocks, shells, strict=True):
                 for shell in part_shells:
                     volume, gradient = _volume_and_gradient(points, shell)
-                    rows.append((moved * gradient).reshape(len(moved), -1).sum(axis=1))
+                    # A weight moves a point by its target through the point's linear map
+                    # (row form, x · A), so the volume's slope by it is target · (A gradient).
+                    rows.append(block @ np.einsum("vij,vj->vi", linear, gradient).ravel())
                     misses.append(volume)
             residual = np.array(wanted) - np.array(misses)
             if np.all(np.abs(residual) <= 1e-12 * np.maximum(np.abs(wanted), 1e-300)):
@@ -193,10 +191,10 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
         fitted = np.empty((frames, k), np.float32)
         worst = 0.0
         for t in order:
-            frame = skinned(blocks, t)
-            fitted[t] = refit(k, t, frame)
-            for (points, _), part in zip(shown(frame, fitted[t].astype(np.float64)), parts,
-                                         strict=True):
+            frame = skinned(t)
+            fitted[t] = refit(k, t, frame, blocks)
+            for points, part in zip(shown(frame, blocks, fitted[t].astype(np.float64)), parts,
+                                    strict=True):
                 miss = np.linalg.norm(points - part.corrected[t], axis=1).max(initial=0.0)
                 worst = max(worst, float(miss) / diagonals[t])
             if give_up_above is not None and worst > give_up_above:
@@ -225,16 +223,6 @@ def compress(parts: list[Part], tolerance: float) -> Correctives:
     return Correctives(targets=tuple(t.reshape(high, len(part.corrected[0]), 3)
                                      for t, part in zip(per_part, parts, strict=True)),
                        rows=rows, weights=best_weights, error=best, tolerance=tolerance)
-
-
-def _through(linear: np.ndarray, vectors: np.ndarray) -> np.ndarray:
-    """(k, V, 3): each of the (k, V, 3) ``vectors`` through its point's (V, 3, 3) ``linear``
-    map, row-vector form: ``np.einsum("vi,vij->vj")`` of each, bit for bit (the same three
-    products summed in the same order), for all k in three passes."""
-    moved = vectors[..., 0:1] * linear[:, 0]
-    for axis in (1, 2):
-        moved += vectors[..., axis:axis + 1] * linear[:, axis]
-    return moved
 
 
 def _moving_rows(part: Part, corrections: np.ndarray, diagonals: np.ndarray,
