@@ -10,8 +10,7 @@ from __future__ import annotations
 import fnmatch
 import os
 import time
-from collections.abc import Callable, Iterable
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -687,14 +686,11 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
                                  "finite (input values overflow)", prim=mesh.prim_path)
         return diagnostics
 
-    # Frames are independent (farm.md §2), so corrected ones share the cores; the compiled
-    # passes and numpy's array passes release the GIL. Results land by frame index.
     workers = frame_workers(options.threads) if pre is not None and frames > 1 else 1
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        for diagnostics in pool.map(bake_frame, range(frames)):
-            if diagnostics is not None:
-                report.per_frame.append(diagnostics)
-            step()
+    for diagnostics in _in_frame_order(bake_frame, frames, workers):
+        if diagnostics is not None:
+            report.per_frame.append(diagnostics)
+        step()
     if pre is None:
         return MeshCache(mesh=mesh, points=points, extents=extents, normals=normals), report
     report.regions = [
@@ -710,6 +706,23 @@ def bake_mesh(mesh: SkinnedMesh, options: BakeOptions, pre: Precomputed | None,
                      face_regions=pre.face_regions, face_zones=pre.face_constraints,
                      point_gamma=pre.gamma.astype(np.float32),
                      point_colors=debug_colors(pre, options.debug_colors)), report
+
+
+def _in_frame_order(bake_frame: Callable[[int], dict | None], frames: int,
+                    workers: int) -> Iterator[dict | None]:
+    """``bake_frame`` of every frame, in frame order, on ``workers`` threads.
+
+    Frames are independent (farm.md §2), so corrected ones share the cores: the compiled
+    passes and numpy's array passes release the GIL. A plain bake, on one thread, runs them
+    in place and never loads the thread pool (nor the logging it imports).
+    """
+    if workers == 1:
+        yield from map(bake_frame, range(frames))
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        yield from pool.map(bake_frame, range(frames))
 
 
 def debug_colors(pre: Precomputed, mode: str | None) -> np.ndarray | None:
