@@ -33,10 +33,10 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import platform
 import re
 import shutil
 import signal
-import socket
 import stat
 import tempfile
 import threading
@@ -49,7 +49,8 @@ from .errors import OutputError, WriteError
 STALE_SECONDS = 6 * 3600
 DEAD_OWNER_SECONDS = 10
 PREFIX = ".volskin.tmp-"
-_HOST = hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+# platform.node() is the host name socket.gethostname() gives, without loading socket
+_HOST = hashlib.sha256(platform.node().encode()).hexdigest()[:8]
 _NAME = re.compile(re.escape(PREFIX) + r"(?P<host>[0-9a-f]{8})-(?P<pid>\d+)-[A-Za-z0-9_]+")
 # Files earlier versions of volskin left beside the output (``OUT.tmp-<pid>.<ext>``): no host in
 # the name, so they go only by age.
