@@ -325,3 +325,38 @@ def test_smooth_vertices_join_copies_of_one_normal_and_keep_hard_edges():
     # Face-varying: one normal per corner (here the corners are the points, in order).
     corners = smooth_fans(counts, indices, place, hard, face_varying=True).normals(points)
     np.testing.assert_allclose(corners[[0, 3]], [unit(face_a), unit(face_b)], atol=1e-12)
+
+
+def test_smooth_vertex_normals_sum_every_corner_in_triangle_order():
+    """The smooth vertices' normals against the plain sum (each fan triangle's doubled-area
+    normal added to its corners' smooth vertex, triangle by triangle), bit for bit, so the
+    bake's turned normals do not depend on how the sum is taken. Random polygons of 3 to 6
+    sides with repeated points, so some triangles have two corners in one smooth vertex
+    (counted twice); the smooth vertices are known by construction (points of one label share
+    a place and an authored normal, other labels' normals differ); vertex and face-varying."""
+    from volskin_cli.normals import fan_triangles, smooth_fans
+
+    rng = np.random.default_rng(8)
+    points = rng.standard_normal((40, 3))
+    counts = rng.integers(3, 7, 60)
+    indices = rng.integers(0, 40, counts.sum())
+    label = rng.integers(0, 25, 40)  # a point's smooth vertex
+    place = rng.integers(0, 12, 25)[label]  # labels share places, never their normals
+    for face_varying in (False, True):
+        group = label[indices] if face_varying else label
+        authored = rng.standard_normal((25, 3))[group]
+        normals = smooth_fans(counts, indices, place, authored, face_varying).normals(points)
+        triangles = fan_triangles(counts, np.arange(counts.sum()))
+        corners = group[triangles] if face_varying else group[indices[triangles]]
+        a, b, c = (points[indices[triangles[:, k]]] for k in range(3))
+        e, f = b - a, c - a
+        sums = np.zeros((25, 3))
+        for t in range(len(triangles)):
+            face = np.array([e[t, 1] * f[t, 2] - e[t, 2] * f[t, 1],
+                             e[t, 2] * f[t, 0] - e[t, 0] * f[t, 2],
+                             e[t, 0] * f[t, 1] - e[t, 1] * f[t, 0]])
+            for corner in corners[t]:
+                sums[corner] += face
+        length = np.sqrt(np.einsum("ij,ij->i", sums, sums))
+        inverse = np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)
+        np.testing.assert_array_equal(normals, (sums * inverse[:, None])[group])

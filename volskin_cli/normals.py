@@ -58,24 +58,36 @@ def rotate_between(vectors: np.ndarray, before: np.ndarray, after: np.ndarray) -
 class SmoothFans:
     """The fan triangles of every smooth vertex (:func:`smooth_fans`).
 
-    ``triangles`` (T, 3) the corners' points, ``groups`` (T, 3) the corners' smooth vertices,
-    ``element_group`` (N,) the smooth vertex of each normal, ``count`` how many there are.
+    ``corners`` (3, T) the fan triangles' points, corner by corner; ``sums`` (S, T) sparse,
+    a 1 in each corner's smooth vertex row, so a product sums each smooth vertex's triangles
+    in triangle order (twice where two corners of a triangle share one); ``element_group``
+    (N,) the smooth vertex of each normal, or None where that is the normal's own index.
     """
 
-    triangles: np.ndarray
-    groups: np.ndarray
-    element_group: np.ndarray
-    count: int
+    corners: np.ndarray
+    sums: sp.csr_matrix
+    element_group: np.ndarray | None
 
     def normals(self, points: np.ndarray) -> np.ndarray:
-        """(N, 3) the unit area-weighted normal of each normal's smooth vertex (0: no area)."""
-        a, b, c = (points[self.triangles[:, k]] for k in range(3))
-        face = cross_rows(b - a, c - a)
-        sums = np.stack([np.bincount(self.groups.ravel(), weights=np.repeat(face[:, k], 3),
-                                     minlength=self.count) for k in range(3)], axis=1)
+        """(N, 3) the unit area-weighted normal of each normal's smooth vertex (0: no area).
+
+        The corners are gathered one coordinate at a time from contiguous columns and their
+        triangles summed by one sparse product: the bits of summing every corner's triangle
+        into its smooth vertex in corner order (``np.bincount``), twice as fast.
+        """
+        columns = np.ascontiguousarray(np.asarray(points, np.float64).T)
+        a, b, c = ([np.take(columns[axis], corner) for axis in range(3)]
+                   for corner in self.corners)
+        e = [b[axis] - a[axis] for axis in range(3)]
+        f = [c[axis] - a[axis] for axis in range(3)]
+        face = np.empty((self.corners.shape[1], 3))
+        face[:, 0] = e[1] * f[2] - e[2] * f[1]
+        face[:, 1] = e[2] * f[0] - e[0] * f[2]
+        face[:, 2] = e[0] * f[1] - e[1] * f[0]
+        sums = self.sums @ face
         length = np.sqrt(np.einsum("ij,ij->i", sums, sums))
         unit = sums * np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)[:, None]
-        return unit[self.element_group]
+        return unit if self.element_group is None else unit[self.element_group]
 
 
 def smooth_fans(counts: np.ndarray, indices: np.ndarray, place: np.ndarray,
@@ -108,5 +120,10 @@ def smooth_fans(counts: np.ndarray, indices: np.ndarray, place: np.ndarray,
     count, element_group = connected_components(graph, directed=False)
     fans = fan_triangles(counts, corners)
     corner_element = corners if face_varying else indices
-    return SmoothFans(indices[fans], element_group[corner_element[fans]],
-                      element_group.astype(np.int64), int(count))
+    groups = element_group[corner_element[fans]].ravel()
+    by_group = np.argsort(groups, kind="stable")  # each group's corners in triangle order
+    starts = np.r_[0, np.cumsum(np.bincount(groups, minlength=count))]
+    sums = sp.csr_matrix((np.ones(len(groups)), by_group // 3, starts), shape=(count, len(fans)))
+    own = np.array_equal(element_group, np.arange(n))
+    return SmoothFans(np.ascontiguousarray(indices[fans].T), sums,
+                      None if own else element_group.astype(np.int64))
