@@ -56,11 +56,21 @@ def transform_points_f32(points: np.ndarray, matrix: np.ndarray,
     return out
 
 
-def transform_directions(vectors: np.ndarray, matrix3: np.ndarray) -> np.ndarray:
-    """(N, 3) vectors through a row-vector (3, 3) matrix, summed in Gf's order, as float64."""
-    v = vectors.astype(np.float64, copy=False)
-    out = v[:, 0:1] * matrix3[0] + v[:, 1:2] * matrix3[1]
-    out += v[:, 2:3] * matrix3[2]
+def transform_directions(vectors: np.ndarray, matrix3: np.ndarray,
+                         dtype: type = np.float64) -> np.ndarray:
+    """(N, 3) vectors through a row-vector (3, 3) matrix, summed in Gf's order in float64,
+    stored as ``dtype`` (float32: rounded once, as ``astype`` would).
+
+    One output column at a time from a contiguous float64 copy of the input's columns:
+    three times faster than broadcasting each (N, 1) column against a matrix row.
+    """
+    columns = np.ascontiguousarray(np.asarray(vectors).T, np.float64)
+    out = np.empty((len(columns[0]) if len(columns) else 0, 3), dtype)
+    for j in range(3):
+        column = columns[0] * matrix3[0, j]
+        column += columns[1] * matrix3[1, j]
+        column += columns[2] * matrix3[2, j]
+        out[:, j] = column
     return out
 
 
@@ -99,6 +109,8 @@ class NativeSkinner:
         self._indices = Vt.IntArray.FromNumpy(np.ascontiguousarray(mesh.joint_indices.ravel()))
         self._weights = Vt.FloatArray.FromNumpy(np.ascontiguousarray(mesh.joint_weights.ravel()))
         self._rest = Vt.Vec3fArray.FromNumpy(mesh.rest_points)
+        self._rest_normals = (None if mesh.normals is None
+                              else Vt.Vec3fArray.FromNumpy(mesh.normals))
         self._normal_indices, self._normal_weights = self._indices, self._weights
         if mesh.normals_interpolation == "faceVarying":
             # One influence set per face-vertex, taken from the point it refers to.
@@ -218,28 +230,30 @@ class NativeSkinner:
         if mesh.normals is None:
             return None
         source = mesh.posed_rest_normals
-        normals = source[frame] if source is not None else mesh.normals
         if not self.deforms:
-            return normals.copy()
+            return (source[frame] if source is not None else mesh.normals).copy()
         method = self._method if self._twist is None else _METHOD_TOKENS[LINEAR]
-        skinned = self._skin_normals(method, normals, frame)
+        skinned = self._skin_normals(method, None if source is None else source[frame], frame)
         if turn is not None:
             skinned = turn(skinned.astype(np.float64))
         s2g = _inverse_transpose(mesh.skel_to_mesh[frame])
-        return transform_directions(skinned,
-                                    np.array(s2g, np.float64).reshape(3, 3)).astype(np.float32)
+        return transform_directions(skinned, np.array(s2g, np.float64).reshape(3, 3),
+                                    np.float32)
 
-
-    def _skin_normals(self, method, normals: np.ndarray, frame: int) -> np.ndarray:
+    def _skin_normals(self, method, normals: np.ndarray | None, frame: int) -> np.ndarray:
+        """(N, 3) float32 skinned ``normals`` (a read-only view of the kernel's VtArray), or
+        the mesh's rest normals where None (copied from a VtArray made once: ``FromNumpy``
+        converts float by float, twice as slow)."""
         mesh = self.mesh
-        values = Vt.Vec3fArray.FromNumpy(normals)
+        values = (Vt.Vec3fArray(self._rest_normals) if normals is None
+                  else Vt.Vec3fArray.FromNumpy(normals))
         ok = UsdSkel.SkinNormals(
             method, _inverse_transpose(mesh.geom_bind[frame]),
             Vt.Matrix3dArray([_inverse_transpose(m) for m in mesh.skinning_xforms[frame]]),
             self._normal_indices, self._normal_weights, mesh.influences_per_point, values, False)
         if not ok:
             raise ValueError(f"{mesh.prim_path}: native normal skinning failed at frame {frame}")
-        return np.array(values, np.float32)
+        return np.asarray(values)
 
 
 class JointPairs:
