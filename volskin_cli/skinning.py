@@ -65,7 +65,7 @@ def transform_directions(vectors: np.ndarray, matrix3: np.ndarray,
     three times faster than broadcasting each (N, 1) column against a matrix row.
     """
     columns = np.ascontiguousarray(np.asarray(vectors).T, np.float64)
-    out = np.empty((len(columns[0]) if len(columns) else 0, 3), dtype)
+    out = np.empty((columns.shape[1], 3), dtype)
     for j in range(3):
         column = columns[0] * matrix3[0, j]
         column += columns[1] * matrix3[1, j]
