@@ -117,6 +117,11 @@ def test_plan_loads_nothing_heavy_and_refuses_bad_chunks(tmp_path, cli):
         ["bake", SAMPLES / "elbow.usda", tmp_path / "plain.usda", "--method", "none", "-q",
          "--frames", "1-2"], {"scipy", "numba", "volskin_cli.solver", "volskin_cli._kernels"})
     assert (tmp_path / "plain.usda").exists() and lines[-1] == "[]"
+    # Nor to glTF: only the correctives layout's SVD and shells need scipy.
+    lines = _run_in_fresh_process(
+        ["bake", SAMPLES / "elbow.usda", tmp_path / "plain.glb", "--method", "none", "-q",
+         "--frames", "1-2"], {"scipy", "numba", "volskin_cli.correctives"})
+    assert (tmp_path / "plain.glb").exists() and lines[-1] == "[]"
     # Nor does a plain hybrid bake whose authored normals turn with the surface (CesiumMan has
     # normals, and the hybrid moves points off the linear skin, so normals.py runs).
     lines = _run_in_fresh_process(

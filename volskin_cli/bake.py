@@ -595,7 +595,7 @@ def write_baked(baked: BakedScene, target: Path, layout: str = "flatten",
     order that keeps them consistent.
     """
     fmt = format_of(target, for_writing=True)
-    load_code(target, for_writing=True)
+    load_code(target, for_writing=True, layout=baked.settings.get("gltf_layout"))
     # The frames were baked under no cap but count against it now. Over it, the first refused
     # allocation could land inside usd-core's reading of the source, reported as corrupt.
     held = data_size()

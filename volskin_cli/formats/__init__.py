@@ -71,6 +71,7 @@ class Format:
     publish: Callable[[BakedScene, Path], dict[str, dict]] | None = None
     reader_modules: tuple[str, ...] = ()  # what ``read`` imports, for ``load_code``
     writer_modules: tuple[str, ...] = ()  # what ``write`` or ``publish`` imports
+    layout_modules: tuple[tuple[str, tuple[str, ...]], ...] = ()  # and for a layout only
 
 
 _FORMATS: list[Format] = []
@@ -100,14 +101,17 @@ def format_of(path: Path, *, for_writing: bool = False) -> Format:
     raise InputError(path, f"unsupported input type (expected {', '.join(input_suffixes())})")
 
 
-def load_code(path: Path, *, for_writing: bool = False) -> None:
-    """Import the reader (or writer) of ``path``'s format now. Files are decoded and written
-    under a memory cap (``_memory``), and loading code there can fail in ways that name no
-    file (a native library that cannot be mapped is an ImportError)."""
+def load_code(path: Path, *, for_writing: bool = False, layout: str | None = None) -> None:
+    """Import the reader (or writer, with what ``layout`` needs) of ``path``'s format now.
+    Files are decoded and written under a memory cap (``_memory``), and loading code there can
+    fail in ways that name no file (a native library that cannot be mapped is an ImportError)."""
     import importlib
 
     fmt = format_of(path, for_writing=for_writing)
-    for module in fmt.writer_modules if for_writing else fmt.reader_modules:
+    modules = fmt.reader_modules
+    if for_writing:
+        modules = fmt.writer_modules + dict(fmt.layout_modules).get(layout, ())
+    for module in modules:
         importlib.import_module(f".{module}", __name__)
 
 
@@ -181,7 +185,9 @@ def _publish_gltf(baked: BakedScene, target: Path) -> dict[str, dict]:
 
 register(Format("gltf", (".gltf", ".glb"), (".gltf", ".glb"), _read_gltf,
                 publish=_publish_gltf, reader_modules=("gltf_read",),
-                writer_modules=("gltf_write", "gltf_correctives")))
+                writer_modules=("gltf_write",),
+                # the SVD and the shells load scipy: only the correctives layout needs them
+                layout_modules=(("correctives", ("gltf_correctives",)),)))
 
 
 def relative_path(path: Path, folder: Path) -> str:

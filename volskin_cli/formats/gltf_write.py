@@ -50,7 +50,6 @@ from ..model import (
 )
 from .gltf_builder import Blob, BufferBuilder, triangulate
 from .gltf_compact import compact
-from .gltf_correctives import write_correctives
 from .gltf_file import GltfFile
 from .gltf_looks import GLTF_LIGHTS, LIGHTS_EXTENSION, MaterialWriter, gltf_camera, gltf_light
 from .gltf_placement import NodePlacement, animated_transform_problem, placement_problem
@@ -206,6 +205,8 @@ def _source_document(baked: BakedScene, builder: BufferBuilder, fps: float,
     clip = baked.meshes[0].mesh.source_ref[3] if baked.meshes else None
     times = baked.meshes[0].times if baked.meshes else np.zeros(0)
     if baked.settings.get("gltf_layout") == "correctives":
+        from .gltf_correctives import write_correctives  # loaded by load_code, before the cap
+
         notes.update(write_correctives(
             doc, builder, source, by_node, clip, times, fps,
             float(baked.settings.get("corrective_tolerance", 0.0)), _jsonable(baked.settings)))
