@@ -113,10 +113,11 @@ def assert_sparse_targets(out: Reference, node: int) -> None:
 
 
 def test_all_targets_reproduce_the_bake_exactly(tmp_path):
-    """With a zero tolerance every frame's correction is kept: the file is the bake."""
+    """With a zero tolerance every frame's correction is kept: the file is the bake. A
+    tolerance below what float32 targets can reach keeps them all too, and says so."""
     sample = KHRONOS / "RiggedSimple.gltf"
     expected = corrected_frames(sample, tmp_path)
-    out, _ = bake_correctives(sample, tmp_path, "--corrective-tolerance", "0")
+    out, report = bake_correctives(sample, tmp_path, "--corrective-tolerance", "0")
     (node,) = out.skinned_nodes()
     record = out.gltf.meshes[out.gltf.nodes[node].mesh].extras["volskin"]
     assert record["targets"] == len(expected) and record["error"] < 1e-6
@@ -124,6 +125,15 @@ def test_all_targets_reproduce_the_bake_exactly(tmp_path):
         diagonal = np.linalg.norm(np.ptp(points, axis=0))
         shown = out.world_positions(node, 0, frame / FPS)
         assert np.linalg.norm(shown - points, axis=1).max() < 1e-6 * diagonal
+    assert not [w for w in report["warnings"] if "corrective" in w]  # 0 asks for all
+    tolerance = record["error"] / 10
+    out, report = bake_correctives(sample, tmp_path, "--corrective-tolerance", f"{tolerance!r}")
+    assert report["meshes"][0]["output"]["corrective_targets"] == len(expected)
+    (prim,) = [m["prim_path"] for m in report["meshes"]]
+    (warning,) = [w for w in report["warnings"] if "corrective" in w]
+    assert warning == (f"{prim}: the {len(expected)} corrective targets (all components) reach "
+                       f"{report['meshes'][0]['output']['corrective_error']:.3g} of the "
+                       f"bounding-box diagonal, more than --corrective-tolerance {tolerance:g}")
 
 
 def _with_morph_target(tmp_path):

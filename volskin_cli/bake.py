@@ -418,10 +418,21 @@ def bake(source: str | Path, target: str | Path, options: BakeOptions = BakeOpti
             report.warnings.extend(warnings)
             for mesh_report in report.meshes:
                 mesh_report.output = outputs.get(mesh_report.prim_path, {})
+            report.warnings.extend(_missed_tolerances(outputs, options.corrective_tolerance))
     else:
         _bake_chunks(scene, target, template, options, degenerate, digest, counter, report)
     report.seconds = time.perf_counter() - started
     return report
+
+
+def _missed_tolerances(outputs: dict[str, dict], tolerance: float) -> list[str]:
+    """A warning per prim whose corrective targets miss ``--corrective-tolerance``: only when
+    no count is within it, so all components are kept (a tolerance of 0 asks for that)."""
+    return [f"{prim}: the {output['corrective_targets']} corrective targets (all components) "
+            f"reach {output['corrective_error']:.3g} of the bounding-box diagonal, more than "
+            f"--corrective-tolerance {tolerance:g}"
+            for prim, output in outputs.items()
+            if tolerance > 0 and output.get("corrective_error", 0.0) > tolerance]
 
 
 def _bake_on_cluster(scene: Scene, template: Template, options: BakeOptions,
