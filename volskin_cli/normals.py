@@ -71,9 +71,9 @@ class SmoothFans:
     def normals(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) the unit area-weighted normal of each normal's smooth vertex (0: no area).
 
-        The corners are gathered one coordinate at a time from contiguous columns and their
-        triangles summed by one sparse product: the bits of summing every corner's triangle
-        into its smooth vertex in corner order (``np.bincount``), twice as fast.
+        The corners are gathered one coordinate at a time from contiguous columns, and one
+        sparse product adds each triangle to its corners' smooth vertices in triangle order:
+        the bits of the per-corner ``np.bincount`` it replaced, in half the time.
         """
         columns = np.ascontiguousarray(np.asarray(points, np.float64).T)
         a, b, c = ([np.take(columns[axis], corner) for axis in range(3)]
