@@ -23,6 +23,8 @@ def test_frame_specs_str_paths_and_a_str_rig(tmp_path):
     assert report.meshes[0].corrected
     assert BakeOptions(frames=[2, 1]).frames == (2.0, 1.0)  # numbers become floats
     assert volskin_cli.parse_frames("1-10x3") == (1.0, 4.0, 7.0, 10.0)
+    scene = volskin_cli.read_scene(str(SAMPLES / "elbow.usda"))  # a str path, as bake takes
+    assert [m.prim_path for m in scene.meshes] == ["/Character/Arm"]
 
 
 @pytest.mark.parametrize("kwargs, message", [

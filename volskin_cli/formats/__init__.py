@@ -115,8 +115,9 @@ def load_code(path: Path, *, for_writing: bool = False, layout: str | None = Non
         importlib.import_module(f".{module}", __name__)
 
 
-def read_scene(path: Path, options: ReadOptions = ReadOptions()) -> Scene:
+def read_scene(path: str | Path, options: ReadOptions = ReadOptions()) -> Scene:
     """Read any supported input into the neutral model."""
+    path = Path(path)
     return format_of(path).read(path, options)
 
 
