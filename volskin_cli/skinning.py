@@ -109,7 +109,8 @@ class NativeSkinner:
         self._indices = Vt.IntArray.FromNumpy(np.ascontiguousarray(mesh.joint_indices.ravel()))
         self._weights = Vt.FloatArray.FromNumpy(np.ascontiguousarray(mesh.joint_weights.ravel()))
         self._rest = Vt.Vec3fArray.FromNumpy(mesh.rest_points)
-        self._rest_normals = (None if mesh.normals is None
+        # Copied per frame; posed normals (blend shapes) come per frame instead.
+        self._rest_normals = (None if mesh.normals is None or mesh.posed_rest_normals is not None
                               else Vt.Vec3fArray.FromNumpy(mesh.normals))
         self._normal_indices, self._normal_weights = self._indices, self._weights
         if mesh.normals_interpolation == "faceVarying":
