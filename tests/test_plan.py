@@ -112,10 +112,13 @@ def test_plan_loads_nothing_heavy_and_refuses_bad_chunks(tmp_path, cli):
     lines = _run_in_fresh_process(["plan", SAMPLES / "elbow.usda", "--chunk", "5"],
                                   {"scipy", "volskin_cli.solver"})
     assert lines[0] == "1-5" and lines[-1] == "[]"
-    # A plain bake skins and writes: no scipy, no solver, no compiled kernels (numba).
+    # A plain bake skins and writes: no scipy, no solver, no compiled kernels (numba); and a
+    # USD bake no glTF code.
     lines = _run_in_fresh_process(
         ["bake", SAMPLES / "elbow.usda", tmp_path / "plain.usda", "--method", "none", "-q",
-         "--frames", "1-2"], {"scipy", "numba", "volskin_cli.solver", "volskin_cli._kernels"})
+         "--frames", "1-2"], {"scipy", "numba", "volskin_cli.solver", "volskin_cli._kernels",
+                              "pygltflib", "volskin_cli.formats.gltf_read",
+                              "volskin_cli.formats.gltf_write"})
     assert (tmp_path / "plain.usda").exists() and lines[-1] == "[]"
     # Nor to glTF: only the correctives layout's SVD and shells need scipy.
     lines = _run_in_fresh_process(
