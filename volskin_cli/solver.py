@@ -598,11 +598,9 @@ def _contact_hold(pre: Precomputed, base: np.ndarray, axes: np.ndarray) -> np.nd
     is laid along the root frame's ``axes``, so the result turns with the character.
     """
     rest, cell = pre.crowding_reference
-    # Not ``axes @ base``: OpenBLAS spreads that product over every core and leaves its
-    # threads spinning there, on the core the bake's other frame thread needs.
-    turned = np.stack([axes[i, 0] * base[0] + axes[i, 1] * base[1] + axes[i, 2] * base[2]
-                       for i in range(3)])
-    crowded = crowding(rest, turned, pre.vertex_area, cell)
+    # einsum, not ``axes @ base``: OpenBLAS spreads that product over every core and leaves
+    # its threads spinning there, on the core the bake's other frame thread needs.
+    crowded = crowding(rest, np.einsum("ij,jw->iw", axes, base), pre.vertex_area, cell)
     crowded = blend_with_neighbours(pre.close_average, crowded, CROWD_PASSES)
     x = np.clip((crowded - CROWDED_FROM) / (CROWDED_FULL - CROWDED_FROM), 0.0, 1.0)
     return 1.0 - (1.0 - CROWDED_KEEPS) * x * x * (3.0 - 2.0 * x)
