@@ -1,6 +1,6 @@
 """The ``volskin`` entry point: signal handling first, everything else after.
 
-Importing the command line (click, numpy, usd-core) takes about half a second; a SIGINT in
+Importing the command line (click, numpy, usd-core) takes 0.2–0.6 s; a SIGINT in
 that time would print a KeyboardInterrupt traceback and exit 1, a SIGTERM would kill the
 process without a word. Nothing can have been written yet, so until ``cli`` installs its own
 handling a signal ends the process at once with its documented code and line.
