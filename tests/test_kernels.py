@@ -113,6 +113,30 @@ def test_bend_squeeze_is_one_minus_the_smoothstep_of_the_inside():
     assert {0.0, 1.0} <= set(out[where])  # both ends of the clip are reached
 
 
+
+def test_tilt_room_is_the_height_over_the_sine_at_each_corner():
+    """Two right triangles sharing the hypotenuse's ends, in the z = 0 plane: the room at a
+    corner is its height over the sine between its direction and the normal (the plane's
+    z), the least over its triangles; along the normal the sine counts as ``min_sine``; a
+    vertex on no triangle keeps +inf. The kernel gives the squares."""
+    points = np.array([[0.0, 0, 0], [2, 0, 0], [0, 1, 0], [2, 1, 0], [5, 5, 5]]).T
+    triangles = np.array([[0, 1, 2], [1, 3, 2]], dtype=np.int64)
+    tilt = np.radians(30.0)  # direction 30° off the plane: sine to the normal cos 30°
+    direction = np.array([[1.0, 0, 0], [0, 0, 1], [np.cos(tilt), 0, np.sin(tilt)],
+                          [0, 1, 0], [1, 0, 0]]).T
+    out = np.full(5, np.inf)
+    _kernels.tilt_room(_kernels.frozen(points), _kernels.frozen(direction), unsigned(triangles),
+                       0.05, out)
+    hypotenuse = np.hypot(2.0, 1.0)
+    corner_height = 2.0 / hypotenuse  # the right angle's height over the hypotenuse
+    expected = [corner_height,  # in-plane: sine 1
+                min(2.0, 1.0) / 0.05,  # vertex 1: heights 2 and 1, along the normal
+                min(1.0, 2.0) / np.cos(tilt),  # vertex 2: heights 1 and 2
+                corner_height,
+                np.inf]
+    np.testing.assert_allclose(np.sqrt(out), expected, rtol=1e-14)
+
+
 ONE_EACH = """
 import sys, numba
 from volskin_cli import BakeOptions, _kernels, bake
@@ -132,7 +156,7 @@ def test_a_corrected_bake_compiles_every_kernel_once(tmp_path):
                             capture_output=True, text=True, check=True)
     counts = ast.literal_eval(result.stdout.strip().splitlines()[-1])
     assert counts.pop("pairwise_sum") <= 1
-    assert counts == dict.fromkeys(counts, 1) and len(counts) == 10, counts
+    assert counts == dict.fromkeys(counts, 1) and len(counts) == 11, counts
 
 
 PROBE = """

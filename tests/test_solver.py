@@ -291,6 +291,39 @@ def test_crushing_a_region_flips_faces_and_reports_them():
     assert diag.max_displacement_ratio <= reach + 1e-9
 
 
+
+def test_no_point_may_move_past_the_room_its_triangles_leave():
+    """The displacement limit is never more than, for every triangle of the point, the
+    triangle's height at it over the sine between the point's direction and the triangle's
+    normal (sines under MIN_SINE count as MIN_SINE): the distance along that direction at which
+    it would cross the opposite edge. Computed here from the geometry, triangle by triangle,
+    on a bent tube squashed and shaken, with random directions."""
+    from volskin_cli.solver import MIN_SINE, _displacement_limit
+
+    case = bent(10, 12, n_joints=2)
+    pre = case.prepare()
+    rng = np.random.default_rng(4)
+    base = pre.welded_points.T * np.array([[0.3], [1.0], [1.0]])
+    base = base + 0.02 * rng.normal(size=base.shape)
+    u = rng.normal(size=base.shape)
+    u /= np.linalg.norm(u, axis=0)
+    room = np.full(pre.num_welded, np.inf)
+    for tri in pre.triangles:
+        corners = base[:, tri].T
+        normal = np.cross(corners[1] - corners[0], corners[2] - corners[0])
+        doubled = np.linalg.norm(normal)
+        for k, v in enumerate(tri):
+            opposite = np.linalg.norm(corners[(k + 2) % 3] - corners[(k + 1) % 3])
+            sine = np.sqrt(max(1.0 - (u[:, v] @ normal / doubled) ** 2, 0.0))
+            room[v] = min(room[v], doubled / opposite / max(sine, MIN_SINE))
+    has, edge = pre.has_edge
+    reach = np.zeros(pre.num_welded)
+    reach[has] = LIMIT_EDGES * edge
+    reach = np.maximum(reach, LIMIT_THICKNESS * pre.even_thickness)
+    limit = _displacement_limit(pre, base, u)
+    np.testing.assert_allclose(limit, np.minimum(reach, room), rtol=1e-12)
+    assert (room < reach).any() and (room > reach).any()  # both bind somewhere
+
 def test_unsolvable_regions_are_left_as_skinned_with_a_reason():
     case = bent(8, 8, n_joints=3)
     pinned = case.prepare(overrides={"j2": JointOverride(pin=True)}, constraints="regions")

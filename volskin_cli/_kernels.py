@@ -1,6 +1,6 @@
 """Compiled per-frame loops over a mesh (numba): the volume pass (and its sums by shell),
-the sparse sums and neighbour blends, the shells' cubics, the flipped-face test and the
-contact hold's crowding grid.
+the sparse sums and neighbour blends, the shells' cubics, the room before a triangle turns
+over, the flipped-face test and the contact hold's crowding grid.
 
 A corrected frame evaluates the mesh a few times; in numpy each evaluation was some thirty
 trips through memory (a gather per corner, a temporary per cross-product term, three sparse
@@ -243,6 +243,43 @@ def bend_squeeze(towards: np.ndarray, bends: np.ndarray, row: np.ndarray, where:
                   + towards[i, 2] * bends[r, 2])
         x = min(max(gain * inside, 0.0), 1.0)
         out[where[i]] = 1.0 - x * x * (3.0 - 2.0 * x)
+
+
+@_compiled
+def tilt_room(points: np.ndarray, direction: np.ndarray, triangles: np.ndarray,
+              min_sine: float, out: np.ndarray) -> None:
+    """``out`` (W,): per vertex, the least over its triangles of the *square* of the
+    triangle's height at it over the sine of the angle between its ``direction`` (3, W, unit
+    or zero) and the triangle's normal, sines below ``min_sine`` counting as ``min_sine``: how
+    far the vertex moves along ``direction`` before it crosses the opposite edge in the
+    triangle's plane. ``out`` holds +inf on entry; a vertex on no triangle keeps it. Squares,
+    so a triangle costs one division per corner and no root: with ``n`` twice the area and
+    ``o`` the opposite edge, height² / sine² is ``n⁴ / (o² (n² − (d · n⃗)²))``."""
+    floor = min_sine * min_sine
+    for t in range(triangles.shape[0]):
+        corner = (triangles[t, 0], triangles[t, 1], triangles[t, 2])
+        i0, i1, i2 = corner
+        e1x = points[0, i1] - points[0, i0]
+        e1y = points[1, i1] - points[1, i0]
+        e1z = points[2, i1] - points[2, i0]
+        e2x = points[0, i2] - points[0, i0]
+        e2y = points[1, i2] - points[1, i0]
+        e2z = points[2, i2] - points[2, i0]
+        nx = e1y * e2z - e1z * e2y
+        ny = e1z * e2x - e1x * e2z
+        nz = e1x * e2y - e1y * e2x
+        doubled2 = nx * nx + ny * ny + nz * nz
+        # the squared edges opposite corners 0, 1 and 2
+        fx, fy, fz = e2x - e1x, e2y - e1y, e2z - e1z
+        opposite = (fx * fx + fy * fy + fz * fz, e2x * e2x + e2y * e2y + e2z * e2z,
+                    e1x * e1x + e1y * e1y + e1z * e1z)
+        for k in range(3):
+            v = corner[k]
+            along = direction[0, v] * nx + direction[1, v] * ny + direction[2, v] * nz
+            denominator = opposite[k] * max(doubled2 - along * along, floor * doubled2)
+            room = doubled2 * doubled2 / denominator if denominator > 0.0 else 0.0
+            if room < out[v]:
+                out[v] = room
 
 
 @_compiled

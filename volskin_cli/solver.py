@@ -63,9 +63,13 @@ CROWDED_KEEPS = 0.001
 # as a share of its rest volume.
 ZONE_MARGIN = 0.05
 # A point moves at most LIMIT_EDGES of its mean rest edge, or LIMIT_THICKNESS of its zone's
-# thickness where that is more; the saturation starts at KNEE of that limit.
+# thickness where that is more, and at most TILT_ROOM of the way to turning one of its
+# triangles over (:func:`_tilt_room`, sines below MIN_SINE count as MIN_SINE); the saturation
+# starts at KNEE of that limit.
 LIMIT_EDGES = 1.5
 LIMIT_THICKNESS = 1.0
+TILT_ROOM = 1.0
+MIN_SINE = 0.05
 KNEE = 0.5
 MAX_LIMITED_STEPS = 60
 # Passes of Precomputed.sliver_average over the field: a sliver's corners move together.
@@ -616,7 +620,11 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
         take = np.where(sign > 0, np.minimum(_blend_estimate(pre, blend_loss), budget), 0.0)
         look = _look_layer(pre, fields, u, squeeze, free_weight, take * sign,
                            fields.stiffness(*along))
-        fill = _fill_layer(pre, view, u, squeeze, budget - take, shell_sign)
+        # The fill takes what the look leaves of each zone's budget, as the look's field
+        # gives it (the planned take overstates it where the look is held back).
+        look_gain = _zone_gains(zone_caps, sums, border, look) * sign
+        fill = _fill_layer(pre, view, u, squeeze,
+                           np.maximum(budget - np.maximum(look_gain, 0.0), 0.0), shell_sign)
         field, left = np.zeros_like(u), shell_target - vols_before
         for layer in (look, fill):
             # A sliver's corners move together (apart, it would turn over); γ = 0 stays
@@ -637,7 +645,7 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
         if busy.any():
             move, vols_after, normals_after, zone_after, iterations, limited = _solve_limited(
                 view, shell_target, busy, vols_before, normals_before, zone_before, field,
-                _displacement_limit(pre),
+                _displacement_limit(pre, view.zone_frame.base, u),
                 _scale_bound(pre, _zone_gains(zone_caps, sums, border, field) * sign,
                              budget, n_shells), options, members)
     out, ratio = _moved_points(pre, skinned, points, move, iterations == 0)
@@ -751,13 +759,29 @@ def _fill_layer(pre, view, u, squeeze, budget, shell_sign) -> np.ndarray:
     return u * (pre.even_thickness * squeeze * per_vertex * direction)[None, :]
 
 
-def _displacement_limit(pre: Precomputed) -> np.ndarray:
+def _displacement_limit(pre: Precomputed, base: np.ndarray, u: np.ndarray) -> np.ndarray:
     """(W,) how far each vertex may move: LIMIT_EDGES of its mean rest edge or LIMIT_THICKNESS
-    of its zone thickness, whichever is more (a fine mesh's edges are short)."""
+    of its zone thickness, whichever is more (a fine mesh's edges are short), but never
+    further than TILT_ROOM of the way to turning one of its triangles over. Without that
+    room, sliver averaging alone let a stressed pose's thin triangles turn (RiggedFigure's
+    stress poses: 9 % of the triangles flipped against plain skinning, 3.5 % with it)."""
     has, edge = pre.has_edge
     limit = np.zeros(pre.num_welded)
     limit[has] = LIMIT_EDGES * edge
-    return np.maximum(limit, LIMIT_THICKNESS * pre.even_thickness)
+    limit = np.maximum(limit, LIMIT_THICKNESS * pre.even_thickness)
+    return np.minimum(limit, TILT_ROOM * _tilt_room(pre, base, u))
+
+
+def _tilt_room(pre: Precomputed, base: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(W,) per vertex, the smallest over its triangles of the triangle's height at it over
+    the sine of the angle between ``u`` and the triangle's normal: how far the vertex moves
+    along ``u`` before it has crossed, in the triangle's plane, the opposite edge (0 on no
+    triangle)."""
+    squared = np.full(pre.num_welded, np.inf)
+    _kernels.tilt_room(_kernels.frozen(base), _kernels.frozen(u), unsigned(pre.triangles),
+                       MIN_SINE, squared)
+    squared[np.isinf(squared)] = 0.0
+    return np.sqrt(squared)
 
 
 def _saturate(move: np.ndarray, limit: np.ndarray) -> np.ndarray:
