@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from conftest import KHRONOS, SAMPLES
 from make_samples import write_character
-from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 from test_bad_input import assert_clean_failure, edited_character
 
 NAN, INF = float("nan"), float("inf")
@@ -254,6 +254,28 @@ def test_region_without_area_stays_skinned_and_the_rest_is_corrected(tmp_path, c
     assert any(r["corrected"] for f in frames for r in f["constraints"])
     assert np.isfinite(_baked_points(out)).all()
 
+
+
+def test_zones_without_rest_volume_in_many_meshes_are_one_warning(tmp_path, cli):
+    """Three meshes with a collapsed half each: one warning line names them all (a character
+    of a thousand such parts printed a thousand lines)."""
+    def collapse_and_copy(stage):
+        counts = np.array(_mesh(stage).GetFaceVertexCountsAttr().Get())
+        half = len(counts) // 2
+        indices = np.array(_mesh(stage).GetFaceVertexIndicesAttr().Get())
+        first = int(counts[:half].sum())
+        indices[:first] = indices[0]
+        _face_indices(stage, lambda _: indices)
+        layer = stage.GetRootLayer()
+        for k in (1, 2):
+            assert Sdf.CopySpec(layer, ARM, layer, f"{ARM}{k}")
+
+    source = edited_character(tmp_path, collapse_and_copy)
+    result = cli("bake", source, tmp_path / "out.usdc", "--progress", "none")
+    assert result.returncode == 0, result.stderr
+    lines = [line for line in result.stderr.splitlines() if "without rest volume" in line]
+    assert len(lines) == 1 and "in 3 mesh(es)" in lines[0], result.stderr
+    assert all(f"{ARM}{k} (" in lines[0] for k in ("", 1, 2)), lines[0]
 
 @pytest.mark.parametrize("arc", ["sublayer", "reference", "payload"])
 def test_missing_layer_is_refused_unless_allowed(arc, tmp_path, cli):

@@ -99,6 +99,7 @@ DEBUG_COLORS = ("regions", "gamma")
 GLTF_LAYOUTS = ("cache", "correctives")
 DEFAULT_CORRECTIVE_TOLERANCE = 1e-3
 LAYOUTS = ("flatten", "over")
+MESHES_NAMED = 5  # meshes a warning names before "and N more"
 
 
 @dataclass(frozen=True)
@@ -608,16 +609,23 @@ def _missed_tolerances(outputs: dict[str, dict], tolerance: float) -> list[str]:
 
 
 def _flat_regions(precomputes: dict[str, Precomputed]) -> list[str]:
-    """Warnings for regions without rest volume (degenerate faces): the solver leaves them as
-    skinned and names the reason per frame in the report."""
-    warnings = []
+    """One warning for all regions without rest volume (degenerate faces), naming the first
+    few meshes: the solver leaves them as skinned and names the reason per frame in the
+    report. One line, not one per mesh: a character of a thousand parts gave a thousand."""
+    where = []
     for prim, pre in precomputes.items():
         flat = [pre.constraint_joints[r] for r in range(pre.num_constraints)
                 if not abs(pre.rest_volumes[r]) > 1e-12 * pre.scale**3]
         if flat:
-            warnings.append(f"{prim}: {len(flat)} joint zone(s) without rest volume stay as "
-                            f"skinned ({', '.join(flat[:3])}{', ...' if len(flat) > 3 else ''})")
-    return warnings
+            where.append((prim, flat))
+    if not where:
+        return []
+    total = sum(len(flat) for _, flat in where)
+    listed = "; ".join(f"{prim} ({', '.join(flat[:3])}{', ...' if len(flat) > 3 else ''})"
+                       for prim, flat in where[:MESHES_NAMED])
+    more = f" and {len(where) - MESHES_NAMED} more mesh(es)" if len(where) > MESHES_NAMED else ""
+    return [f"{total} joint zone(s) without rest volume stay as skinned, in {len(where)} "
+            f"mesh(es): {listed}{more}"]
 
 
 def _ignored_options(scene: Scene, options: BakeOptions) -> list[str]:
