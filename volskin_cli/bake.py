@@ -860,8 +860,8 @@ class _MeshBake:
         self.extents[frame] = compute_extent(self.points[frame])
         if self.normals is not None:
             self.normals[frame] = in_vtarray(skinner.skin_normals(frame, turn))
-        for name, values in (("points", self.points), ("extent", self.extents),
-                             ("normals", self.normals)):
+        # (the extent of finite points is finite)
+        for name, values in (("points", self.points), ("normals", self.normals)):
             if values is not None and not np.isfinite(values[frame]).all():
                 raise InputError(self.source, f"time {mesh.times[frame]:g}: skinned {name} "
                                  "are not finite (input values overflow)",

@@ -90,7 +90,9 @@ def compute_extent(points: np.ndarray) -> np.ndarray:
     if len(points) == 0:
         return np.zeros((2, 3), np.float32)
     columns = np.ascontiguousarray(points.T, np.float32)
-    extent = np.stack([columns.min(axis=1), columns.max(axis=1)])
+    extent = np.empty((2, 3), np.float32)
+    columns.min(axis=1, out=extent[0])
+    columns.max(axis=1, out=extent[1])
     if not np.isfinite(extent).all():
         return np.array(UsdGeom.PointBased.ComputeExtent(Vt.Vec3fArray.FromNumpy(points)),
                         dtype=np.float32)
@@ -110,6 +112,7 @@ class SkeletonFrames:
         self.skinning_xforms = skinning_xforms
         self.rotations = lru_cache(maxsize=_KEPT_FRAMES)(self._rotations)
         self.normal_xforms = lru_cache(maxsize=_KEPT_FRAMES)(self._normal_xforms)
+        self.vt_xforms = lru_cache(maxsize=_KEPT_FRAMES)(self._vt_xforms)
 
     @classmethod
     def of_meshes(cls, meshes: list[SkinnedMesh]) -> list[SkeletonFrames]:
@@ -140,6 +143,11 @@ class SkeletonFrames:
     def _normal_xforms(self, frame: int) -> Vt.Matrix3dArray:
         return Vt.Matrix3dArray([_inverse_transpose(m) for m in self.skinning_xforms[frame]])
 
+    def _vt_xforms(self, frame: int) -> Vt.Matrix4dArray:
+        """The frame's skinning transforms as the kernel takes them (usd-core's arrays are
+        copy-on-write: the kernel only reads them)."""
+        return Vt.Matrix4dArray.FromNumpy(self.skinning_xforms[frame])
+
 
 class NativeSkinner:
     """Skins one mesh frame by frame with ``UsdSkel.SkinPoints``; influences converted once."""
@@ -161,6 +169,11 @@ class NativeSkinner:
         self._rest_normals = (None if mesh.normals is None or mesh.posed_rest_normals is not None
                               else Vt.Vec3fArray.FromNumpy(mesh.normals))
         self._normal_indices, self._normal_weights = self._indices, self._weights
+        # One Gf matrix when the bind transform does not change (it rarely does).
+        binds = mesh.geom_bind
+        constant = len(binds) and (binds == binds[0]).all()
+        self._geom_bind = Gf.Matrix4d(*binds[0].ravel()) if constant else None
+        self._normal_bind = _inverse_transpose(binds[0]) if constant else None
         if mesh.normals_interpolation == "faceVarying":
             # One influence set per face-vertex, taken from the point it refers to.
             corners = mesh.face_vertex_indices
@@ -235,10 +248,10 @@ class NativeSkinner:
         else:
             points = (Vt.Vec3fArray.FromNumpy(source[frame]) if source is not None
                       else Vt.Vec3fArray(self._rest))
-        ok = UsdSkel.SkinPoints(
-            method, Gf.Matrix4d(*mesh.geom_bind[frame].ravel()),
-            Vt.Matrix4dArray.FromNumpy(mesh.skinning_xforms[frame]),
-            indices, weights, mesh.influences_per_point, points, False)
+        geom_bind = (self._geom_bind if self._geom_bind is not None
+                     else Gf.Matrix4d(*mesh.geom_bind[frame].ravel()))
+        ok = UsdSkel.SkinPoints(method, geom_bind, self.skeleton.vt_xforms(frame), indices,
+                                weights, mesh.influences_per_point, points, False)
         if not ok:
             raise ValueError(f"{mesh.prim_path}: native skinning failed at frame {frame}")
         return np.asarray(points)  # a read-only view that keeps the VtArray alive: no copy
@@ -302,7 +315,8 @@ class NativeSkinner:
         values = (Vt.Vec3fArray(self._rest_normals) if normals is None
                   else Vt.Vec3fArray.FromNumpy(normals))
         ok = UsdSkel.SkinNormals(
-            method, _inverse_transpose(mesh.geom_bind[frame]),
+            method, (self._normal_bind if self._normal_bind is not None
+                     else _inverse_transpose(mesh.geom_bind[frame])),
             self.skeleton.normal_xforms(frame),
             self._normal_indices, self._normal_weights, mesh.influences_per_point, values, False)
         if not ok:

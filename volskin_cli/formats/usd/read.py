@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -477,7 +478,7 @@ class _PrimReader:
         playback = start + step * indices
         return [float(t) for t in playback if first <= t <= last]
 
-    @property
+    @cached_property
     def sample_times(self) -> list[Usd.TimeCode]:
         return [Usd.TimeCode(float(t)) for t in self.times]
 
@@ -579,15 +580,12 @@ class _PrimReader:
 
         kind, counts, face_indices = self._topology(num_points)
         normals, interpolation = self._normals(num_points, len(face_indices))
-        xforms, roots, binds, skel_to_mesh, posed, posed_normals = [], [], [], [], [], []
+        binds, skel_to_mesh, posed, posed_normals = [], [], [], []
         deformer = _BlendShapeDeformer.create(self.query, self.skel_query)
         time_varying_points = point_based.GetPointsAttr().ValueMightBeTimeVarying()
         normals_attr = point_based.GetNormalsAttr()
-        for time in self.sample_times:
-            frame_xforms, root = self._skinning_xforms(time)
-            xforms.append(_matrices(frame_xforms))
-            roots.append(root)
-            xf_cache = UsdGeom.XformCache(time)
+        xforms, roots = self._skinning_frames()
+        for time, xf_cache in zip(self.sample_times, self._xform_caches()):
             if joint_indices.shape[1]:
                 binds.append(_matrix(self.query.GetGeomBindTransform(time)))
                 if not np.isfinite(binds[-1]).all():
@@ -628,8 +626,8 @@ class _PrimReader:
             joint_indices=joint_indices, joint_weights=joint_weights,
             joint_bind_xforms=self._joint_bind_xforms(),
             skinning_method=method, times=self.times,
-            skinning_xforms=np.array(xforms), geom_bind=np.array(binds),
-            skel_to_mesh=np.array(skel_to_mesh), root_motion=np.array(roots),
+            skinning_xforms=xforms, geom_bind=np.array(binds),
+            skel_to_mesh=np.array(skel_to_mesh), root_motion=roots,
             posed_rest_points=np.array(posed) if posed else None,
             normals=normals, normals_interpolation=interpolation,
             posed_rest_normals=np.array(posed_normals) if posed_normals else None,
@@ -640,7 +638,41 @@ class _PrimReader:
         )
 
     def _placement(self) -> Placement:
-        return placement_of(self.prim, self.sample_times)
+        return placement_of(self.prim, self.sample_times, self._xform_caches(),
+                            self.shared)
+
+    def _xform_caches(self) -> list[UsdGeom.XformCache]:
+        """One ``UsdGeom.XformCache`` per sample time, shared with the other prims read with
+        this one: a cache remembers the ancestors' world transforms it has computed, and the
+        meshes of one character share most of their ancestors."""
+        if self.shared is None:
+            return [UsdGeom.XformCache(time) for time in self.sample_times]
+        caches = []
+        for time in self.sample_times:
+            key = ("xform cache", time.GetValue())
+            if key not in self.shared:
+                self.shared[key] = UsdGeom.XformCache(time)
+            caches.append(self.shared[key])
+        return caches
+
+    def _skinning_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """(T, J, 4, 4) skinning transforms and (T, 4, 4) first-root transforms at the sample
+        times, read-only; one pair of arrays for every prim of a skeleton that takes its
+        joint order (each mesh of a 200-part character held its own 1.5 MB copy)."""
+        key = (self.skel_query, tuple(self.times)) if self.mapper is None else None
+        kept = None if key is None or self.shared is None else self.shared.get(key)
+        if kept is None:
+            xforms, roots = [], []
+            for time in self.sample_times:
+                frame_xforms, root = self._skinning_xforms(time)
+                xforms.append(_matrices(frame_xforms))
+                roots.append(root)
+            kept = (np.array(xforms), np.array(roots))
+            for array in kept:
+                array.flags.writeable = False
+            if key is not None and self.shared is not None:
+                self.shared[key] = kept
+        return kept
 
     def _influences(self, num_points: int, time: Usd.TimeCode) -> tuple[np.ndarray, np.ndarray]:
         """(V, K) indices and weights; K = 0 for prims deformed by blend shapes only."""

@@ -22,23 +22,49 @@ from .primvars import read_corner_primvars
 VERTEX_NORMALS = (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying)
 
 
-def placement_of(prim: Usd.Prim, times: list[Usd.TimeCode]) -> Placement:
+def placement_of(prim: Usd.Prim, times: list[Usd.TimeCode],
+                 caches: list[UsdGeom.XformCache] | None = None,
+                 shared: dict | None = None) -> Placement:
     """The prim and its ancestors (up to the root, or to the nearest one that resets the
-    transform stack), each with its local transform at every time."""
+    transform stack), each with its local transform at every time.
+
+    ``caches``: an ``XformCache`` per time to ask; ``shared``: each link's transforms kept for
+    other prims placed at the same times (the meshes of a character share their ancestors).
+    A link whose transform cannot vary in time is asked once."""
     chain = []
     while prim and not prim.IsPseudoRoot():
         chain.append(prim)
         if prim.IsA(UsdGeom.Xformable) and UsdGeom.Xformable(prim).GetResetXformStack():
             break
         prim = prim.GetParent()
+    caches = caches or [UsdGeom.XformCache(time) for time in times]
+    key_times = tuple(time.GetValue() for time in times)
     locals_ = np.empty((len(chain), len(times), 4, 4))
-    for t, time in enumerate(times):
-        xf_cache = UsdGeom.XformCache(time)
-        for k, link in enumerate(chain):
-            locals_[k, t] = np.array(xf_cache.GetLocalTransformation(link)[0]) \
-                if link.IsA(UsdGeom.Xformable) else np.eye(4)
+    for k, link in enumerate(chain):
+        key = ("local transforms", link.GetPath(), key_times)
+        kept = None if shared is None else shared.get(key)
+        if kept is None:
+            kept = _local_transforms(link, caches)
+            if shared is not None:
+                shared[key] = kept
+        locals_[k] = kept
     return Placement(paths=tuple(str(p.GetPath()) for p in reversed(chain)),
                      local_xforms=locals_[::-1])
+
+
+def _local_transforms(prim: Usd.Prim, caches: list[UsdGeom.XformCache]) -> np.ndarray:
+    """(T, 4, 4) ``prim``'s local transform at each cache's time (the identity if it is not
+    Xformable), asked once where it cannot vary in time."""
+    out = np.empty((len(caches), 4, 4))
+    if not prim.IsA(UsdGeom.Xformable):
+        out[:] = np.eye(4)
+        return out
+    if not UsdGeom.Xformable(prim).TransformMightBeTimeVarying():
+        out[:] = np.array(caches[0].GetLocalTransformation(prim)[0]) if caches else np.eye(4)
+        return out
+    for t, xf_cache in enumerate(caches):
+        out[t] = np.array(xf_cache.GetLocalTransformation(prim)[0])
+    return out
 
 
 def read_geometry(path: Path, prim: Usd.Prim, time: Usd.TimeCode,
