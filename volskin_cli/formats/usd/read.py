@@ -585,15 +585,26 @@ class _PrimReader:
         time_varying_points = point_based.GetPointsAttr().ValueMightBeTimeVarying()
         normals_attr = point_based.GetNormalsAttr()
         xforms, roots = self._skinning_frames()
+        bind_attr = self.query.GetGeomBindTransformAttr()
+        bind_varies = bool(bind_attr) and bind_attr.ValueMightBeTimeVarying()
+        placed_varies = self._moves(self.skel_prim) or self._moves(self.prim)
         for time, xf_cache in zip(self.sample_times, self._xform_caches()):
             if joint_indices.shape[1]:
-                binds.append(_matrix(self.query.GetGeomBindTransform(time)))
-                if not np.isfinite(binds[-1]).all():
-                    raise self.error(f"primvars:skel:geomBindTransform at time "
-                                     f"{time.GetValue():g} is not finite")
-                s2g = (self._world(xf_cache, self.skel_prim)
-                       * self._world(xf_cache, self.prim, invertible=True).GetInverse())
-                skel_to_mesh.append(_matrix(s2g))
+                # What cannot vary in time is read at the first time only (most characters:
+                # 200 parts x 240 frames asked 96,000 world transforms of static prims).
+                if bind_varies or not binds:
+                    binds.append(_matrix(self.query.GetGeomBindTransform(time)))
+                    if not np.isfinite(binds[-1]).all():
+                        raise self.error(f"primvars:skel:geomBindTransform at time "
+                                         f"{time.GetValue():g} is not finite")
+                else:
+                    binds.append(binds[0])
+                if placed_varies or not skel_to_mesh:
+                    s2g = (self._world(xf_cache, self.skel_prim)
+                           * self._world(xf_cache, self.prim, invertible=True).GetInverse())
+                    skel_to_mesh.append(_matrix(s2g))
+                else:
+                    skel_to_mesh.append(skel_to_mesh[0])
             else:  # blend shapes only: the bake leaves the points in the prim's space
                 binds.append(np.eye(4))
                 skel_to_mesh.append(np.eye(4))
@@ -640,6 +651,25 @@ class _PrimReader:
     def _placement(self) -> Placement:
         return placement_of(self.prim, self.sample_times, self._xform_caches(),
                             self.shared)
+
+    def _moves(self, prim: Usd.Prim) -> bool:
+        """Whether ``prim``'s world transform may change in time: an ancestor's (or its own)
+        xformOps have several time samples, up to the nearest that resets the transform
+        stack. Kept per ancestor for the other prims read with this one."""
+        for link in _ancestors(prim):
+            if not link.IsA(UsdGeom.Xformable):
+                continue
+            key = ("moves", link.GetPath())
+            varies = None if self.shared is None else self.shared.get(key)
+            if varies is None:
+                varies = UsdGeom.Xformable(link).TransformMightBeTimeVarying()
+                if self.shared is not None:
+                    self.shared[key] = varies
+            if varies:
+                return True
+            if UsdGeom.Xformable(link).GetResetXformStack():
+                return False
+        return False
 
     def _xform_caches(self) -> list[UsdGeom.XformCache]:
         """One ``UsdGeom.XformCache`` per sample time, shared with the other prims read with

@@ -43,6 +43,7 @@ from .scene_write import define_ancestors, place, reset_stack, write_static
 REGION_PRIMVAR = "volskin:region"
 ZONE_PRIMVAR = "volskin:zone"
 GAMMA_PRIMVAR = "volskin:gamma"
+SMALL_ARRAY = 16  # rows vec3f_array converts with FromNumpy
 _TANGENTS = re.compile(r"^primvars:(?:\w+:)*(?:tangents?|bitangents?|binormals?)$", re.I)
 _SKIP_INFO = ("subLayers", "subLayerOffsets", "customLayerData")
 
@@ -252,8 +253,12 @@ def _time_codes(times: np.ndarray) -> list[Usd.TimeCode]:
 
 def vec3f_array(values: np.ndarray) -> Vt.Vec3fArray:
     """``Vt.Vec3fArray.FromNumpy(values)`` of (N, 3) float32 values, bit for bit, by one copy
-    (:func:`volskin_cli._vt.in_vtarray`)."""
-    return vtarray_of(in_vtarray(np.asarray(values, np.float32).reshape(-1, 3)))
+    (:func:`volskin_cli._vt.in_vtarray`); a few values (an extent) by ``FromNumpy`` itself,
+    which is faster for them than the copy's set-up."""
+    values = np.asarray(values, np.float32).reshape(-1, 3)
+    if len(values) <= SMALL_ARRAY:
+        return Vt.Vec3fArray.FromNumpy(values)
+    return vtarray_of(in_vtarray(values))
 
 
 def native_points(values: np.ndarray) -> Vt.Vec3fArray:
