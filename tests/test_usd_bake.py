@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import OPENUSD, SAMPLES, USD_WG, peak_rss_of_cli
 from make_samples import Character, write_character
-from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 from usdcompare import compare_stages
 
 BASELINES = ["lbs", "dqs", "blendshapesWithNormals"]
@@ -88,6 +88,32 @@ def test_generated_assets_match_bake_skinning(name, tmp_path, cli):
                               bitwise=("points", "extent", "xformOp:transform"))
     assert compared >= 24
 
+
+
+def test_moving_mesh_and_animated_geom_bind_match_bake_skinning(tmp_path, cli):
+    """The reader asks once what cannot change in time: here the mesh's own xformOp and its
+    geomBindTransform are time-sampled (the skeleton's parent stays still), so every frame
+    needs its own skel-to-mesh and bind transform, as UsdSkel.BakeSkinning gives them."""
+    source = write_character(tmp_path / "moving.usda", Character(extra_meshes=1))
+    stage = Usd.Stage.Open(str(source))
+    arm = stage.GetPrimAtPath("/Character/Arm")
+    translate = UsdGeom.Xformable(arm).AddTranslateOp()
+    binding = UsdSkel.BindingAPI(arm)
+    bind = binding.GetGeomBindTransformAttr() or binding.CreateGeomBindTransformAttr()
+    for frame in range(1, 25):
+        translate.Set(Gf.Vec3d(0.1 * frame, 0.0, -0.05 * frame), frame)
+        bind.Set(Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(0.0, 0.02 * frame, 0.0)), frame)
+    stage.GetRootLayer().Save()
+    out = tmp_path / "out" / "moving.usdc"
+    out.parent.mkdir()
+    result = cli("bake", source, out, "--method", "none", "-q")
+    assert result.returncode == 0, result.stderr
+    reference = bake_reference(source, tmp_path)
+    ours = Usd.Stage.Open(str(out))
+    compared = compare_stages(ours, reference, bitwise=("points", "extent"))
+    assert compared >= 24
+    points = UsdGeom.Mesh(ours.GetPrimAtPath("/Character/Arm")).GetPointsAttr()
+    assert not np.array_equal(np.array(points.Get(2)), np.array(points.Get(20)))
 
 @pytest.mark.parametrize("sample", ["elbow.usda", "candy_wrapper.usda"])
 def test_bundled_samples_match_bake_skinning(sample, tmp_path, cli):
