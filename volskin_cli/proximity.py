@@ -27,6 +27,7 @@ GRID_SHIFTS = (0.0, 1 / 3, 2 / 3)  # of a cube, along the diagonal
 # A point reads each of its cubes by its nearness plus this, so a point on the walls of every
 # grid at once still reads a (continuous) value.
 READ_FLOOR = 0.01
+_SHIFTS = _kernels.frozen(GRID_SHIFTS)
 
 
 def crowding(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
@@ -45,5 +46,5 @@ def crowding(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
         return out
     _kernels.crowding_grid(_kernels.frozen(rest), _kernels.frozen(points),
                            _kernels.frozen(weight), float(cell),
-                           _kernels.frozen(GRID_SHIFTS), READ_FLOOR, out)
+                           _SHIFTS, READ_FLOOR, out)
     return out

@@ -7,7 +7,8 @@ The transforms to the mesh's space replay Gf's operation order so the result mat
 
 from __future__ import annotations
 
-from functools import lru_cache
+from collections.abc import Callable
+from functools import lru_cache, partial
 
 import numpy as np
 from pxr import Gf, UsdGeom, UsdSkel, Vt
@@ -113,6 +114,7 @@ class SkeletonFrames:
         self.rotations = lru_cache(maxsize=_KEPT_FRAMES)(self._rotations)
         self.normal_xforms = lru_cache(maxsize=_KEPT_FRAMES)(self._normal_xforms)
         self.vt_xforms = lru_cache(maxsize=_KEPT_FRAMES)(self._vt_xforms)
+        self._bends: dict[bytes, Callable[[int], np.ndarray]] = {}
 
     @classmethod
     def of_meshes(cls, meshes: list[SkinnedMesh]) -> list[SkeletonFrames]:
@@ -142,6 +144,18 @@ class SkeletonFrames:
 
     def _normal_xforms(self, frame: int) -> Vt.Matrix3dArray:
         return Vt.Matrix3dArray([_inverse_transpose(m) for m in self.skinning_xforms[frame]])
+
+    def bends_of(self, parents: np.ndarray, back: np.ndarray, on: np.ndarray
+                 ) -> Callable[[int], np.ndarray]:
+        """:meth:`JointPairs.bends` by frame for a joint structure (``parents`` and the unit
+        bone directions ``back`` and ``on`` at bind time), shared by every mesh of this
+        motion with the same structure (a character's meshes each worked it out again)."""
+        key = b"".join(np.ascontiguousarray(a).tobytes() for a in (parents, back, on))
+        found = self._bends.get(key)
+        if found is None:
+            found = self._bends[key] = lru_cache(maxsize=_KEPT_FRAMES)(
+                partial(_joint_bends, self.rotations, parents, back, on))
+        return found
 
     def _vt_xforms(self, frame: int) -> Vt.Matrix4dArray:
         """The frame's skinning transforms as the kernel takes them (usd-core's arrays are
@@ -344,13 +358,14 @@ class JointPairs:
     """
 
     def __init__(self, mesh: SkinnedMesh, skeleton: SkeletonFrames | None = None):
-        self._mesh = mesh
-        self._rotations = (skeleton or SkeletonFrames(mesh.skinning_xforms)).rotations
+        skeleton = skeleton or SkeletonFrames(mesh.skinning_xforms)
+        self._rotations = skeleton.rotations
         self._last_motion: tuple = (None, None)
         positions = mesh.joint_bind_xforms[:, 3, :3]
         parents = mesh.joint_parents
-        self._joint_back = _unit(positions[np.maximum(parents, 0)] - positions)
-        self._joint_on = bone_axes(positions, parents)
+        self._bends = skeleton.bends_of(
+            parents, _unit(positions[np.maximum(parents, 0)] - positions),
+            bone_axes(positions, parents))
         idx = mesh.joint_indices.astype(np.int64)
         w = mesh.joint_weights.astype(np.float64)
         total = w.sum(axis=1, keepdims=True)
@@ -400,19 +415,7 @@ class JointPairs:
         with the unit direction from ``c`` to a point at bind time says how far the point sits
         on the inside of that bend (up to 2 at a sharp inner crease, negative outside).
         """
-        mesh = self._mesh
-        parents = mesh.joint_parents
-        out = np.zeros((len(parents), 2, 3))
-        has = np.flatnonzero(parents >= 0)
-        if len(has) == 0:
-            return out
-        rotations = self._rotations(frame)
-        parent, own = rotations[parents[has]], rotations[has]
-        bend = (np.einsum("pi,pij->pj", self._joint_back[has], parent)
-                + np.einsum("pi,pij->pj", self._joint_on[has], own))
-        out[has, 0] = np.einsum("pj,pij->pi", bend, parent)  # s @ R_q^T
-        out[has, 1] = np.einsum("pj,pij->pi", bend, own)
-        return out
+        return self._bends(frame)
 
     def _average(self, per_pair: np.ndarray) -> np.ndarray:
         mixed = np.bincount(self._entry_point, weights=self._entry_weight
@@ -459,6 +462,22 @@ class JointPairs:
         twist = np.clip((along - cos) / (1.0 - cos + _TWIST_SOFTENING), 0.0, 1.0)
         twist[twist < _NO_TWIST] = 0.0  # rounding of a pure bend: keep it linear, bit for bit
         return cos, np.where(np.linalg.norm(self._bone, axis=1) > 0, twist, 0.0)
+
+def _joint_bends(rotations: Callable[[int], np.ndarray], parents: np.ndarray,
+                 back: np.ndarray, on: np.ndarray, frame: int) -> np.ndarray:
+    """:meth:`JointPairs.bends` at ``frame``, read-only (one array for every mesh)."""
+    out = np.zeros((len(parents), 2, 3))
+    has = np.flatnonzero(parents >= 0)
+    if len(has):
+        turned = rotations(frame)
+        parent, own = turned[parents[has]], turned[has]
+        bend = (np.einsum("pi,pij->pj", back[has], parent)
+                + np.einsum("pi,pij->pj", on[has], own))
+        out[has, 0] = np.einsum("pj,pij->pi", bend, parent)  # s @ R_q^T
+        out[has, 1] = np.einsum("pj,pij->pi", bend, own)
+    out.flags.writeable = False
+    return out
+
 
 def _unit(vectors: np.ndarray) -> np.ndarray:
     length = np.linalg.norm(vectors, axis=-1, keepdims=True)

@@ -982,9 +982,14 @@ def _contact_hold(pre: Precomputed, base: np.ndarray, root_rotations: list | Non
     """
     crowded = np.empty(pre.num_welded)
     welded = pre.blocks.welded
+    turned: dict[bytes, np.ndarray] = {}  # the meshes of one skeleton share its root
     for k, member in enumerate(pre.members):
         rest, cell = member.crowding_reference
-        axes = _root_axes(None if root_rotations is None else root_rotations[k])
+        rotation = None if root_rotations is None else root_rotations[k]
+        key = b"" if rotation is None else np.asarray(rotation, np.float64).tobytes()
+        if key not in turned:
+            turned[key] = _root_axes(rotation)
+        axes = turned[key]
         # einsum, not ``axes @ base``: OpenBLAS spreads that product over every core and
         # leaves its threads spinning there, on the core the bake's other frame thread needs.
         crowded[welded[k]:welded[k + 1]] = crowding(
