@@ -118,15 +118,17 @@ def test_tilt_room_is_the_height_over_the_sine_at_each_corner():
     """Two right triangles sharing the hypotenuse's ends, in the z = 0 plane: the room at a
     corner is its height over the sine between its direction and the normal (the plane's
     z), the least over its triangles; along the normal the sine counts as ``min_sine``; a
-    vertex on no triangle keeps +inf. The kernel gives the squares."""
+    vertex on no triangle (or not moving) keeps +inf. The kernel gives the squares."""
     points = np.array([[0.0, 0, 0], [2, 0, 0], [0, 1, 0], [2, 1, 0], [5, 5, 5]]).T
     triangles = np.array([[0, 1, 2], [1, 3, 2]], dtype=np.int64)
     tilt = np.radians(30.0)  # direction 30° off the plane: sine to the normal cos 30°
     direction = np.array([[1.0, 0, 0], [0, 0, 1], [np.cos(tilt), 0, np.sin(tilt)],
                           [0, 1, 0], [1, 0, 0]]).T
     out = np.full(5, np.inf)
+    moving = np.array([True, True, True, True, False])
+    moving.flags.writeable = False
     _kernels.tilt_room(_kernels.frozen(points), _kernels.frozen(direction), unsigned(triangles),
-                       0.05, out)
+                       moving, 0.05, out)
     hypotenuse = np.hypot(2.0, 1.0)
     corner_height = 2.0 / hypotenuse  # the right angle's height over the hypotenuse
     expected = [corner_height,  # in-plane: sine 1

@@ -297,7 +297,8 @@ def test_no_point_may_move_past_the_room_its_triangles_leave():
     triangle's height at it over the sine between the point's direction and the triangle's
     normal (sines under MIN_SINE count as MIN_SINE): the distance along that direction at which
     it would cross the opposite edge. Computed here from the geometry, triangle by triangle,
-    on a bent tube squashed and shaken, with random directions."""
+    on a bent tube squashed and shaken, with random directions, for the vertices that move
+    (the others keep still whatever their limit)."""
     from volskin_cli.solver import MIN_SINE, _displacement_limit
 
     case = bent(10, 12, n_joints=2)
@@ -320,9 +321,10 @@ def test_no_point_may_move_past_the_room_its_triangles_leave():
     reach = np.zeros(pre.num_welded)
     reach[has] = LIMIT_EDGES * edge
     reach = np.maximum(reach, LIMIT_THICKNESS * pre.even_thickness)
-    limit = _displacement_limit(pre, base, u)
-    np.testing.assert_allclose(limit, np.minimum(reach, room), rtol=1e-12)
-    assert (room < reach).any() and (room > reach).any()  # both bind somewhere
+    moving = rng.random(pre.num_welded) < 0.7
+    limit = _displacement_limit(pre, base, u, moving)
+    np.testing.assert_allclose(limit[moving], np.minimum(reach, room)[moving], rtol=1e-12)
+    assert (room[moving] < reach[moving]).any() and (room[moving] > reach[moving]).any()
 
 def test_unsolvable_regions_are_left_as_skinned_with_a_reason():
     case = bent(8, 8, n_joints=3)

@@ -247,18 +247,22 @@ def bend_squeeze(towards: np.ndarray, bends: np.ndarray, row: np.ndarray, where:
 
 @_compiled
 def tilt_room(points: np.ndarray, direction: np.ndarray, triangles: np.ndarray,
-              min_sine: float, out: np.ndarray) -> None:
+              moving: np.ndarray, min_sine: float, out: np.ndarray) -> None:
     """``out`` (W,): per vertex, the least over its triangles of the *square* of the
     triangle's height at it over the sine of the angle between its ``direction`` (3, W, unit
     or zero) and the triangle's normal, sines below ``min_sine`` counting as ``min_sine``: how
     far the vertex moves along ``direction`` before it crosses the opposite edge in the
     triangle's plane. ``out`` holds +inf on entry; a vertex on no triangle keeps it. Squares,
     so a triangle costs one division per corner and no root: with ``n`` twice the area and
-    ``o`` the opposite edge, height² / sine² is ``n⁴ / (o² (n² − (d · n⃗)²))``."""
+    ``o`` the opposite edge, height² / sine² is ``n⁴ / (o² (n² − (d · n⃗)²))``. Only the
+    vertices ``moving`` marks get a room (a still one keeps +inf), and a triangle with none
+    costs nothing."""
     floor = min_sine * min_sine
     for t in range(triangles.shape[0]):
         corner = (triangles[t, 0], triangles[t, 1], triangles[t, 2])
         i0, i1, i2 = corner
+        if not (moving[i0] or moving[i1] or moving[i2]):
+            continue
         e1x = points[0, i1] - points[0, i0]
         e1y = points[1, i1] - points[1, i0]
         e1z = points[2, i1] - points[2, i0]
@@ -275,6 +279,8 @@ def tilt_room(points: np.ndarray, direction: np.ndarray, triangles: np.ndarray,
                     e1x * e1x + e1y * e1y + e1z * e1z)
         for k in range(3):
             v = corner[k]
+            if not moving[v]:
+                continue
             along = direction[0, v] * nx + direction[1, v] * ny + direction[2, v] * nz
             denominator = opposite[k] * max(doubled2 - along * along, floor * doubled2)
             room = doubled2 * doubled2 / denominator if denominator > 0.0 else 0.0

@@ -645,7 +645,8 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
         if busy.any():
             move, vols_after, normals_after, zone_after, iterations, limited = _solve_limited(
                 view, shell_target, busy, vols_before, normals_before, zone_before, field,
-                _displacement_limit(pre, view.zone_frame.base, u),
+                _displacement_limit(pre, view.zone_frame.base, u,
+                                    np.any(field != 0.0, axis=0)),
                 _scale_bound(pre, _zone_gains(zone_caps, sums, border, field) * sign,
                              budget, n_shells), options, members)
     out, ratio = _moved_points(pre, skinned, points, move, iterations == 0)
@@ -759,27 +760,33 @@ def _fill_layer(pre, view, u, squeeze, budget, shell_sign) -> np.ndarray:
     return u * (pre.even_thickness * squeeze * per_vertex * direction)[None, :]
 
 
-def _displacement_limit(pre: Precomputed, base: np.ndarray, u: np.ndarray) -> np.ndarray:
+def _displacement_limit(pre: Precomputed, base: np.ndarray, u: np.ndarray,
+                        moving: np.ndarray) -> np.ndarray:
     """(W,) how far each vertex may move: LIMIT_EDGES of its mean rest edge or LIMIT_THICKNESS
     of its zone thickness, whichever is more (a fine mesh's edges are short), but never
-    further than TILT_ROOM of the way to turning one of its triangles over. Without that
-    room, sliver averaging alone let a stressed pose's thin triangles turn (RiggedFigure's
-    stress poses: 9 % of the triangles flipped against plain skinning, 3.5 % with it)."""
+    further than TILT_ROOM of the way to turning one of its triangles over (worked out for
+    the ``moving`` vertices only: a still one's limit is 0, and it does not move). Without
+    that room, sliver averaging alone let a stressed pose's thin triangles turn
+    (RiggedFigure's stress poses: 9 % of the triangles flipped against plain skinning,
+    3.5 % with it)."""
     has, edge = pre.has_edge
     limit = np.zeros(pre.num_welded)
     limit[has] = LIMIT_EDGES * edge
     limit = np.maximum(limit, LIMIT_THICKNESS * pre.even_thickness)
-    return np.minimum(limit, TILT_ROOM * _tilt_room(pre, base, u))
+    return np.minimum(limit, TILT_ROOM * _tilt_room(pre, base, u, moving))
 
 
-def _tilt_room(pre: Precomputed, base: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """(W,) per vertex, the smallest over its triangles of the triangle's height at it over
-    the sine of the angle between ``u`` and the triangle's normal: how far the vertex moves
-    along ``u`` before it has crossed, in the triangle's plane, the opposite edge (0 on no
-    triangle)."""
+def _tilt_room(pre: Precomputed, base: np.ndarray, u: np.ndarray,
+               moving: np.ndarray) -> np.ndarray:
+    """(W,) per ``moving`` vertex, the smallest over its triangles of the triangle's height at
+    it over the sine of the angle between ``u`` and the triangle's normal: how far the vertex
+    moves along ``u`` before it has crossed, in the triangle's plane, the opposite edge (0 on
+    no triangle, and for the vertices that do not move)."""
     squared = np.full(pre.num_welded, np.inf)
+    mask = np.ascontiguousarray(moving, np.bool_).view()
+    mask.flags.writeable = False
     _kernels.tilt_room(_kernels.frozen(base), _kernels.frozen(u), unsigned(pre.triangles),
-                       MIN_SINE, squared)
+                       mask, MIN_SINE, squared)
     squared[np.isinf(squared)] = 0.0
     return np.sqrt(squared)
 
