@@ -540,15 +540,20 @@ def _moved_points(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
 
 
 def _diagnostics(names, target, before_volumes, after_volumes, reasons, limited=None):
-    before, after = _relative(before_volumes, target), _relative(after_volumes, target)
+    # Python floats and bools by tolist, once: converting element by element cost a frame of
+    # a 59-mesh character more than some of its compiled passes.
+    columns = [np.asarray(values, np.float64).tolist() for values in (
+        target, before_volumes, after_volumes, _relative(before_volumes, target),
+        _relative(after_volumes, target))]
+    held = ([False] * len(target) if limited is None
+            else np.asarray(limited, bool).tolist())
     return tuple(
         ConstraintDiagnostics(
-            joint=names[r], rest_volume=float(target[r]),
-            volume_before=float(before_volumes[r]), volume_after=float(after_volumes[r]),
-            rel_error_before=float(before[r]), rel_error_after=float(after[r]),
-            corrected=reasons[r] is None, reason=reasons[r],
-            limited=bool(limited is not None and limited[r]))
-        for r in range(len(target)))
+            joint=name, rest_volume=rest, volume_before=before_volume,
+            volume_after=after_volume, rel_error_before=before, rel_error_after=after,
+            corrected=reason is None, reason=reason, limited=is_limited)
+        for name, rest, before_volume, after_volume, before, after, reason, is_limited
+        in zip(names, *columns, reasons, held, strict=True))
 
 
 def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
