@@ -758,6 +758,26 @@ def bake_together(meshes: Sequence[SkinnedMesh], options: BakeOptions,
             out[k] = (before[rows], after[rows])
         return out
 
+    def turned_normals(frame: int, skinned: list, outs: list, normals: list) -> list:
+        """Per mesh, its skinned normals turned onto its corrected surface, in one pass over
+        every mesh that follows and moved (None for the others, which finish on their own):
+        the turn is row by row, so each mesh gets the bits its own turn gives."""
+        from .normals import rotate_between
+
+        moved = [k for k in index if normals[k] is not None and bakes[k].skinner.deforms
+                 and bakes[k].turns(outs[k], skinned[k][1])]
+        out: list = [None] * len(bakes)
+        if not moved:
+            return out
+        values = [bakes[k].skinner.skinned_normals(frame).astype(np.float64) for k in moved]
+        turned = rotate_between(np.concatenate(values),
+                                *(np.concatenate([normals[k][side] for k in moved])
+                                  for side in (0, 1)))
+        rows = np.cumsum([0] + [len(v) for v in values])
+        for n, k in enumerate(moved):
+            out[k] = turned[rows[n]:rows[n + 1]]
+        return out
+
     def bake_frame(frame: int) -> list[tuple[FrameDiagnostics | None, tuple | None]]:
         skinned = [bake.skin(frame) for bake in bakes]
         if not corrected:
@@ -779,9 +799,11 @@ def bake_together(meshes: Sequence[SkinnedMesh], options: BakeOptions,
                               joint_bends=bend, blend_loss=loss)
                 for pre, base, rotation, bend, loss in zip(pres, bases, rotations, bends,
                                                            losses))))
-        return [bake.finish(frame, out, reference, solved, normals)
-                for bake, out, (_, reference), solved, normals in zip(
-                    bakes, outs, skinned, diagnostics, fan_normals(skinned, outs))]
+        normals = fan_normals(skinned, outs)
+        return [bake.finish(frame, out, reference, solved, fans, turned)
+                for bake, out, (_, reference), solved, fans, turned in zip(
+                    bakes, outs, skinned, diagnostics, normals,
+                    turned_normals(frame, skinned, outs, normals))]
 
     workers = frame_workers(options.threads) if corrected and frames > 1 else 1
     keep = options.report_frames if keep_frames is None else keep_frames
@@ -831,13 +853,20 @@ class _MeshBake:
     def skin(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         return self.skinner.skin_with_reference(frame)
 
+    def turns(self, skinned: np.ndarray, reference: np.ndarray) -> bool:
+        """Whether the frame's normals turn onto the baked surface: they follow it, and it is
+        not the kernel's own."""
+        return self.follow and not np.array_equal(skinned, reference)
+
     def finish(self, frame: int, skinned: np.ndarray, reference: np.ndarray,
-               solved: FrameDiagnostics | None = None, normals: tuple | None = None
+               solved: FrameDiagnostics | None = None, normals: tuple | None = None,
+               turned: np.ndarray | None = None
                ) -> tuple[FrameDiagnostics | None, tuple | None]:
         """Store the frame's points (corrected, with ``solved`` its diagnostics), extent and
         normals (``normals``: the smooth vertices' normals of the plain and baked surface,
-        when worked out with other meshes'); returns the diagnostics and the welded (baked,
-        plain) points for the look checks, which take frames in order (:meth:`record`)."""
+        when worked out with other meshes'; ``turned``: the skeleton-space normals already
+        turned onto it); returns the diagnostics and the welded (baked, plain) points for
+        the look checks, which take frames in order (:meth:`record`)."""
         # usd-core: only when frames are skinned
         from ._vt import in_vtarray
         from .skinning import compute_extent
@@ -848,7 +877,7 @@ class _MeshBake:
             plain = reference.astype(np.float64)
             moved = (skinned, plain) if pre.weld_is_identity else (
                 pre.weld_average @ skinned, pre.weld_average @ plain)
-        if self.follow and not np.array_equal(skinned, reference):
+        if turned is None and self.turns(skinned, reference):
             from .normals import rotate_between
 
             before, after = normals or (self.fans.normals(np.asarray(p, np.float64))
@@ -859,7 +888,7 @@ class _MeshBake:
         self.points[frame] = skinner.mesh_space_frame(skinned, frame, reuse=True)
         self.extents[frame] = compute_extent(self.points[frame])
         if self.normals is not None:
-            self.normals[frame] = in_vtarray(skinner.skin_normals(frame, turn))
+            self.normals[frame] = in_vtarray(skinner.skin_normals(frame, turn, turned))
         # (the extent of finite points is finite)
         for name, values in (("points", self.points), ("normals", self.normals)):
             if values is not None and not np.isfinite(values[frame]).all():

@@ -613,6 +613,12 @@ class Batch(Precomputed):
     def shell_left_alone(self) -> tuple[str | None, ...]:
         return tuple(r for m in self.members for r in m.shell_left_alone)
 
+    @cached_property
+    def unwelded_points(self) -> np.ndarray:
+        """(V,) bool: the input points of members whose welding is the identity."""
+        return _readonly(np.array([m.weld_is_identity for m in self.members],
+                                  dtype=bool)[self.blocks.point_member])
+
 
 def stored_problem(meta: dict, arrays: dict[str, np.ndarray]) -> str | None:
     """Why saved precompute data is not what :func:`prepare_mesh` can produce, or None:

@@ -300,12 +300,15 @@ class NativeSkinner:
         self.to_mesh_space(skel_points, frame, out=writable(kept))
         return kept
 
-    def skin_normals(self, frame: int, turn=None) -> np.ndarray | None:
+    def skin_normals(self, frame: int, turn=None, skel_normals: np.ndarray | None = None
+                     ) -> np.ndarray | None:
         """(N, 3) float32 normals in the mesh's own space, as the bake skins them, or None.
 
         The hybrid kernel skins normals linearly (the bake then turns them onto its surface).
         ``turn``, if given, maps the (N, 3) skeleton-space normals to new ones before they go
-        to the mesh's space (the corrected surface's tilt, :mod:`volskin_cli.normals`).
+        to the mesh's space (the corrected surface's tilt, :mod:`volskin_cli.normals`);
+        ``skel_normals`` are skeleton-space normals to take instead (:meth:`skinned_normals`,
+        turned with other meshes' in one pass).
         """
         mesh = self.mesh
         if mesh.normals is None:
@@ -313,13 +316,21 @@ class NativeSkinner:
         source = mesh.posed_rest_normals
         if not self.deforms:
             return (source[frame] if source is not None else mesh.normals).copy()
-        method = self._method if self._twist is None else _METHOD_TOKENS[LINEAR]
-        skinned = self._skin_normals(method, None if source is None else source[frame], frame)
-        if turn is not None:
-            skinned = turn(skinned.astype(np.float64))
+        skinned = skel_normals
+        if skinned is None:
+            skinned = self.skinned_normals(frame)
+            if turn is not None:
+                skinned = turn(skinned.astype(np.float64))
         s2g = _inverse_transpose(mesh.skel_to_mesh[frame])
         return transform_directions(skinned, np.array(s2g, np.float64).reshape(3, 3),
                                     np.float32)
+
+    def skinned_normals(self, frame: int) -> np.ndarray:
+        """(N, 3) float32 skeleton-space normals as the kernel skins them (of a deformed prim
+        with normals; :meth:`skin_normals` takes them to the mesh's space)."""
+        source = self.mesh.posed_rest_normals
+        method = self._method if self._twist is None else _METHOD_TOKENS[LINEAR]
+        return self._skin_normals(method, None if source is None else source[frame], frame)
 
     def _skin_normals(self, method, normals: np.ndarray | None, frame: int) -> np.ndarray:
         """(N, 3) float32 skinned ``normals`` (a read-only view of the kernel's VtArray), or

@@ -531,7 +531,7 @@ def _moved_points(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
     if len(pre.members) > 1:
         member = pre.blocks.point_member
         if not pre.weld_is_identity:
-            unwelded = np.array([m.weld_is_identity for m in pre.members])[member]
+            unwelded = pre.unwelded_points
             out[unwelded] = skinned[unwelded] + move.T[pre.weld_map[unwelded]]
         if still is not None and still.any():
             kept = still[member]
