@@ -113,29 +113,33 @@ def test_bend_squeeze_is_one_minus_the_smoothstep_of_the_inside():
     assert {0.0, 1.0} <= set(out[where])  # both ends of the clip are reached
 
 
-
 def test_tilt_room_is_the_height_over_the_sine_at_each_corner():
     """Two right triangles sharing the hypotenuse's ends, in the z = 0 plane: the room at a
     corner is its height over the sine between its direction and the normal (the plane's
-    z), the least over its triangles; along the normal the sine counts as ``min_sine``; a
-    vertex on no triangle (or not moving) keeps +inf. The kernel gives the squares."""
-    points = np.array([[0.0, 0, 0], [2, 0, 0], [0, 1, 0], [2, 1, 0], [5, 5, 5]]).T
-    triangles = np.array([[0, 1, 2], [1, 3, 2]], dtype=np.int64)
+    z), the least over its triangles; along the normal the sine counts as ``min_sine``. A
+    triangle of no area leaves its corners no room (vertices 5 and 7); a vertex on no
+    triangle, or not moving (6 and 8, each on a triangle), keeps +inf. The kernel gives the
+    squares."""
+    points = np.array([[0.0, 0, 0], [2, 0, 0], [0, 1, 0], [2, 1, 0], [5, 5, 5], [4, 0, 0],
+                       [1, -1, 0], [5, 0, 0], [6, 0, 0]]).T
+    triangles = np.array([[0, 1, 2], [1, 3, 2], [0, 6, 1], [5, 7, 8]], dtype=np.int64)
     tilt = np.radians(30.0)  # direction 30° off the plane: sine to the normal cos 30°
     direction = np.array([[1.0, 0, 0], [0, 0, 1], [np.cos(tilt), 0, np.sin(tilt)],
-                          [0, 1, 0], [1, 0, 0]]).T
-    out = np.full(5, np.inf)
-    moving = np.array([True, True, True, True, False])
+                          [0, 1, 0], [1, 0, 0], [0, 1, 0], [1, 0, 0], [0, 1, 0],
+                          [0, 1, 0]]).T
+    out = np.full(9, np.inf)
+    moving = np.array([True, True, True, True, False, True, False, True, False])
     moving.flags.writeable = False
     _kernels.tilt_room(_kernels.frozen(points), _kernels.frozen(direction), unsigned(triangles),
                        moving, 0.05, out)
-    hypotenuse = np.hypot(2.0, 1.0)
-    corner_height = 2.0 / hypotenuse  # the right angle's height over the hypotenuse
-    expected = [corner_height,  # in-plane: sine 1
-                min(2.0, 1.0) / 0.05,  # vertex 1: heights 2 and 1, along the normal
+    corner_height = 2.0 / np.hypot(2.0, 1.0)  # the right angle's height over the hypotenuse
+    # (0, 6, 1): twice the area 2, legs √2 long, so height √2 at 0 and 1
+    expected = [min(corner_height, np.sqrt(2.0)),  # in-plane: sine 1
+                min(2.0, 1.0, np.sqrt(2.0)) / 0.05,  # vertex 1: along the normal
                 min(1.0, 2.0) / np.cos(tilt),  # vertex 2: heights 1 and 2
                 corner_height,
-                np.inf]
+                np.inf,  # on no triangle
+                0.0, np.inf, 0.0, np.inf]  # the flat triangle (5, 7, 8), 6 and 8 still
     np.testing.assert_allclose(np.sqrt(out), expected, rtol=1e-14)
 
 

@@ -291,7 +291,6 @@ def test_crushing_a_region_flips_faces_and_reports_them():
     assert diag.max_displacement_ratio <= reach + 1e-9
 
 
-
 def test_no_point_may_move_past_the_room_its_triangles_leave():
     """The displacement limit is never more than, for every triangle of the point, the
     triangle's height at it over the sine between the point's direction and the triangle's
@@ -306,6 +305,8 @@ def test_no_point_may_move_past_the_room_its_triangles_leave():
     rng = np.random.default_rng(4)
     base = pre.welded_points.T * np.array([[0.3], [1.0], [1.0]])
     base = base + 0.02 * rng.normal(size=base.shape)
+    a, b, c = pre.triangles[0]
+    base[:, c] = 0.5 * (base[:, a] + base[:, b])  # (nearly) no area: nearly no room
     u = rng.normal(size=base.shape)
     u /= np.linalg.norm(u, axis=0)
     room = np.full(pre.num_welded, np.inf)
@@ -325,6 +326,21 @@ def test_no_point_may_move_past_the_room_its_triangles_leave():
     limit = _displacement_limit(pre, base, u, moving)
     np.testing.assert_allclose(limit[moving], np.minimum(reach, room)[moving], rtol=1e-12)
     assert (room[moving] < reach[moving]).any() and (room[moving] > reach[moving]).any()
+
+
+def test_a_limit_of_zero_keeps_the_point_still():
+    """A point whose limit is 0 (on a triangle of no area: no room at all) stays where it is,
+    as one whose limit goes to 0 nearly does; below the knee a move is kept as it is."""
+    from volskin_cli.solver import KNEE, _saturate
+
+    move = np.array([[1.0, 0.3 * KNEE, 0.0, 2.0], [0.5, 0.0, 0.0, 0.0], [0.0] * 4])
+    limit = np.array([0.0, 1.0, 0.0, 1e-9])
+    out = _saturate(move, limit)
+    assert np.array_equal(out[:, 0], np.zeros(3))
+    assert np.array_equal(out[:, 1], move[:, 1])
+    assert np.array_equal(out[:, 2], np.zeros(3))
+    assert np.linalg.norm(out[:, 3]) <= 1e-9  # never past its limit
+
 
 def test_unsolvable_regions_are_left_as_skinned_with_a_reason():
     case = bent(8, 8, n_joints=3)

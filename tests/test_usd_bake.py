@@ -89,19 +89,22 @@ def test_generated_assets_match_bake_skinning(name, tmp_path, cli):
     assert compared >= 24
 
 
-
 def test_moving_mesh_and_animated_geom_bind_match_bake_skinning(tmp_path, cli):
-    """The reader asks once what cannot change in time: here the mesh's own xformOp and its
-    geomBindTransform are time-sampled (the skeleton's parent stays still), so every frame
-    needs its own skel-to-mesh and bind transform, as UsdSkel.BakeSkinning gives them."""
+    """The reader asks once what cannot change in time: here the mesh's own xformOp, the
+    skeleton's xformOp and the mesh's geomBindTransform are time-sampled (each alone would
+    do), so every frame needs its own skel-to-mesh and bind transform, as
+    UsdSkel.BakeSkinning gives them; a second mesh (its own joint order) moves with the
+    skeleton only."""
     source = write_character(tmp_path / "moving.usda", Character(extra_meshes=1))
     stage = Usd.Stage.Open(str(source))
     arm = stage.GetPrimAtPath("/Character/Arm")
     translate = UsdGeom.Xformable(arm).AddTranslateOp()
+    skeleton = UsdGeom.Xformable(stage.GetPrimAtPath("/Character/Skeleton")).AddRotateZOp()
     binding = UsdSkel.BindingAPI(arm)
     bind = binding.GetGeomBindTransformAttr() or binding.CreateGeomBindTransformAttr()
     for frame in range(1, 25):
         translate.Set(Gf.Vec3d(0.1 * frame, 0.0, -0.05 * frame), frame)
+        skeleton.Set(2.0 * frame, frame)
         bind.Set(Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(0.0, 0.02 * frame, 0.0)), frame)
     stage.GetRootLayer().Save()
     out = tmp_path / "out" / "moving.usdc"
@@ -109,11 +112,10 @@ def test_moving_mesh_and_animated_geom_bind_match_bake_skinning(tmp_path, cli):
     result = cli("bake", source, out, "--method", "none", "-q")
     assert result.returncode == 0, result.stderr
     reference = bake_reference(source, tmp_path)
-    ours = Usd.Stage.Open(str(out))
-    compared = compare_stages(ours, reference, bitwise=("points", "extent"))
-    assert compared >= 24
-    points = UsdGeom.Mesh(ours.GetPrimAtPath("/Character/Arm")).GetPointsAttr()
-    assert not np.array_equal(np.array(points.Get(2)), np.array(points.Get(20)))
+    compared = compare_stages(Usd.Stage.Open(str(out)), reference,
+                              bitwise=("points", "extent"))
+    assert compared >= 48
+
 
 @pytest.mark.parametrize("sample", ["elbow.usda", "candy_wrapper.usda"])
 def test_bundled_samples_match_bake_skinning(sample, tmp_path, cli):

@@ -255,7 +255,6 @@ def test_region_without_area_stays_skinned_and_the_rest_is_corrected(tmp_path, c
     assert np.isfinite(_baked_points(out)).all()
 
 
-
 def test_zones_without_rest_volume_in_many_meshes_are_one_warning(tmp_path, cli):
     """Three meshes with a collapsed half each: one warning line names them all (a character
     of a thousand such parts printed a thousand lines)."""
@@ -276,6 +275,7 @@ def test_zones_without_rest_volume_in_many_meshes_are_one_warning(tmp_path, cli)
     lines = [line for line in result.stderr.splitlines() if "without rest volume" in line]
     assert len(lines) == 1 and "in 3 mesh(es)" in lines[0], result.stderr
     assert all(f"{ARM}{k} (" in lines[0] for k in ("", 1, 2)), lines[0]
+
 
 @pytest.mark.parametrize("arc", ["sublayer", "reference", "payload"])
 def test_missing_layer_is_refused_unless_allowed(arc, tmp_path, cli):

@@ -8,7 +8,7 @@ products per sum). Here each evaluation is one loop over the units and one loop 
 sum, reading every input once. Where a loop replaced a numpy pass its arithmetic is numpy's,
 operation for operation (the same products and differences in the same order, the row sums of
 scipy's CSR product, numpy's pairwise sum per bin), so it gives the bits the numpy pass gave;
-the cubics and the crowding grid were written here first.
+the cubics, the crowding grid and the tilt room were written here first.
 
 Callers pass index arrays as unsigned views (:func:`volskin_cli.volume.unsigned`): numba
 checks every signed index for a negative (from-the-end) value, which made the loops up to
@@ -250,13 +250,14 @@ def tilt_room(points: np.ndarray, direction: np.ndarray, triangles: np.ndarray,
               moving: np.ndarray, min_sine: float, out: np.ndarray) -> None:
     """``out`` (W,): per vertex, the least over its triangles of the *square* of the
     triangle's height at it over the sine of the angle between its ``direction`` (3, W, unit
-    or zero) and the triangle's normal, sines below ``min_sine`` counting as ``min_sine``: how
-    far the vertex moves along ``direction`` before it crosses the opposite edge in the
-    triangle's plane. ``out`` holds +inf on entry; a vertex on no triangle keeps it. Squares,
-    so a triangle costs one division per corner and no root: with ``n`` twice the area and
-    ``o`` the opposite edge, height² / sine² is ``n⁴ / (o² (n² − (d · n⃗)²))``. Only the
-    vertices ``moving`` marks get a room (a still one keeps +inf), and a triangle with none
-    costs nothing."""
+    or zero) and the triangle's normal, sines below ``min_sine`` counting as ``min_sine``: the
+    least distance along ``direction`` at which the vertex can cross the opposite edge in the
+    triangle's plane (whichever way the in-plane part points). ``out`` holds +inf on entry;
+    a vertex on no triangle keeps it, and one on a triangle of no area gets 0 (as the room of
+    a triangle whose area goes to 0 does). Squares, so a triangle costs one division per
+    corner and no root: with ``n`` twice the area and ``o`` the opposite edge, height² /
+    sine² is ``n⁴ / (o² (n² − (d · n⃗)²))``. Only the vertices ``moving`` marks get a room
+    (a still one keeps +inf), and a triangle with none costs nothing."""
     floor = min_sine * min_sine
     for t in range(triangles.shape[0]):
         corner = (triangles[t, 0], triangles[t, 1], triangles[t, 2])

@@ -9,7 +9,6 @@ VtArray behind that view (:func:`vtarray_of`) and authors it as it is.
 from __future__ import annotations
 
 import ctypes
-from functools import lru_cache
 
 import numpy as np
 from pxr import Vt
@@ -31,15 +30,8 @@ def writable(kept: np.ndarray) -> np.ndarray:
     kernel just skinned into); the alias does not keep it alive, so use it at once."""
     if not len(kept):
         return np.empty((0, 3), np.float32)
-    storage = _floats(kept.size).from_address(kept.ctypes.data)
+    storage = (ctypes.c_float * kept.size).from_address(kept.ctypes.data)
     return np.ctypeslib.as_array(storage).reshape(kept.shape)
-
-
-@lru_cache(maxsize=256)
-def _floats(count: int) -> type:
-    """The ctypes array type of ``count`` floats: making one costs more than the alias (a
-    bake asks for the same few sizes, once per mesh and frame)."""
-    return ctypes.c_float * count
 
 
 def in_vtarray(values: np.ndarray) -> np.ndarray:

@@ -82,14 +82,15 @@ POINTS = "points"
 
 
 def _frozen(array: np.ndarray | None, dtype, shape: tuple, name: str) -> np.ndarray | None:
-    """A read-only copy of ``array`` after checking its shape (``-1`` matches any length);
-    an array that is already read-only, C-ordered, of ``dtype`` and owns its memory is kept
-    as it is (nothing can change it: a reader shares one skeleton's per-frame transforms
-    between the meshes it drives, 1.5 MB per mesh of a 200-part character)."""
+    """``array`` read-only, after checking its shape (``-1`` matches any length): a copy,
+    except of an array that is already read-only, C-ordered, of ``dtype`` and owns its memory,
+    which is kept as it is. A reader passes such arrays to share one skeleton's per-frame
+    transforms between the meshes it drives (1.5 MB per mesh of a 200-part character); it
+    must take no writable view of them first, and never make them writable again."""
     if array is None:
         return None
-    if not (isinstance(array, np.ndarray) and not array.flags.writeable and array.base is None
-            and array.flags.c_contiguous and array.dtype == dtype):
+    if not (isinstance(array, np.ndarray) and not array.flags.writeable
+            and array.flags.owndata and array.flags.c_contiguous and array.dtype == dtype):
         array = np.array(array, dtype=dtype, order="C")
     if array.ndim != len(shape) or any(s not in (-1, n) for s, n in zip(shape, array.shape)):
         raise ValueError(f"{name}: expected shape {shape}, got {array.shape}")

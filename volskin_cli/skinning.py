@@ -133,7 +133,7 @@ class SkeletonFrames:
         """True if a mesh of these ``skinning_xforms`` moves with this skeleton's motion."""
         return (skinning_xforms is self.skinning_xforms
                 or (skinning_xforms.shape == self.skinning_xforms.shape
-                    and np.array_equal(skinning_xforms, self.skinning_xforms)))
+                    and _same_bits(skinning_xforms, self.skinning_xforms)))
 
     def _rotations(self, frame: int) -> np.ndarray:
         """(J, 3, 3) the rotation part of each joint's motion, scale removed."""
@@ -185,7 +185,7 @@ class NativeSkinner:
         self._normal_indices, self._normal_weights = self._indices, self._weights
         # One Gf matrix when the bind transform does not change (it rarely does).
         binds = mesh.geom_bind
-        constant = len(binds) and (binds == binds[0]).all()
+        constant = len(binds) and _same_bits(binds, np.broadcast_to(binds[0], binds.shape))
         self._geom_bind = Gf.Matrix4d(*binds[0].ravel()) if constant else None
         self._normal_bind = _inverse_transpose(binds[0]) if constant else None
         if mesh.normals_interpolation == "faceVarying":
@@ -425,6 +425,7 @@ class JointPairs:
         the parent's side of the joint), row 1 by ``c``'s (the child's side). Its dot product
         with the unit direction from ``c`` to a point at bind time says how far the point sits
         on the inside of that bend (up to 2 at a sharp inner crease, negative outside).
+        The array is read-only: the meshes of one skeleton's motion share it.
         """
         return self._bends(frame)
 
@@ -473,6 +474,13 @@ class JointPairs:
         twist = np.clip((along - cos) / (1.0 - cos + _TWIST_SOFTENING), 0.0, 1.0)
         twist[twist < _NO_TWIST] = 0.0  # rounding of a pure bend: keep it linear, bit for bit
         return cos, np.where(np.linalg.norm(self._bone, axis=1) > 0, twist, 0.0)
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal float64 arrays bit for bit (``==`` takes −0 for +0, whose bits the kernel keeps)."""
+    return np.array_equal(np.ascontiguousarray(a, np.float64).view(np.uint64),
+                          np.ascontiguousarray(b, np.float64).view(np.uint64))
+
 
 def _joint_bends(rotations: Callable[[int], np.ndarray], parents: np.ndarray,
                  back: np.ndarray, on: np.ndarray, frame: int) -> np.ndarray:

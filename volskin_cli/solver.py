@@ -770,8 +770,8 @@ def _displacement_limit(pre: Precomputed, base: np.ndarray, u: np.ndarray,
     """(W,) how far each vertex may move: LIMIT_EDGES of its mean rest edge or LIMIT_THICKNESS
     of its zone thickness, whichever is more (a fine mesh's edges are short), but never
     further than TILT_ROOM of the way to turning one of its triangles over (worked out for
-    the ``moving`` vertices only: a still one's limit is 0, and it does not move). Without
-    that room, sliver averaging alone let a stressed pose's thin triangles turn
+    the ``moving`` vertices only; a still one keeps the first two, and does not move).
+    Without that room, sliver averaging alone let a stressed pose's thin triangles turn
     (RiggedFigure's stress poses: 9 % of the triangles flipped against plain skinning,
     3.5 % with it)."""
     has, edge = pre.has_edge
@@ -784,30 +784,34 @@ def _displacement_limit(pre: Precomputed, base: np.ndarray, u: np.ndarray,
 def _tilt_room(pre: Precomputed, base: np.ndarray, u: np.ndarray,
                moving: np.ndarray) -> np.ndarray:
     """(W,) per ``moving`` vertex, the smallest over its triangles of the triangle's height at
-    it over the sine of the angle between ``u`` and the triangle's normal: how far the vertex
-    moves along ``u`` before it has crossed, in the triangle's plane, the opposite edge (0 on
-    no triangle, and for the vertices that do not move)."""
+    it over the sine of the angle between ``u`` and the triangle's normal: the least distance
+    along ``u`` at which it can cross, in the triangle's plane, the opposite edge: 0 on a
+    triangle of no area, as the room of a triangle whose area goes to 0; +inf (no bound) on no
+    triangle, and for the vertices that do not move."""
     squared = np.full(pre.num_welded, np.inf)
     mask = np.ascontiguousarray(moving, np.bool_).view()
     mask.flags.writeable = False
     _kernels.tilt_room(_kernels.frozen(base), _kernels.frozen(u), unsigned(pre.triangles),
                        mask, MIN_SINE, squared)
-    squared[np.isinf(squared)] = 0.0
     return np.sqrt(squared)
 
 
 def _saturate(move: np.ndarray, limit: np.ndarray) -> np.ndarray:
     """``move`` (3, W) with each column's length r·L (L = ``limit``) mapped to g(r)·L: g(r) = r
     up to KNEE, then ``KNEE + (1 − KNEE) tanh((r − KNEE) / (1 − KNEE))``, which has the same
-    first and second derivative at KNEE and never reaches 1."""
+    first and second derivative at KNEE and never reaches 1. A limit of 0 keeps the point
+    still (a triangle of no area leaves it no room), as a limit going to 0 does."""
     length = np.sqrt(np.einsum("ij,ij->j", move, move))
     r = np.divide(length, limit, out=np.zeros_like(length), where=limit > 0)
     over = r > KNEE
-    if not over.any():
+    still = (limit <= 0) & (length > 0)
+    if not over.any() and not still.any():
         return move
     g = r.copy()
     g[over] = KNEE + (1.0 - KNEE) * np.tanh((r[over] - KNEE) / (1.0 - KNEE))
-    return move * np.divide(g, r, out=np.ones_like(r), where=r > 0)
+    kept = np.divide(g, r, out=np.ones_like(r), where=r > 0)
+    kept[still] = 0.0
+    return move * kept
 
 
 def _solve_limited(view, target, active, vols, normals, zones, field, limit, bound, options,

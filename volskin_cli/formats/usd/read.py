@@ -144,8 +144,10 @@ def _read_skinned(path: Path, stage: Usd.Stage, frames: Sequence[float] | None,
         raise InputError(path, problem)
     for root, targets in groups:
         baked: set[Sdf.Path] = set()
-        # A skeleton's skinning transforms at a time, for every prim it drives (the many
-        # meshes of one character each asked UsdSkel again).
+        # What the prims of one SkelRoot have in common, worked out for the first that asks:
+        # a skeleton's skinning transforms per time and stacked over the prims' times, an
+        # XformCache per time, the ancestors' placements and whether they move (the many
+        # meshes of one character each asked UsdSkel and the transforms again).
         shared: dict = {}
         for skel_prim, skel_query, skinning_query in targets:
             reader = _PrimReader(path, stage, skel_prim, skel_query, skinning_query, frames,
@@ -371,8 +373,9 @@ class _PrimReader:
                  skel_query: UsdSkel.SkeletonQuery, skinning_query: UsdSkel.SkinningQuery,
                  frames: Sequence[float] | None, max_frames: int = MAX_FRAMES,
                  shared: dict | None = None):
-        """``shared``: skinning transforms by skeleton and time, kept for the other prims of
-        the same skeletons (None: not kept)."""
+        """``shared``: what this prim works out that others of its SkelRoot also need
+        (skinning transforms, transform caches and placements; see ``_read_skinned``), kept
+        for them (None: not kept)."""
         self.path = path
         self.shared = shared
         self.max_frames = max_frames
@@ -485,7 +488,7 @@ class _PrimReader:
     # -- transforms -------------------------------------------------------------------------
     def _skinning_xforms(self, time: Usd.TimeCode) -> tuple[Vt.Matrix4dArray, np.ndarray]:
         """Skinning transforms in this prim's joint order, plus the first root's (skel order)."""
-        key = (self.skel_query, time.GetValue())
+        key = (self.skel_query, time)  # a TimeCode: the default time matches itself
         kept = None if self.shared is None else self.shared.get(key)
         xforms, root = kept or self._skel_xforms(time)
         if self.shared is not None and kept is None:
@@ -679,7 +682,7 @@ class _PrimReader:
             return [UsdGeom.XformCache(time) for time in self.sample_times]
         caches = []
         for time in self.sample_times:
-            key = ("xform cache", time.GetValue())
+            key = ("xform cache", time)  # a TimeCode: the default time (NaN) matches itself
             if key not in self.shared:
                 self.shared[key] = UsdGeom.XformCache(time)
             caches.append(self.shared[key])
@@ -689,7 +692,8 @@ class _PrimReader:
         """(T, J, 4, 4) skinning transforms and (T, 4, 4) first-root transforms at the sample
         times, read-only; one pair of arrays for every prim of a skeleton that takes its
         joint order (each mesh of a 200-part character held its own 1.5 MB copy)."""
-        key = (self.skel_query, tuple(self.times)) if self.mapper is None else None
+        key = ((self.skel_query, tuple(self.sample_times)) if self.mapper is None
+               else None)
         kept = None if key is None or self.shared is None else self.shared.get(key)
         if kept is None:
             xforms, roots = [], []

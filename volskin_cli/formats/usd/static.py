@@ -38,7 +38,7 @@ def placement_of(prim: Usd.Prim, times: list[Usd.TimeCode],
             break
         prim = prim.GetParent()
     caches = caches or [UsdGeom.XformCache(time) for time in times]
-    key_times = tuple(time.GetValue() for time in times)
+    key_times = tuple(times)  # TimeCodes: the default time (NaN as a float) matches itself
     locals_ = np.empty((len(chain), len(times), 4, 4))
     for k, link in enumerate(chain):
         key = ("local transforms", link.GetPath(), key_times)
