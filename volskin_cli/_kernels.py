@@ -300,84 +300,95 @@ def turned_over(before: np.ndarray, after: np.ndarray, lo: int, hi: int) -> np.n
 
 
 @_compiled
-def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray, cell: float,
-                  shifts: np.ndarray, read_floor: float, out: np.ndarray) -> None:
-    """:func:`volskin_cli.proximity.crowding` into ``out`` (W,): per grid, one loop numbers
-    the occupied cubes, one sums each cube's weighted moments, one reads them back."""
-    count = points.shape[1]
-    inv_cell = 1.0 / cell
-    low = np.empty(3)
-    for k in range(3):
-        low[k] = points[k].min()
-    squares = np.empty(count)
-    for i in range(count):
-        r = rest[0, i] * rest[0, i] + rest[1, i] * rest[1, i] + rest[2, i] * rest[2, i]
-        p = points[0, i] * points[0, i] + points[1, i] * points[1, i]
-        squares[i] = r - (p + points[2, i] * points[2, i])
-    total = np.zeros(count)
-    share = np.zeros(count)
-    grid = np.empty((3, count), np.int64)
-    near = np.empty(count)
-    key = np.empty(count, np.int64)
-    cube = np.empty(count, np.int64)
-    for shift in shifts:
-        size = np.zeros(3, np.int64)
+def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
+                  starts: np.ndarray, cells: np.ndarray, shifts: np.ndarray, read_floor: float,
+                  out: np.ndarray) -> None:
+    """:func:`volskin_cli.proximity.crowding` into ``out`` (W,), for each block of columns
+    ``starts[m]:starts[m + 1]`` on its own with its cube width ``cells[m]`` (a batch's members:
+    one call for all of them). Per block and grid, one loop numbers the occupied cubes, one
+    sums each cube's weighted moments, one reads them back."""
+    for m in range(len(cells)):
+        lo, count, cell = starts[m], starts[m + 1] - starts[m], cells[m]
+        if count == 0 or not cell > 0:
+            for i in range(count):
+                out[lo + i] = 0.0
+            continue
+        inv_cell = 1.0 / cell
+        low = np.empty(3)
+        for k in range(3):
+            low[k] = points[k, lo:lo + count].min()
+        squares = np.empty(count)
         for i in range(count):
-            worst = 0.0
-            for k in range(3):
-                shifted = (points[k, i] - low[k]) * inv_cell + shift
-                # shifted >= 0, so truncation is the floor (and far cheaper than a floor call)
-                grid[k, i] = np.int64(shifted)
-                off = abs(2.0 * (shifted - grid[k, i]) - 1.0)
-                worst = max(worst, off)
-                size[k] = max(size[k], grid[k, i] + 1)
-            near[i] = 1.0 - worst
+            j = lo + i
+            r = rest[0, j] * rest[0, j] + rest[1, j] * rest[1, j] + rest[2, j] * rest[2, j]
+            p = points[0, j] * points[0, j] + points[1, j] * points[1, j]
+            squares[i] = r - (p + points[2, j] * points[2, j])
+        total = np.zeros(count)
+        share = np.zeros(count)
+        grid = np.empty((3, count), np.int64)
+        near = np.empty(count)
+        key = np.empty(count, np.int64)
+        cube = np.empty(count, np.int64)
+        for shift in shifts:
+            size = np.zeros(3, np.int64)
+            for i in range(count):
+                worst = 0.0
+                for k in range(3):
+                    shifted = (points[k, lo + i] - low[k]) * inv_cell + shift
+                    # shifted >= 0, so truncation is the floor (far cheaper than a floor call)
+                    grid[k, i] = np.int64(shifted)
+                    off = abs(2.0 * (shifted - grid[k, i]) - 1.0)
+                    worst = max(worst, off)
+                    size[k] = max(size[k], grid[k, i] + 1)
+                near[i] = 1.0 - worst
+            for i in range(count):
+                key[i] = (grid[0, i] * size[1] + grid[1, i]) * size[2] + grid[2, i]
+            # Number the occupied cubes through an open-addressing hash of their keys: O(W),
+            # and the numbering does not change any cube's sums (each is summed in point
+            # order).
+            bits = 1
+            while (1 << bits) < 2 * count:
+                bits += 1
+            slots = 1 << bits
+            slot_key = np.full(slots, -1, np.int64)
+            slot_cube = np.empty(slots, np.int64)
+            occupied = 0
+            for i in range(count):
+                # Fibonacci hashing: the product's top bits, which depend on every bit of the
+                # key (keys are multiples of the grid's row sizes, often powers of two).
+                h = np.int64((np.uint64(key[i]) * np.uint64(11400714819323198485))
+                             >> np.uint64(64 - bits))
+                while slot_key[h] != -1 and slot_key[h] != key[i]:
+                    h = (h + 1) & (slots - 1)
+                if slot_key[h] == -1:
+                    slot_key[h] = key[i]
+                    slot_cube[h] = occupied
+                    occupied += 1
+                cube[i] = slot_cube[h]
+            moments = np.zeros((8, occupied))  # mass, Σ squares, Σ rest xyz, Σ now xyz
+            for i in range(count):
+                c = cube[i]
+                j = lo + i
+                w = weight[j] * near[i]
+                moments[0, c] += w
+                moments[1, c] += w * squares[i]
+                for k in range(3):
+                    moments[2 + k, c] += w * rest[k, j]
+                    moments[5 + k, c] += w * points[k, j]
+            excess = np.empty(occupied)
+            for c in range(occupied):
+                inverse = 1.0 / moments[0, c] if moments[0, c] > 0 else 0.0
+                spread = moments[1, c]
+                for k in range(3):
+                    rest_sum, now_sum = moments[2 + k, c], moments[5 + k, c]
+                    spread -= (rest_sum - now_sum) * (rest_sum + now_sum) * inverse
+                excess[c] = max(spread * inverse, 0.0)
+            for i in range(count):
+                read = near[i] + read_floor
+                total[i] += read * excess[cube[i]]
+                share[i] += read
         for i in range(count):
-            key[i] = (grid[0, i] * size[1] + grid[1, i]) * size[2] + grid[2, i]
-        # Number the occupied cubes through an open-addressing hash of their keys: O(W), and
-        # the numbering does not change any cube's sums (each is summed in point order).
-        bits = 1
-        while (1 << bits) < 2 * count:
-            bits += 1
-        slots = 1 << bits
-        slot_key = np.full(slots, -1, np.int64)
-        slot_cube = np.empty(slots, np.int64)
-        occupied = 0
-        for i in range(count):
-            # Fibonacci hashing: the product's top bits, which depend on every bit of the key
-            # (keys are multiples of the grid's row sizes, often powers of two).
-            h = np.int64((np.uint64(key[i]) * np.uint64(11400714819323198485))
-                         >> np.uint64(64 - bits))
-            while slot_key[h] != -1 and slot_key[h] != key[i]:
-                h = (h + 1) & (slots - 1)
-            if slot_key[h] == -1:
-                slot_key[h] = key[i]
-                slot_cube[h] = occupied
-                occupied += 1
-            cube[i] = slot_cube[h]
-        moments = np.zeros((8, occupied))  # mass, Σ squares, Σ rest xyz, Σ now xyz
-        for i in range(count):
-            c = cube[i]
-            w = weight[i] * near[i]
-            moments[0, c] += w
-            moments[1, c] += w * squares[i]
-            for k in range(3):
-                moments[2 + k, c] += w * rest[k, i]
-                moments[5 + k, c] += w * points[k, i]
-        excess = np.empty(occupied)
-        for c in range(occupied):
-            inverse = 1.0 / moments[0, c] if moments[0, c] > 0 else 0.0
-            spread = moments[1, c]
-            for k in range(3):
-                rest_sum, now_sum = moments[2 + k, c], moments[5 + k, c]
-                spread -= (rest_sum - now_sum) * (rest_sum + now_sum) * inverse
-            excess[c] = max(spread * inverse, 0.0)
-        for i in range(count):
-            read = near[i] + read_floor
-            total[i] += read * excess[cube[i]]
-            share[i] += read
-    for i in range(count):
-        out[i] = total[i] / (share[i] * cell * cell)
+            out[lo + i] = total[i] / (share[i] * cell * cell)
 
 
 @_compiled

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from volskin_cli import _kernels
+from volskin_cli.volume import unsigned
 
 # The grid's cube width in rest edge lengths (the median over the mesh).
 CELL_EDGES = 2.0
@@ -30,8 +31,8 @@ READ_FLOOR = 0.01
 _SHIFTS = _kernels.frozen(GRID_SHIFTS)
 
 
-def crowding(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
-             cell: float) -> np.ndarray:
+def crowding(rest: np.ndarray, points: np.ndarray, weight: np.ndarray, cell: float,
+             starts: np.ndarray | None = None, cells: np.ndarray | None = None) -> np.ndarray:
     """(W,) each point's crowding: the excess of rest over current spread of the points that
     share its cubes, per ``cell²``, blended over the three grids (0 where nothing crowds).
 
@@ -39,12 +40,15 @@ def crowding(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
     each point's rest area. A point counts in a cube by how near it is to the cube's centre
     (1 there, 0 on the walls) and reads the three cubes it lies in by the same weights, so the
     result is a continuous function of the points: no popping when a point crosses a wall.
+
+    With ``starts`` (M + 1,) and ``cells`` (M,) the columns ``starts[m]:starts[m + 1]`` are
+    measured on their own, with cube width ``cells[m]`` (``cell`` is then not used): the
+    members of a batch, each as alone, in one pass.
     """
-    count = points.shape[1]
-    out = np.zeros(count)
-    if count == 0 or not cell > 0:
-        return out
+    if starts is None:
+        starts, cells = np.array([0, points.shape[1]]), np.array([float(cell)])
+    out = np.empty(points.shape[1])
     _kernels.crowding_grid(_kernels.frozen(rest), _kernels.frozen(points),
-                           _kernels.frozen(weight), float(cell),
-                           _SHIFTS, READ_FLOOR, out)
+                           _kernels.frozen(weight), unsigned(np.asarray(starts, np.int64)),
+                           _kernels.frozen(cells), _SHIFTS, READ_FLOOR, out)
     return out

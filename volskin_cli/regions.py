@@ -388,6 +388,15 @@ class Precomputed:
         return _readonly(np.ascontiguousarray(rest.T)), cell
 
     @cached_property
+    def crowding_references(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every member's :attr:`crowding_reference` joined: the (3, W) rest points, each
+        member centred on its own mean, and the (M,) cube widths."""
+        references = [member.crowding_reference for member in self.members]
+        return (_readonly(np.ascontiguousarray(np.concatenate([r for r, _ in references],
+                                                              axis=1))),
+                _readonly(np.array([cell for _, cell in references], np.float64)))
+
+    @cached_property
     def area_weight(self) -> np.ndarray:
         """(W,) ``γ / m`` with the lumped rest area ``m`` (0 where a vertex has no area)."""
         inverse = np.divide(1.0, self.vertex_area, out=np.zeros(self.num_welded),

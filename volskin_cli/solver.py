@@ -996,21 +996,21 @@ def _contact_hold(pre: Precomputed, base: np.ndarray, root_rotations: list | Non
     the result turns with the character; each member has its own grid (skin of two meshes
     is not held against each other).
     """
-    crowded = np.empty(pre.num_welded)
+    rest, cells = pre.crowding_references
     welded = pre.blocks.welded
-    turned: dict[bytes, np.ndarray] = {}  # the meshes of one skeleton share its root
-    for k, member in enumerate(pre.members):
-        rest, cell = member.crowding_reference
+    turned = np.empty_like(base)
+    axes_of: dict[bytes, np.ndarray] = {}  # the meshes of one skeleton share its root
+    for k in range(len(pre.members)):
         rotation = None if root_rotations is None else root_rotations[k]
         key = b"" if rotation is None else np.asarray(rotation, np.float64).tobytes()
-        if key not in turned:
-            turned[key] = _root_axes(rotation)
-        axes = turned[key]
+        if key not in axes_of:
+            axes_of[key] = _root_axes(rotation)
         # einsum, not ``axes @ base``: OpenBLAS spreads that product over every core and
         # leaves its threads spinning there, on the core the bake's other frame thread needs.
-        crowded[welded[k]:welded[k + 1]] = crowding(
-            rest, np.einsum("ij,jw->iw", axes, base[:, welded[k]:welded[k + 1]]),
-            member.vertex_area, cell)
+        turned[:, welded[k]:welded[k + 1]] = np.einsum(
+            "ij,jw->iw", axes_of[key], base[:, welded[k]:welded[k + 1]])
+    # One pass over every member, each on its own grid
+    crowded = crowding(rest, turned, pre.vertex_area, 0.0, welded, cells)
     crowded = blend_with_neighbours(pre.close_average, crowded, CROWD_PASSES)
     x = np.clip((crowded - CROWDED_FROM) / (CROWDED_FULL - CROWDED_FROM), 0.0, 1.0)
     return 1.0 - (1.0 - CROWDED_KEEPS) * x * x * (3.0 - 2.0 * x)
