@@ -31,8 +31,8 @@ READ_FLOOR = 0.01
 _SHIFTS = _kernels.frozen(GRID_SHIFTS)
 
 
-def crowding(rest: np.ndarray, points: np.ndarray, weight: np.ndarray, cell: float,
-             starts: np.ndarray | None = None, cells: np.ndarray | None = None) -> np.ndarray:
+def crowding(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
+             cell: float) -> np.ndarray:
     """(W,) each point's crowding: the excess of rest over current spread of the points that
     share its cubes, per ``cell²``, blended over the three grids (0 where nothing crowds).
 
@@ -40,13 +40,15 @@ def crowding(rest: np.ndarray, points: np.ndarray, weight: np.ndarray, cell: flo
     each point's rest area. A point counts in a cube by how near it is to the cube's centre
     (1 there, 0 on the walls) and reads the three cubes it lies in by the same weights, so the
     result is a continuous function of the points: no popping when a point crosses a wall.
-
-    With ``starts`` (M + 1,) and ``cells`` (M,) the columns ``starts[m]:starts[m + 1]`` are
-    measured on their own, with cube width ``cells[m]`` (``cell`` is then not used): the
-    members of a batch, each as alone, in one pass.
     """
-    if starts is None:
-        starts, cells = np.array([0, points.shape[1]]), np.array([float(cell)])
+    return crowding_blocks(rest, points, weight, np.array([0, points.shape[1]]),
+                           np.array([float(cell)]))
+
+
+def crowding_blocks(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
+                    starts: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """(W,) :func:`crowding` of each block of columns ``starts[m]:starts[m + 1]`` on its own,
+    with cube width ``cells[m]``: the members of a batch, each as alone, in one pass."""
     out = np.empty(points.shape[1])
     _kernels.crowding_grid(_kernels.frozen(rest), _kernels.frozen(points),
                            _kernels.frozen(weight), unsigned(np.asarray(starts, np.int64)),

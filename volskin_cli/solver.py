@@ -37,7 +37,7 @@ import scipy.sparse as sp
 
 from volskin_cli import _kernels
 from volskin_cli.options import SolveOptions
-from volskin_cli.proximity import crowding
+from volskin_cli.proximity import crowding_blocks
 from volskin_cli.regions import Batch, Precomputed
 from volskin_cli.volume import CappedVolumes, blend_with_neighbours, unsigned
 
@@ -1009,8 +1009,7 @@ def _contact_hold(pre: Precomputed, base: np.ndarray, root_rotations: list | Non
         # leaves its threads spinning there, on the core the bake's other frame thread needs.
         turned[:, welded[k]:welded[k + 1]] = np.einsum(
             "ij,jw->iw", axes_of[key], base[:, welded[k]:welded[k + 1]])
-    # One pass over every member, each on its own grid
-    crowded = crowding(rest, turned, pre.vertex_area, 0.0, welded, cells)
+    crowded = crowding_blocks(rest, turned, pre.vertex_area, welded, cells)
     crowded = blend_with_neighbours(pre.close_average, crowded, CROWD_PASSES)
     x = np.clip((crowded - CROWDED_FROM) / (CROWDED_FULL - CROWDED_FROM), 0.0, 1.0)
     return 1.0 - (1.0 - CROWDED_KEEPS) * x * x * (3.0 - 2.0 * x)
