@@ -7,7 +7,8 @@ threads, as the bake does. Then measures this machine's memory bandwidth (a nump
 256 MB array, best of 5) and estimates the floor of one corrected frame: the bytes the frame's
 passes (over the units, and the contact hold's crowding grid) and sparse products touch at
 least (counted by wrapping them; the numpy array operations between them are left out), over
-that bandwidth. The frames are corrected with their joints' bends, as a bake does.
+that bandwidth. The frames are corrected with their joints' bends and blend loss, as a bake
+does.
 
 Run: ``python benchmarks/scaling.py [--points 25000,50000,100000,200000] [--out docs/scaling.png]``.
 """
@@ -24,7 +25,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_solver import joint_bends, pose, skin_native, tube  # noqa: E402
+from bench_solver import pose, pose_inputs, skin_native, tube  # noqa: E402
 
 from volskin_cli import solver, volume  # noqa: E402
 from volskin_cli._memory import keep_freed_memory  # noqa: E402
@@ -47,7 +48,7 @@ def _timed(work) -> float:
     return time.perf_counter() - start
 
 
-def count_passes(pre, points: np.ndarray, bends: np.ndarray, options: SolveOptions
+def count_passes(pre, points: np.ndarray, inputs: dict, options: SolveOptions
                  ) -> tuple[int, int, int]:
     """Passes over the units (volumes, cubics, the crowding grid) and sparse products (one per
     row and blend pass) one correction makes, and the bytes they touch at least: every
@@ -56,7 +57,8 @@ def count_passes(pre, points: np.ndarray, bends: np.ndarray, options: SolveOptio
     counts = [0, 0, 0]
     caps_class = volume.CappedVolumes
     passes, cubics = caps_class.pass_volumes, caps_class.cubics
-    rows, blends, crowding = volume.sparse_rows, solver.blend_with_neighbours, solver.crowding
+    rows, blends = volume.sparse_rows, solver.blend_with_neighbours
+    crowding = solver.crowding_blocks
 
     def counted_pass(self, *args, **kwargs):
         counts[0] += 1
@@ -78,20 +80,20 @@ def count_passes(pre, points: np.ndarray, bends: np.ndarray, options: SolveOptio
         counts[2] += times * _product_bytes(matrix, x.nbytes, x.nbytes)
         return blends(matrix, x, times)
 
-    def counted_crowding(rest, now, weight, cell):
+    def counted_crowding(rest, now, weight, starts, cells):
         counts[0] += 1
         counts[2] += rest.nbytes + now.nbytes + 2 * weight.nbytes  # read, and the result
-        return crowding(rest, now, weight, cell)
+        return crowding(rest, now, weight, starts, cells)
 
     caps_class.pass_volumes, caps_class.cubics = counted_pass, counted_cubics
     volume.sparse_rows = counted_rows
-    solver.blend_with_neighbours, solver.crowding = counted_blends, counted_crowding
+    solver.blend_with_neighbours, solver.crowding_blocks = counted_blends, counted_crowding
     try:
-        correct_frame(pre, points, options=options, joint_bends=bends)
+        correct_frame(pre, points, options=options, **inputs)
     finally:
         caps_class.pass_volumes, caps_class.cubics = passes, cubics
         volume.sparse_rows = rows
-        solver.blend_with_neighbours, solver.crowding = blends, crowding
+        solver.blend_with_neighbours, solver.crowding_blocks = blends, crowding
     return counts[0], counts[1], counts[2]
 
 
@@ -129,16 +131,16 @@ def main() -> None:
         precompute = time.perf_counter() - start
         poses = np.stack([pose(binds, parents, 0.15 + 0.1 * frame)
                           for frame in range(args.frames)])
-        bends = joint_bends((points, counts, indices, idx, w, binds, parents), poses)
+        inputs = pose_inputs((points, counts, indices, idx, w, binds, parents), poses)
         frames, native, single = [], [], []
 
         def correct(frame, m=pre):
-            return correct_frame(m, frame[0], options=options, joint_bends=frame[1])
+            return correct_frame(m, frame[0], options=options, **frame[1])
 
         for frame in range(args.frames):
             skinned, seconds = min((skin_native(points, idx, w, poses[frame])
                                     for _ in range(args.repeat)), key=lambda r: r[1])
-            frames.append((skinned, bends[frame]))
+            frames.append((skinned, inputs[frame]))
             native.append(seconds)
             correct(frames[-1])  # first use builds the shells
             single.append(min(_timed(lambda f=frames[-1]: correct(f))
