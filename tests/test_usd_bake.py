@@ -276,3 +276,85 @@ def test_a_plain_bake_holds_each_frame_once(tmp_path):
     frames_bytes = 120 * 300 * 100 * 12  # 120 more frames of 30,000 float32 points
     growth = peak(130) - peak(10)
     assert growth < 1.3 * frames_bytes, growth / frames_bytes  # 1.02-1.04 measured, 1.6-2.0 before
+
+
+def _parts_on_one_skeleton(tmp_path, method: str):
+    """The arm and three copies of its mesh on the same joints, each under its own
+    geomBindTransform (one of them putting a bound point's coordinate at −0)."""
+    source = write_character(tmp_path / f"parts_{method}.usda", Character(
+        bones=3, influences=3, twist_degrees=120.0, skinning_method=method))
+    stage = Usd.Stage.Open(str(source))
+    arm = UsdGeom.Mesh(stage.GetPrimAtPath("/Character/Arm"))
+    rest = np.array(arm.GetPointsAttr().Get(), np.float32)
+    binds = [Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(0.1, 0.7, -0.3)),
+             Gf.Matrix4d(1).SetRotate(Gf.Rotation(Gf.Vec3d(0, 0, 1), 30)),
+             Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(-0.0, 0.1, 0.0))]
+    # -0·1 + y·0 + z·0 − 0 is −0 where y, z < 0: a point at x = −0 with y, z below the axis
+    corner = np.flatnonzero((rest[:, 0] == 0) & (rest[:, 1] < 0) & (rest[:, 2] < 0))[0]
+    for k, bind in enumerate(binds):
+        copy = stage.DefinePrim(f"/Character/Part{k}", "Mesh")
+        for prop in arm.GetPrim().GetAuthoredProperties():
+            if isinstance(prop, Usd.Attribute):
+                target = copy.CreateAttribute(prop.GetName(), prop.GetTypeName(),
+                                              prop.IsCustom(), prop.GetVariability())
+                value = prop.Get()
+                if prop.GetName() == "points" and k == 2:
+                    value = rest.copy()
+                    value[corner, 0] = -0.0
+                    value = Vt.Vec3fArray.FromNumpy(value)
+                target.Set(value)
+                for key in ("interpolation", "elementSize"):
+                    if prop.HasMetadata(key):
+                        target.SetMetadata(key, prop.GetMetadata(key))
+        copy.ApplyAPI(UsdSkel.BindingAPI)
+        UsdSkel.BindingAPI(copy).CreateGeomBindTransformAttr(bind)
+    stage.GetRootLayer().Save()
+    return source
+
+
+@pytest.mark.parametrize("method", ["classicLinear", "dualQuaternion"])
+def test_meshes_of_one_skeleton_skinned_in_one_call_match_bake_skinning(method, tmp_path,
+                                                                        cli):
+    """Meshes on one skeleton's joints are skinned in one native call a frame, their points
+    bound first (volskin_cli.skinning.SkinGroup): the same bits as UsdSkel.BakeSkinning,
+    which skins each mesh on its own; the mesh whose bound point has a −0 coordinate, which
+    the identity bind would turn into +0, is skinned alone."""
+    from volskin_cli import read_scene
+    from volskin_cli.skinning import NativeSkinner, SkeletonFrames, Skinning
+
+    source = _parts_on_one_skeleton(tmp_path, method)
+    meshes = read_scene(source).meshes
+    skeletons = SkeletonFrames.of_meshes(list(meshes))
+    grouped = Skinning([NativeSkinner(m, None, s) for m, s in zip(meshes, skeletons)])
+    sizes = sorted(len(members) for members, group in grouped.groups if group is not None)
+    assert sizes == [len(meshes) - 1]  # all but the −0 one
+    out = tmp_path / "out" / "parts.usdc"
+    out.parent.mkdir()
+    result = cli("bake", source, out, "--method", "none", "-q")
+    assert result.returncode == 0, result.stderr
+    compared = compare_stages(Usd.Stage.Open(str(out)), bake_reference(source, tmp_path),
+                              bitwise=("points", "extent"))
+    assert compared >= 24 * len(meshes)
+
+
+def test_meshes_skinned_in_one_call_get_their_own_hybrid_and_blend_loss(tmp_path):
+    """The hybrid kernel and the blend loss of a group, worked out over all its points at
+    once, give each mesh the bits of its own."""
+    from volskin_cli import read_scene
+    from volskin_cli.model import HYBRID
+    from volskin_cli.skinning import NativeSkinner, SkeletonFrames, Skinning
+
+    meshes = list(read_scene(_parts_on_one_skeleton(tmp_path, "classicLinear")).meshes)
+    skeletons = SkeletonFrames.of_meshes(meshes)
+    grouped = Skinning([NativeSkinner(m, HYBRID, s) for m, s in zip(meshes, skeletons)])
+    alone = [NativeSkinner(m, HYBRID) for m in meshes]
+    assert any(group is not None for _, group in grouped.groups)
+    for frame in (0, 12, 23):
+        for (points, linear), loss, skinner in zip(grouped.skin(frame),
+                                                   grouped.blend_loss(frame), alone):
+            own_points, own_linear = skinner.skin_with_reference(frame)
+            assert points.tobytes() == own_points.tobytes()
+            assert linear.tobytes() == own_linear.tobytes()
+            assert loss.tobytes() == skinner.blend_loss(frame).tobytes()
+    twisted = grouped.skin(23)[0]
+    assert not np.array_equal(twisted[0], twisted[1])  # the twist moved points off linear

@@ -731,10 +731,11 @@ def bake_together(meshes: Sequence[SkinnedMesh], options: BakeOptions,
             from .regions import Batch
 
             batch = Batch.of(pres)
-    from .skinning import SkeletonFrames
+    from .skinning import SkeletonFrames, Skinning
 
     bakes = [_MeshBake(mesh, options, pre, source, skeleton) for mesh, pre, skeleton in
              zip(meshes, pres, SkeletonFrames.of_meshes(list(meshes)))]
+    skinning = Skinning([bake.skinner for bake in bakes])
     frames = len(meshes[0].times)
     index = [k for k, bake in enumerate(bakes) if bake.follow]
     if len(index) > 1:
@@ -779,7 +780,7 @@ def bake_together(meshes: Sequence[SkinnedMesh], options: BakeOptions,
         return out
 
     def bake_frame(frame: int) -> list[tuple[FrameDiagnostics | None, tuple | None]]:
-        skinned = [bake.skin(frame) for bake in bakes]
+        skinned = skinning.skin(frame)
         if not corrected:
             outs = [points for points, _ in skinned]
             return [bake.finish(frame, points, reference, normals=normals)
@@ -787,7 +788,7 @@ def bake_together(meshes: Sequence[SkinnedMesh], options: BakeOptions,
                         bakes, skinned, fan_normals(skinned, outs))]
         bases = [points.astype(np.float64) for points, _ in skinned]
         bends = [bake.skinner.joint_bends(frame) for bake in bakes]
-        losses = [bake.skinner.blend_loss(frame) for bake in bakes]
+        losses = skinning.blend_loss(frame)
         rotations = [mesh.root_motion[frame, :3, :3] for mesh in meshes]
         if together:
             outs, diagnostics = correct_batch(batch, bases, options=solve_options,
@@ -849,9 +850,6 @@ class _MeshBake:
             skinning_method=skinner.method, corrected=pre is not None)
         self.tracker = None if pre is None else HarmTracker.of(
             pre.triangles, mesh.face_vertex_counts, mesh.face_vertex_indices, pre.weld_map)
-
-    def skin(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        return self.skinner.skin_with_reference(frame)
 
     def turns(self, skinned: np.ndarray, reference: np.ndarray) -> bool:
         """Whether the frame's normals turn onto the baked surface: they follow it, and it is

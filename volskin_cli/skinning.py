@@ -231,44 +231,22 @@ class NativeSkinner:
             points = (source[frame] if source is not None else mesh.rest_points).copy()
             return points, points
         if self._twist is None:
-            points = self._skin(self._method, frame)
+            points = self._skin(self._method, frame=frame)
             return points, points
-        linear = self._skin(_METHOD_TOKENS[LINEAR], frame)
-        beta = self._twist.twist(frame)
-        twisted = np.flatnonzero(beta > 0)
-        if not len(twisted):
-            return linear, linear
-        # The kernel skins each point on its own, so skinning only the twisted points gives
-        # the same bits; copying their influences out pays while they are a minority.
-        if 2 * len(twisted) < len(beta):
-            dual = self._skin(_METHOD_TOKENS[DUAL_QUATERNION], frame, twisted)
-        else:
-            dual = self._skin(_METHOD_TOKENS[DUAL_QUATERNION], frame)[twisted]
-        blended = linear.copy()
-        blended[twisted] = (linear[twisted] + beta[twisted, None]
-                            * (dual.astype(np.float64) - linear[twisted]))
-        return blended, linear
+        return _hybrid(partial(self._skin, frame=frame), self._twist.twist(frame))
 
-    def _skin(self, method, frame: int, subset: np.ndarray | None = None) -> np.ndarray:
+    def _skin(self, method, subset: np.ndarray | None = None, *, frame: int) -> np.ndarray:
         """(V, 3) float32 points skinned by ``method``, or only those at ``subset``'s indices."""
         mesh = self.mesh
         source = mesh.posed_rest_points
-        indices, weights = self._indices, self._weights
-        if subset is not None:
-            rest = source[frame] if source is not None else mesh.rest_points
-            points = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(rest[subset]))
-            indices = Vt.IntArray.FromNumpy(mesh.joint_indices[subset].ravel())
-            weights = Vt.FloatArray.FromNumpy(mesh.joint_weights[subset].ravel())
-        else:
-            points = (Vt.Vec3fArray.FromNumpy(source[frame]) if source is not None
-                      else Vt.Vec3fArray(self._rest))
+        rest = source[frame] if source is not None else mesh.rest_points
         geom_bind = (self._geom_bind if self._geom_bind is not None
                      else Gf.Matrix4d(*mesh.geom_bind[frame].ravel()))
-        ok = UsdSkel.SkinPoints(method, geom_bind, self.skeleton.vt_xforms(frame), indices,
-                                weights, mesh.influences_per_point, points, False)
-        if not ok:
-            raise ValueError(f"{mesh.prim_path}: native skinning failed at frame {frame}")
-        return np.asarray(points)  # a read-only view that keeps the VtArray alive: no copy
+        return _native_skin(method, geom_bind, self.skeleton.vt_xforms(frame), rest,
+                            (mesh.joint_indices, mesh.joint_weights),
+                            (None if source is not None else self._rest, self._indices,
+                             self._weights), subset,
+                            f"{mesh.prim_path}: native skinning failed at frame {frame}")
 
     def to_mesh_space(self, skel_points: np.ndarray, frame: int,
                       out: np.ndarray | None = None) -> np.ndarray:
@@ -349,6 +327,161 @@ class NativeSkinner:
         return np.asarray(values)
 
 
+class Skinning:
+    """The skinners of meshes baked together, frame by frame: those a :class:`SkinGroup` can
+    take, in one native call per group, the others each on its own."""
+
+    def __init__(self, skinners: list[NativeSkinner]):
+        self.skinners = skinners
+        keyed: dict[tuple, list[int]] = {}
+        self.groups: list[tuple[list[int], SkinGroup | None]] = []
+        for k, skinner in enumerate(skinners):
+            key = _group_key(skinner)
+            if key is None:
+                self.groups.append(([k], None))
+            else:
+                keyed.setdefault(key, []).append(k)
+        self.groups += [(members, SkinGroup([skinners[k] for k in members])
+                         if len(members) > 1 else None) for members in keyed.values()]
+
+    def skin(self, frame: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per skinner, its :meth:`NativeSkinner.skin_with_reference` at ``frame``."""
+        return self._each(frame, SkinGroup.skin, NativeSkinner.skin_with_reference)
+
+    def blend_loss(self, frame: int) -> list[np.ndarray]:
+        """Per skinner, its :meth:`NativeSkinner.blend_loss` at ``frame``."""
+        return self._each(frame, SkinGroup.blend_loss, NativeSkinner.blend_loss)
+
+    def _each(self, frame: int, together: Callable, alone: Callable) -> list:
+        out: list = [None] * len(self.skinners)
+        for members, group in self.groups:
+            values = (together(group, frame) if group is not None
+                      else [alone(self.skinners[members[0]], frame)])
+            for k, value in zip(members, values, strict=True):
+                out[k] = value
+        return out
+
+
+class SkinGroup:
+    """Meshes that one skeleton's motion skins by one kernel, skinned in one native call a
+    frame: a character of many parts paid the call, its twist and its blend loss per part.
+
+    The kernel skins every point on its own from ``GfVec3f(geomBind.Transform(p))``, so points
+    taken through their own mesh's bind once, rounded as Gf rounds them, then skinned with the
+    identity get the same bits: the identity gives every finite coordinate back (``x·1 + y·0 +
+    z·0 + 0``) but −0, which it turns into +0. :meth:`of` leaves alone the meshes where that
+    fails, and those that differ from the others in what the kernel takes once per call
+    (:func:`_group_key`).
+    """
+
+    def __init__(self, skinners: list[NativeSkinner]):
+        self.skinners = skinners
+        first = skinners[0]
+        self.rows = np.cumsum([0] + [s.mesh.num_points for s in skinners])
+        self._skeleton, self._method = first.skeleton, first._method
+        self._per_point = first.mesh.influences_per_point
+        self._rest = np.concatenate([_bound_rest(s.mesh) for s in skinners])
+        self._influences = tuple(np.concatenate([getattr(s.mesh, name) for s in skinners])
+                                 for name in ("joint_indices", "joint_weights"))
+        indices, weights = (np.ascontiguousarray(a.ravel()) for a in self._influences)
+        self._vt = (Vt.Vec3fArray.FromNumpy(self._rest), Vt.IntArray.FromNumpy(indices),
+                    Vt.FloatArray.FromNumpy(weights))
+        self._pairs: JointPairs | None = None
+        self._twist = self.pairs if first.method == HYBRID else None
+
+    @property
+    def pairs(self) -> JointPairs:
+        """The members' influence pairs as one (built on first use)."""
+        if self._pairs is None:
+            first = self.skinners[0]
+            self._pairs = JointPairs(first.mesh, self._skeleton, self._influences)
+        return self._pairs
+
+    def skin(self, frame: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per member, what its :meth:`NativeSkinner.skin_with_reference` gives at ``frame``."""
+        if self._twist is None:
+            points = reference = self._skin(self._method, frame=frame)
+        else:
+            points, reference = _hybrid(partial(self._skin, frame=frame),
+                                        self._twist.twist(frame))
+        return [(points[lo:hi], reference[lo:hi])
+                for lo, hi in zip(self.rows[:-1], self.rows[1:])]
+
+    def blend_loss(self, frame: int) -> list[np.ndarray]:
+        """Per member, what its :meth:`NativeSkinner.blend_loss` gives at ``frame``."""
+        loss = self.pairs.blend_loss(frame, twist_kept=self._twist is not None)
+        return [loss[lo:hi] for lo, hi in zip(self.rows[:-1], self.rows[1:])]
+
+    def _skin(self, method, subset: np.ndarray | None = None, *, frame: int) -> np.ndarray:
+        return _native_skin(method, _IDENTITY_BIND, self._skeleton.vt_xforms(frame), self._rest,
+                            self._influences, self._vt, subset,
+                            f"native skinning of {len(self.skinners)} meshes failed at frame "
+                            f"{frame}")
+
+
+_IDENTITY_BIND = Gf.Matrix4d(1)
+
+
+def _group_key(skinner: NativeSkinner) -> tuple | None:
+    """What the meshes one :class:`SkinGroup` skins share, or None where a mesh is skinned on
+    its own (blend shapes, a moving or non-affine bind, or a bound point the identity would
+    not give back)."""
+    mesh = skinner.mesh
+    if (not skinner.deforms or mesh.posed_rest_points is not None
+            or skinner._geom_bind is None
+            or not np.array_equal(mesh.geom_bind[0][:, 3], [0.0, 0.0, 0.0, 1.0])):
+        return None
+    bound = _bound_rest(mesh)
+    if np.any((bound == 0) & np.signbit(bound)):
+        return None
+    return (id(skinner.skeleton), skinner.method, mesh.influences_per_point,
+            mesh.joint_bind_xforms.tobytes(), mesh.joint_parents.tobytes())
+
+
+def _bound_rest(mesh: SkinnedMesh) -> np.ndarray:
+    """(V, 3) float32 rest points through the mesh's (constant) bind, as the kernel does."""
+    return transform_points_f32(mesh.rest_points, mesh.geom_bind[0])
+
+
+def _native_skin(method, geom_bind: Gf.Matrix4d, xforms: Vt.Matrix4dArray, rest: np.ndarray,
+                 influences: tuple[np.ndarray, np.ndarray], converted: tuple,
+                 subset: np.ndarray | None, failure: str) -> np.ndarray:
+    """(V, 3) float32 ``rest`` points skinned by ``method``, or only those at ``subset``'s
+    indices. ``converted``: the points and influences as the kernel takes them (the points, a
+    VtArray the kernel skins a copy of, or None to convert ``rest``). The kernel skins each
+    point on its own, so a subset gets the same bits; copying its influences out pays while
+    it is a minority."""
+    points, indices, weights = converted
+    if subset is not None:
+        points = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(rest[subset]))
+        indices = Vt.IntArray.FromNumpy(influences[0][subset].ravel())
+        weights = Vt.FloatArray.FromNumpy(influences[1][subset].ravel())
+    else:
+        points = Vt.Vec3fArray.FromNumpy(rest) if points is None else Vt.Vec3fArray(points)
+    if not UsdSkel.SkinPoints(method, geom_bind, xforms, indices, weights,
+                              influences[0].shape[1], points, False):
+        raise ValueError(failure)
+    return np.asarray(points)  # a read-only view that keeps the VtArray alive: no copy
+
+
+def _hybrid(skin: Callable, twist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The hybrid kernel's points and the linear ones: linear blending moved towards dual
+    quaternions' by ``twist`` where it is positive (``skin(method, subset)`` skins the points
+    at ``subset``, or all of them)."""
+    linear = skin(_METHOD_TOKENS[LINEAR])
+    twisted = np.flatnonzero(twist > 0)
+    if not len(twisted):
+        return linear, linear
+    if 2 * len(twisted) < len(twist):
+        dual = skin(_METHOD_TOKENS[DUAL_QUATERNION], twisted)
+    else:
+        dual = skin(_METHOD_TOKENS[DUAL_QUATERNION])[twisted]
+    blended = linear.copy()
+    blended[twisted] = (linear[twisted] + twist[twisted, None]
+                        * (dual.astype(np.float64) - linear[twisted]))
+    return blended, linear
+
+
 class JointPairs:
     """What each point's pairs of influences do at a frame: twist, and where a bend's inside is.
 
@@ -368,7 +501,10 @@ class JointPairs:
     :meth:`bends` gives, per joint, where the inside of its bend is (see there).
     """
 
-    def __init__(self, mesh: SkinnedMesh, skeleton: SkeletonFrames | None = None):
+    def __init__(self, mesh: SkinnedMesh, skeleton: SkeletonFrames | None = None,
+                 influences: tuple[np.ndarray, np.ndarray] | None = None):
+        """``influences``: the (V, K) joint indices and weights of other points bound to the
+        mesh's joints (a :class:`SkinGroup`'s) instead of the mesh's own."""
         skeleton = skeleton or SkeletonFrames(mesh.skinning_xforms)
         self._rotations = skeleton.rotations
         self._last_motion: tuple = (None, None)
@@ -377,8 +513,9 @@ class JointPairs:
         self._bends = skeleton.bends_of(
             parents, _unit(positions[np.maximum(parents, 0)] - positions),
             bone_axes(positions, parents))
-        idx = mesh.joint_indices.astype(np.int64)
-        w = mesh.joint_weights.astype(np.float64)
+        indices, weights = influences or (mesh.joint_indices, mesh.joint_weights)
+        idx = indices.astype(np.int64)
+        w = weights.astype(np.float64)
         total = w.sum(axis=1, keepdims=True)
         w = np.divide(w, total, out=np.zeros_like(w), where=total > 0)
         slots = [(k, m) for k in range(idx.shape[1]) for m in range(k + 1, idx.shape[1])]
