@@ -783,9 +783,9 @@ def bake_together(meshes: Sequence[SkinnedMesh], options: BakeOptions,
         skinned = skinning.skin(frame)
         if not corrected:
             outs = [points for points, _ in skinned]
-            return [bake.finish(frame, points, reference, normals=normals)
-                    for bake, (points, reference), normals in zip(
-                        bakes, skinned, fan_normals(skinned, outs))]
+            return [bake.finish(frame, points, reference, normals=normals, placed=placed)
+                    for bake, (points, reference), normals, placed in zip(
+                        bakes, skinned, fan_normals(skinned, outs), skinning.placed(frame, outs))]
         bases = [points.astype(np.float64) for points, _ in skinned]
         bends = [bake.skinner.joint_bends(frame) for bake in bakes]
         losses = skinning.blend_loss(frame)
@@ -801,10 +801,10 @@ def bake_together(meshes: Sequence[SkinnedMesh], options: BakeOptions,
                 for pre, base, rotation, bend, loss in zip(pres, bases, rotations, bends,
                                                            losses))))
         normals = fan_normals(skinned, outs)
-        return [bake.finish(frame, out, reference, solved, fans, turned)
-                for bake, out, (_, reference), solved, fans, turned in zip(
+        return [bake.finish(frame, out, reference, solved, fans, turned, placed)
+                for bake, out, (_, reference), solved, fans, turned, placed in zip(
                     bakes, outs, skinned, diagnostics, normals,
-                    turned_normals(frame, skinned, outs, normals))]
+                    turned_normals(frame, skinned, outs, normals), skinning.placed(frame, outs))]
 
     workers = frame_workers(options.threads) if corrected and frames > 1 else 1
     keep = options.report_frames if keep_frames is None else keep_frames
@@ -858,13 +858,15 @@ class _MeshBake:
 
     def finish(self, frame: int, skinned: np.ndarray, reference: np.ndarray,
                solved: FrameDiagnostics | None = None, normals: tuple | None = None,
-               turned: np.ndarray | None = None
+               turned: np.ndarray | None = None, placed: tuple | None = None
                ) -> tuple[FrameDiagnostics | None, tuple | None]:
         """Store the frame's points (corrected, with ``solved`` its diagnostics), extent and
         normals (``normals``: the smooth vertices' normals of the plain and baked surface,
         when worked out with other meshes'; ``turned``: the skeleton-space normals already
         turned onto it); returns the diagnostics and the welded (baked, plain) points for
-        the look checks, which take frames in order (:meth:`record`)."""
+        the look checks, which take frames in order (:meth:`record`). ``placed``: the
+        points already in the mesh's space and their extent, with other meshes' (finite:
+        :meth:`~volskin_cli.skinning.Skinning.placed`)."""
         # usd-core: only when frames are skinned
         from ._vt import in_vtarray
         from .skinning import compute_extent
@@ -883,12 +885,16 @@ class _MeshBake:
 
             def turn(values):
                 return rotate_between(values, before, after)
-        self.points[frame] = skinner.mesh_space_frame(skinned, frame, reuse=True)
-        self.extents[frame] = compute_extent(self.points[frame])
+        if placed is None:
+            self.points[frame] = skinner.mesh_space_frame(skinned, frame, reuse=True)
+            self.extents[frame] = compute_extent(self.points[frame])
+        else:
+            self.points[frame], self.extents[frame] = placed
         if self.normals is not None:
             self.normals[frame] = in_vtarray(skinner.skin_normals(frame, turn, turned))
         # (the extent of finite points is finite)
-        for name, values in (("points", self.points), ("normals", self.normals)):
+        for name, values in (("points", None if placed else self.points),
+                             ("normals", self.normals)):
             if values is not None and not np.isfinite(values[frame]).all():
                 raise InputError(self.source, f"time {mesh.times[frame]:g}: skinned {name} "
                                  "are not finite (input values overflow)",

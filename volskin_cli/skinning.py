@@ -13,7 +13,7 @@ from functools import lru_cache, partial
 import numpy as np
 from pxr import Gf, UsdGeom, UsdSkel, Vt
 
-from ._vt import vtarray_of, writable
+from ._vt import in_vtarray, vtarray_of, writable
 from .model import DUAL_QUATERNION, HYBRID, LINEAR, SkinnedMesh, bone_axes
 
 _METHOD_TOKENS = {
@@ -31,16 +31,18 @@ _KEPT_FRAMES = 16
 IDENTITY = np.eye(4)
 
 
-def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    """(V, 3) points through a row-vector (4, 4) matrix, summed in Gf's order, as float64."""
+def transform_points(points: np.ndarray, matrix: np.ndarray, *, rows: bool = False
+                     ) -> np.ndarray:
+    """(V, 3) points through a row-vector (4, 4) matrix (``rows``: a (V, 4, 4) matrix per
+    point), summed in Gf's order, as float64."""
     p = points.astype(np.float64, copy=False)
-    m = matrix
-    out = np.multiply(p[:, 0:1], m[0, :3])
+    m = matrix if rows else matrix[None]
+    out = np.multiply(p[:, 0:1], m[:, 0, :3])
     term = np.empty_like(out)
     for row in (1, 2):
-        np.multiply(p[:, row:row + 1], m[row, :3], out=term)
+        np.multiply(p[:, row:row + 1], m[:, row, :3], out=term)
         out += term
-    out += m[3, :3]
+    out += m[:, 3, :3]
     return out
 
 
@@ -352,6 +354,18 @@ class Skinning:
         """Per skinner, its :meth:`NativeSkinner.blend_loss` at ``frame``."""
         return self._each(frame, SkinGroup.blend_loss, NativeSkinner.blend_loss)
 
+    def placed(self, frame: int, points: list[np.ndarray]) -> list[tuple | None]:
+        """Per skinner, its ``points`` (skeleton space, float32 or float64) in the mesh's
+        own space, as :meth:`NativeSkinner.mesh_space_frame` gives them, and their extent,
+        as :func:`compute_extent` does, worked out for a group's members at once (None for
+        the others, and for a group whose points are not all finite)."""
+        out: list = [None] * len(self.skinners)
+        for members, group in self.groups:
+            if group is not None:
+                for k, value in zip(members, group.placed(frame, [points[k] for k in members])):
+                    out[k] = value
+        return out
+
     def _each(self, frame: int, together: Callable, alone: Callable) -> list:
         out: list = [None] * len(self.skinners)
         for members, group in self.groups:
@@ -378,6 +392,10 @@ class SkinGroup:
         self.skinners = skinners
         first = skinners[0]
         self.rows = np.cumsum([0] + [s.mesh.num_points for s in skinners])
+        self._member = np.repeat(np.arange(len(skinners)), np.diff(self.rows))
+        # (as :func:`transform_points_f32` tells the identity: by value)
+        self._placed_by_identity = np.logical_and.reduce(
+            [(s.mesh.skel_to_mesh == IDENTITY).all(axis=(1, 2)) for s in skinners])
         self._skeleton, self._method = first.skeleton, first._method
         self._per_point = first.mesh.influences_per_point
         self._rest = np.concatenate([_bound_rest(s.mesh) for s in skinners])
@@ -412,6 +430,27 @@ class SkinGroup:
         loss = self.pairs.blend_loss(frame, twist_kept=self._twist is not None)
         return [loss[lo:hi] for lo, hi in zip(self.rows[:-1], self.rows[1:])]
 
+    def placed(self, frame: int, points: list[np.ndarray]) -> list[tuple | None]:
+        """:meth:`Skinning.placed` of the members: one pass over all their points (each row
+        through its own mesh's matrix, in Gf's order), one reduction for their extents."""
+        joined = np.concatenate(points)
+        moved = np.empty(joined.shape, np.float32)
+        if self._placed_by_identity[frame]:
+            np.add(joined, joined.dtype.type(0.0), out=moved, casting="same_kind")
+        else:
+            matrices = np.stack([s.mesh.skel_to_mesh[frame] for s in self.skinners])
+            moved[...] = transform_points(joined, matrices[self._member], rows=True)
+        if not np.isfinite(moved).all():
+            return [None] * len(self.skinners)
+        starts = self.rows[:-1]
+        extents = np.stack([np.minimum.reduceat(moved, starts), np.maximum.reduceat(moved,
+                                                                                    starts)], 1)
+        for member, row, axis in zip(*np.nonzero(extents == 0), strict=True):
+            column = moved[starts[member]:self.rows[member + 1], axis]
+            extents[member, row, axis] = column[np.argmax(column == 0)]  # USD's first zero
+        return [(in_vtarray(moved[lo:hi]), extent)
+                for lo, hi, extent in zip(starts, self.rows[1:], extents)]
+
     def _skin(self, method, subset: np.ndarray | None = None, *, frame: int) -> np.ndarray:
         return _native_skin(method, _IDENTITY_BIND, self._skeleton.vt_xforms(frame), self._rest,
                             self._influences, self._vt, subset,
@@ -427,7 +466,7 @@ def _group_key(skinner: NativeSkinner) -> tuple | None:
     its own (blend shapes, a moving or non-affine bind, or a bound point the identity would
     not give back)."""
     mesh = skinner.mesh
-    if (not skinner.deforms or mesh.posed_rest_points is not None
+    if (not skinner.deforms or mesh.posed_rest_points is not None or not mesh.num_points
             or skinner._geom_bind is None
             or not np.array_equal(mesh.geom_bind[0][:, 3], [0.0, 0.0, 0.0, 1.0])):
         return None
