@@ -393,12 +393,15 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
 
 @_compiled
 def harm_frame(points: np.ndarray, plain: np.ndarray, edges: np.ndarray, count: np.ndarray,
-               triangles: np.ndarray, bake_edges: np.ndarray, plain_edges: np.ndarray
-               ) -> tuple[float, int]:
-    """One frame of :class:`volskin_cli.harm.HarmTracker` in one pass over the edges and one
-    over the triangles: the largest |bake − plain| over a vertex's mean plain edge length,
-    the triangles whose normal turns against plain's, and both frames' edge vectors (E, 3)
-    into ``bake_edges`` and ``plain_edges``."""
+               triangles: np.ndarray, vertex_starts: np.ndarray, edge_starts: np.ndarray,
+               triangle_starts: np.ndarray, bake_edges: np.ndarray, plain_edges: np.ndarray,
+               spikes: np.ndarray, turned: np.ndarray) -> None:
+    """One frame of :class:`volskin_cli.harm.HarmChecks` for every mesh ``m`` (its welded
+    vertices, edges and triangles the rows from ``*_starts[m]`` to ``*_starts[m + 1]``, all
+    indexing the joined points), in one pass over the edges and one over the triangles: into
+    ``spikes[m]`` the largest |bake − plain| over a vertex's mean plain edge length, into
+    ``turned[m]`` the triangles whose normal turns against plain's, and both frames' edge
+    vectors (E, 3) into ``bake_edges`` and ``plain_edges``."""
     local = np.zeros(points.shape[0])
     for k in range(edges.shape[0]):
         a, b = edges[k, 0], edges[k, 1]
@@ -410,39 +413,43 @@ def harm_frame(points: np.ndarray, plain: np.ndarray, edges: np.ndarray, count: 
         length = np.sqrt(square)
         local[a] += length
         local[b] += length
-    spike = 0.0
-    for i in range(points.shape[0]):
-        if count[i] > 0 and local[i] > 0.0:
-            square = 0.0
+    for m in range(vertex_starts.shape[0] - 1):
+        spike = 0.0
+        for i in range(vertex_starts[m], vertex_starts[m + 1]):
+            if count[i] > 0 and local[i] > 0.0:
+                square = 0.0
+                for d in range(3):
+                    square += (points[i, d] - plain[i, d]) ** 2
+                spike = max(spike, np.sqrt(square) / (local[i] / count[i]))
+        spikes[m] = spike
+        flipped = 0
+        for t in range(triangle_starts[m], triangle_starts[m + 1]):
+            a, b, c = triangles[t, 0], triangles[t, 1], triangles[t, 2]
+            dot = 0.0
             for d in range(3):
-                square += (points[i, d] - plain[i, d]) ** 2
-            spike = max(spike, np.sqrt(square) / (local[i] / count[i]))
-    turned = 0
-    for t in range(triangles.shape[0]):
-        a, b, c = triangles[t, 0], triangles[t, 1], triangles[t, 2]
-        dot = 0.0
-        for d in range(3):
-            e, f = (d + 1) % 3, (d + 2) % 3
-            now = ((points[b, e] - points[a, e]) * (points[c, f] - points[a, f])
-                   - (points[b, f] - points[a, f]) * (points[c, e] - points[a, e]))
-            was = ((plain[b, e] - plain[a, e]) * (plain[c, f] - plain[a, f])
-                   - (plain[b, f] - plain[a, f]) * (plain[c, e] - plain[a, e]))
-            dot += now * was
-        if dot < 0.0:
-            turned += 1
-    return spike, turned
+                e, f = (d + 1) % 3, (d + 2) % 3
+                now = ((points[b, e] - points[a, e]) * (points[c, f] - points[a, f])
+                       - (points[b, f] - points[a, f]) * (points[c, e] - points[a, e]))
+                was = ((plain[b, e] - plain[a, e]) * (plain[c, f] - plain[a, f])
+                       - (plain[b, f] - plain[a, f]) * (plain[c, e] - plain[a, e]))
+                dot += now * was
+            if dot < 0.0:
+                flipped += 1
+        turned[m] = flipped
 
 
 @_compiled
 def edge_jitter(before: np.ndarray, now: np.ndarray, after: np.ndarray,
-                plain_now: np.ndarray) -> float:
-    """The largest |e(t+1) − 2 e(t) + e(t−1)| / |e_plain(t)| over the (E, 3) edge vectors."""
-    worst = 0.0
-    for k in range(now.shape[0]):
-        square, length = 0.0, 0.0
-        for d in range(3):
-            square += (after[k, d] - 2.0 * now[k, d] + before[k, d]) ** 2
-            length += plain_now[k, d] * plain_now[k, d]
-        if length > 0.0:  # two norms, then their ratio: the bits of the numpy form
-            worst = max(worst, np.sqrt(square) / np.sqrt(length))
-    return worst
+                plain_now: np.ndarray, edge_starts: np.ndarray, worst: np.ndarray) -> None:
+    """Into ``worst[m]`` the largest |e(t+1) − 2 e(t) + e(t−1)| / |e_plain(t)| over the
+    (E, 3) edge vectors of mesh ``m`` (the rows from ``edge_starts[m]`` to the next)."""
+    for m in range(edge_starts.shape[0] - 1):
+        largest = 0.0
+        for k in range(edge_starts[m], edge_starts[m + 1]):
+            square, length = 0.0, 0.0
+            for d in range(3):
+                square += (after[k, d] - 2.0 * now[k, d] + before[k, d]) ** 2
+                length += plain_now[k, d] * plain_now[k, d]
+            if length > 0.0:  # two norms, then their ratio: the bits of the numpy form
+                largest = max(largest, np.sqrt(square) / np.sqrt(length))
+        worst[m] = largest

@@ -53,7 +53,7 @@ from .frames import (
     near_duplicate_warning,
     parse_frames,
 )
-from .harm import HarmTracker
+from .harm import HarmChecks, HarmTracker
 from .model import (
     HYBRID,
     MAX_PRIMS,
@@ -808,9 +808,12 @@ def bake_together(meshes: Sequence[SkinnedMesh], options: BakeOptions,
 
     workers = frame_workers(options.threads) if corrected and frames > 1 else 1
     keep = options.report_frames if keep_frames is None else keep_frames
+    checks = HarmChecks([bake.tracker for bake in bakes]) if corrected else None
     for frame, results in enumerate(_in_frame_order(bake_frame, frames, workers)):
-        for bake, (solved, moved) in zip(bakes, results):
-            bake.record(frame, solved, moved, keep)
+        figures = (checks.add([moved for _, moved in results]) if checks is not None
+                   else [None] * len(bakes))
+        for bake, (solved, _), harm in zip(bakes, results, figures):
+            bake.record(frame, solved, harm, keep)
             step()
     return [bake.result(options) for bake in bakes]
 
@@ -901,11 +904,10 @@ class _MeshBake:
                                  prim=mesh.prim_path)
         return solved, moved
 
-    def record(self, frame: int, solved: FrameDiagnostics | None, moved: tuple | None,
+    def record(self, frame: int, solved: FrameDiagnostics | None, harm: dict | None,
                keep: bool) -> None:
         if solved is not None:
-            self.report.record(float(self.mesh.times[frame]), solved,
-                               self.tracker.add(*moved), keep)
+            self.report.record(float(self.mesh.times[frame]), solved, harm, keep)
 
     def result(self, options: BakeOptions) -> tuple[MeshCache, MeshReport]:
         mesh, pre, report = self.mesh, self.pre, self.report

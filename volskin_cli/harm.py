@@ -33,22 +33,14 @@ WORDS = {"spike": "the correction reaches {value:.2f} local edge lengths",
 
 @dataclass
 class HarmTracker:
-    """The figures of one mesh, frame after frame in order (three frames kept for pop)."""
+    """The figures of one mesh, frame after frame in order (:class:`HarmChecks` works them
+    out)."""
 
     triangles: np.ndarray  # (T, 3) welded
     edges: np.ndarray  # (E, 2) welded vertex pairs
     spikes: list = field(default_factory=list)
     flips: list = field(default_factory=list)
     jitter: list = field(default_factory=list)  # (frame, bake's, plain's)
-    _recent: list = field(default_factory=list)
-    _count: np.ndarray | None = None  # (W,) edges per vertex, on the first frame
-
-    def __post_init__(self) -> None:
-        # The compiled pass reads unsigned, read-only indices (one compiled form per bake).
-        from .volume import unsigned
-
-        self._edge_view = unsigned(np.ascontiguousarray(self.edges, np.int64))
-        self._triangle_view = unsigned(np.ascontiguousarray(self.triangles, np.int64))
 
     @classmethod
     def of(cls, triangles: np.ndarray, counts: np.ndarray, indices: np.ndarray,
@@ -70,32 +62,6 @@ class HarmTracker:
         edges = np.stack([keys // count, keys % count], axis=1)
         return cls(np.asarray(triangles), edges)
 
-    def add(self, points: np.ndarray, plain: np.ndarray) -> dict:
-        """Record the next frame's (W, 3) baked and plain points; returns its figures (the
-        pop one frame late: it needs the frame after)."""
-        from . import _kernels
-
-        frame = len(self.spikes)
-        edges = self.edges
-        if self._count is None:
-            self._count = _kernels.frozen(np.bincount(edges.ravel(), minlength=len(points)))
-        bake_edges, plain_edges = np.empty((len(edges), 3)), np.empty((len(edges), 3))
-        spike, turned = _kernels.harm_frame(
-            _kernels.frozen(points), _kernels.frozen(plain), self._edge_view, self._count,
-            self._triangle_view, bake_edges, plain_edges)
-        self.spikes.append(float(spike))
-        self.flips.append(turned / len(self.triangles) if len(self.triangles) else 0.0)
-        self._recent.append((bake_edges, plain_edges))
-        figures = {"spike": self.spikes[-1], "flips": self.flips[-1]}
-        if len(self._recent) == 3:
-            (b0, p0), (b1, p1), (b2, p2) = self._recent
-            figures["pop"], figures["pop_plain"] = (
-                float(_kernels.edge_jitter(e0, e1, e2, p1)) for e0, e1, e2 in
-                ((b0, b1, b2), (p0, p1, p2)))
-            self.jitter.append((frame - 1, figures["pop"], figures["pop_plain"]))
-            self._recent.pop(0)
-        return figures
-
     def summary(self) -> dict:
         """Per figure the worst frame and value (and the limit, for pop plain's), and every
         frame past a limit."""
@@ -116,3 +82,72 @@ class HarmTracker:
                       for f, v, _ in self.jitter if v > limit]
         return {"worst": worst, "fired": sorted(fired, key=lambda f: f["frame"])}
 
+
+
+class HarmChecks:
+    """The look checks of meshes baked together, frame after frame in order, in one compiled
+    pass a frame over all of them (a character of many parts paid a pass per part); each
+    mesh's figures go to its own :class:`HarmTracker`. Three frames' edges are kept for pop.
+    """
+
+    def __init__(self, trackers: list[HarmTracker]):
+        self.trackers = trackers
+        self._joined: tuple | None = None
+        self._recent: list = []
+
+    def add(self, moved: list[tuple[np.ndarray, np.ndarray]]) -> list[dict]:
+        """Record the next frame's (W, 3) welded baked and plain points of every mesh;
+        returns each mesh's figures (the pop one frame late: it needs the frame after)."""
+        from . import _kernels
+
+        points, plain = (np.concatenate([np.asarray(pair[side], np.float64) for pair in moved])
+                         for side in (0, 1))
+        if self._joined is None:
+            self._joined = self._join([len(pair[0]) for pair in moved])
+        edges, count, triangles, vertex_starts, edge_starts, triangle_starts = self._joined
+        n = len(self.trackers)
+        bake_edges, plain_edges = np.empty((len(edges), 3)), np.empty((len(edges), 3))
+        spikes, turned = np.empty(n), np.empty(n, np.int64)
+        _kernels.harm_frame(_kernels.frozen(points), _kernels.frozen(plain), edges, count,
+                            triangles, vertex_starts, edge_starts, triangle_starts, bake_edges,
+                            plain_edges, spikes, turned)
+        shares = np.divide(turned, np.diff(triangle_starts), out=np.zeros(n),
+                           where=np.diff(triangle_starts) > 0)
+        figures = [{"spike": spike, "flips": share}
+                   for spike, share in zip(spikes.tolist(), shares.tolist())]
+        self._recent.append((bake_edges, plain_edges))
+        frame = len(self.trackers[0].spikes) if self.trackers else 0
+        pops = None
+        if len(self._recent) == 3:
+            (b0, p0), (b1, p1), (b2, p2) = self._recent
+            pops = []
+            for e0, e1, e2 in ((b0, b1, b2), (p0, p1, p2)):
+                worst = np.empty(n)
+                _kernels.edge_jitter(e0, e1, e2, p1, edge_starts, worst)
+                pops.append(worst.tolist())
+            self._recent.pop(0)
+        for k, (tracker, figure) in enumerate(zip(self.trackers, figures)):
+            tracker.spikes.append(figure["spike"])
+            tracker.flips.append(figure["flips"])
+            if pops is not None:
+                figure["pop"], figure["pop_plain"] = pops[0][k], pops[1][k]
+                tracker.jitter.append((frame - 1, pops[0][k], pops[1][k]))
+        return figures
+
+    def _join(self, vertices: list[int]) -> tuple:
+        """Every mesh's edges and triangles over the joined points, read-only and unsigned
+        (one compiled form per bake), and where each mesh's rows start."""
+        from . import _kernels
+        from .volume import unsigned
+
+        offsets = np.cumsum([0, *vertices])
+        edges = np.concatenate([t.edges.reshape(-1, 2) + o
+                                for t, o in zip(self.trackers, offsets)]).astype(np.int64)
+        triangles = np.concatenate([np.asarray(t.triangles).reshape(-1, 3) + o
+                                    for t, o in zip(self.trackers, offsets)]).astype(np.int64)
+        count = _kernels.frozen(np.bincount(edges.ravel(), minlength=int(offsets[-1])))
+        starts = [unsigned(np.cumsum([0, *sizes]).astype(np.int64)) for sizes in (
+            vertices, [len(t.edges) for t in self.trackers],
+            [len(t.triangles) for t in self.trackers])]
+        return (unsigned(np.ascontiguousarray(edges)), count,
+                unsigned(np.ascontiguousarray(triangles)), *starts)
