@@ -623,10 +623,12 @@ class Batch(Precomputed):
         return tuple(r for m in self.members for r in m.shell_left_alone)
 
     @cached_property
-    def unwelded_points(self) -> np.ndarray:
-        """(V,) bool: the input points of members whose welding is the identity."""
-        return _readonly(np.array([m.weld_is_identity for m in self.members],
-                                  dtype=bool)[self.blocks.point_member])
+    def unwelded_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """The input points of members whose welding is the identity, as indices, and the
+        welded vertex each one is."""
+        rows = np.flatnonzero(np.array([m.weld_is_identity for m in self.members],
+                                       dtype=bool)[self.blocks.point_member])
+        return _readonly(rows), _readonly(self.weld_map[rows])
 
 
 def stored_problem(meta: dict, arrays: dict[str, np.ndarray]) -> str | None:

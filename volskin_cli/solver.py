@@ -531,8 +531,8 @@ def _moved_points(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
     if len(pre.members) > 1:
         member = pre.blocks.point_member
         if not pre.weld_is_identity:
-            unwelded = pre.unwelded_points
-            out[unwelded] = skinned[unwelded] + move.T[pre.weld_map[unwelded]]
+            rows, vertices = pre.unwelded_points
+            out[rows] = skinned[rows] + np.take(move, vertices, axis=1).T
         if still is not None and still.any():
             kept = still[member]
             out[kept] = skinned[kept]
@@ -667,17 +667,28 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
     flipped_faces = np.bincount(np.searchsorted(blocks.faces, faces, side="right") - 1,
                                 minlength=blocks.count)
     edge_starts = np.concatenate(([0], np.cumsum(pre.has_edge[0])))[blocks.welded]
+    largest = _largest_each(ratio, edge_starts)
     diagnostics = []
     for k in range(blocks.count):
-        part = ratio[edge_starts[k]:edge_starts[k + 1]]
         diagnostics.append(FrameDiagnostics(
             direction=options.direction, scope=options.scope,
             constraints=constraints[blocks.shells[k]:blocks.shells[k + 1]],
             iterations=int(iterations[k]), converged=bool(worst[k] <= options.tolerance),
-            max_displacement_ratio=float(part.max()) if len(part) else 0.0,
+            max_displacement_ratio=largest[k],
             flipped_faces=int(flipped_faces[k]),
             zones=zones[blocks.constraints[k]:blocks.constraints[k + 1]]))
     return out, diagnostics
+
+
+def _largest_each(values: np.ndarray, starts: np.ndarray) -> list[float]:
+    """The largest of ``values`` between each pair of ``starts`` (0 where there are none), as
+    Python floats, in one reduction."""
+    sizes = np.diff(starts)
+    out = np.zeros(len(sizes))
+    has = sizes > 0
+    if len(values):
+        out[has] = np.maximum.reduceat(values, starts[:-1][has])
+    return out.tolist()
 
 
 def _with_slivers_together(pre: Precomputed, field: np.ndarray) -> np.ndarray:
