@@ -278,9 +278,11 @@ def test_a_plain_bake_holds_each_frame_once(tmp_path):
     assert growth < 1.3 * frames_bytes, growth / frames_bytes  # 1.02-1.04 measured, 1.6-2.0 before
 
 
-def _parts_on_one_skeleton(tmp_path, method: str, mesh_xform: np.ndarray | None = None):
+def _parts_on_one_skeleton(tmp_path, method: str, mesh_xform: np.ndarray | None = None,
+                           own_space: bool = False):
     """The arm and three copies of its mesh on the same joints, each under its own
-    geomBindTransform (one of them putting a bound point's coordinate at −0)."""
+    geomBindTransform (one of them putting a bound point's coordinate at −0), all under
+    ``mesh_xform``; with ``own_space`` one copy has a transform of its own on top."""
     source = write_character(tmp_path / f"parts_{method}.usda", Character(
         bones=3, influences=3, twist_degrees=120.0, skinning_method=method,
         mesh_xform=mesh_xform))
@@ -309,17 +311,22 @@ def _parts_on_one_skeleton(tmp_path, method: str, mesh_xform: np.ndarray | None 
                         target.SetMetadata(key, prop.GetMetadata(key))
         copy.ApplyAPI(UsdSkel.BindingAPI)
         UsdSkel.BindingAPI(copy).CreateGeomBindTransformAttr(bind)
-        if mesh_xform is not None and k == 1:  # a space of its own
-            copy.GetAttribute("xformOp:transform").Set(Gf.Matrix4d(1).SetTranslate(
-                Gf.Vec3d(0.25, -1.5, 0.75)) * Gf.Matrix4d(*np.asarray(mesh_xform).ravel()))
+        if own_space and k == 1:
+            matrix = Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(0.25, -1.5, 0.75))
+            if mesh_xform is None:
+                UsdGeom.Xformable(copy).AddTransformOp().Set(matrix)
+            else:
+                copy.GetAttribute("xformOp:transform").Set(
+                    matrix * Gf.Matrix4d(*np.asarray(mesh_xform).ravel()))
     stage.GetRootLayer().Save()
     return source
 
 
-@pytest.mark.parametrize("method,mesh_xform", [("classicLinear", None),
-                                               ("dualQuaternion", _PLACED)])
-def test_meshes_of_one_skeleton_skinned_in_one_call_match_bake_skinning(method, mesh_xform,
-                                                                        tmp_path, cli):
+@pytest.mark.parametrize("method,mesh_xform,own_space", [
+    ("classicLinear", None, False), ("classicLinear", None, True),
+    ("dualQuaternion", _PLACED, True)], ids=["one-space", "one-own-space", "placed-own-space"])
+def test_meshes_of_one_skeleton_skinned_in_one_call_match_bake_skinning(
+        method, mesh_xform, own_space, tmp_path, cli):
     """Meshes on one skeleton's joints are skinned in one native call a frame, their points
     bound first, and taken to their meshes' spaces in one pass (volskin_cli.skinning.
     SkinGroup): the same bits as UsdSkel.BakeSkinning, which does each mesh on its own; the
@@ -328,7 +335,7 @@ def test_meshes_of_one_skeleton_skinned_in_one_call_match_bake_skinning(method, 
     from volskin_cli import read_scene
     from volskin_cli.skinning import NativeSkinner, SkeletonFrames, Skinning
 
-    source = _parts_on_one_skeleton(tmp_path, method, mesh_xform)
+    source = _parts_on_one_skeleton(tmp_path, method, mesh_xform, own_space)
     meshes = read_scene(source).meshes
     skeletons = SkeletonFrames.of_meshes(list(meshes))
     grouped = Skinning([NativeSkinner(m, None, s) for m, s in zip(meshes, skeletons)])

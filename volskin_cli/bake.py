@@ -867,7 +867,8 @@ class _MeshBake:
         normals (``normals``: the smooth vertices' normals of the plain and baked surface,
         when worked out with other meshes'; ``turned``: the skeleton-space normals already
         turned onto it); returns the diagnostics and the welded (baked, plain) points for
-        the look checks, which take frames in order (:meth:`record`). ``placed``: the
+        the look checks, which take frames in order (:class:`~volskin_cli.harm.HarmChecks`,
+        over every mesh baked together). ``placed``: the
         points already in the mesh's space and their extent, with other meshes' (finite:
         :meth:`~volskin_cli.skinning.Skinning.placed`)."""
         # usd-core: only when frames are skinned

@@ -31,18 +31,16 @@ _KEPT_FRAMES = 16
 IDENTITY = np.eye(4)
 
 
-def transform_points(points: np.ndarray, matrix: np.ndarray, *, rows: bool = False
-                     ) -> np.ndarray:
-    """(V, 3) points through a row-vector (4, 4) matrix (``rows``: a (V, 4, 4) matrix per
-    point), summed in Gf's order, as float64."""
+def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """(V, 3) points through a row-vector (4, 4) matrix, summed in Gf's order, as float64."""
     p = points.astype(np.float64, copy=False)
-    m = matrix if rows else matrix[None]
-    out = np.multiply(p[:, 0:1], m[:, 0, :3])
+    m = matrix
+    out = np.multiply(p[:, 0:1], m[0, :3])
     term = np.empty_like(out)
     for row in (1, 2):
-        np.multiply(p[:, row:row + 1], m[:, row, :3], out=term)
+        np.multiply(p[:, row:row + 1], m[row, :3], out=term)
         out += term
-    out += m[:, 3, :3]
+    out += m[3, :3]
     return out
 
 
@@ -53,11 +51,12 @@ def transform_points_f32(points: np.ndarray, matrix: np.ndarray,
     size).
 
     For the identity Gf computes ``((x·1 + y·0) + z·0) + 0``, which is exactly ``x + 0``
-    for finite points (it only turns -0 into +0), so that common case skips the products.
+    for finite points (it only turns -0 into +0), so that common case skips the products:
+    the identity bit for bit (with −0 entries the sum may keep a −0, so those take it).
     """
     if out is None:
         out = np.empty(points.shape, np.float32)
-    if np.array_equal(matrix, IDENTITY):
+    if _same_bits(matrix, IDENTITY):
         return np.add(points, points.dtype.type(0.0), out=out, casting="same_kind")
     out[...] = transform_points(points, matrix)
     return out
@@ -383,8 +382,8 @@ class SkinGroup:
     The kernel skins every point on its own from ``GfVec3f(geomBind.Transform(p))``, so points
     taken through their own mesh's bind once, rounded as Gf rounds them, then skinned with the
     identity get the same bits: the identity gives every finite coordinate back (``x·1 + y·0 +
-    z·0 + 0``) but −0, which it turns into +0. :meth:`of` leaves alone the meshes where that
-    fails, and those that differ from the others in what the kernel takes once per call
+    z·0 + 0``) but −0, which it turns into +0. :class:`Skinning` skins alone the meshes where
+    that fails, and those that differ from the others in what the kernel takes once per call
     (:func:`_group_key`).
     """
 
@@ -392,10 +391,10 @@ class SkinGroup:
         self.skinners = skinners
         first = skinners[0]
         self.rows = np.cumsum([0] + [s.mesh.num_points for s in skinners])
-        self._member = np.repeat(np.arange(len(skinners)), np.diff(self.rows))
-        # (as :func:`transform_points_f32` tells the identity: by value)
+        # (as :func:`transform_points_f32` tells the identity: bit for bit)
         self._placed_by_identity = np.logical_and.reduce(
-            [(s.mesh.skel_to_mesh == IDENTITY).all(axis=(1, 2)) for s in skinners])
+            [(s.mesh.skel_to_mesh.view(np.uint64) == IDENTITY.view(np.uint64)).all(axis=(1, 2))
+             for s in skinners])
         self._skeleton, self._method = first.skeleton, first._method
         self._per_point = first.mesh.influences_per_point
         self._rest = np.concatenate([_bound_rest(s.mesh) for s in skinners])
@@ -431,15 +430,17 @@ class SkinGroup:
         return [loss[lo:hi] for lo, hi in zip(self.rows[:-1], self.rows[1:])]
 
     def placed(self, frame: int, points: list[np.ndarray]) -> list[tuple | None]:
-        """:meth:`Skinning.placed` of the members: one pass over all their points (each row
-        through its own mesh's matrix, in Gf's order), one reduction for their extents."""
-        joined = np.concatenate(points)
-        moved = np.empty(joined.shape, np.float32)
+        """:meth:`Skinning.placed` of the members: one pass over all their points where every
+        member's matrix is the identity (otherwise one per member, as each alone), one
+        reduction for their extents."""
+        moved = np.empty((self.rows[-1], 3), np.float32)
         if self._placed_by_identity[frame]:
+            joined = np.concatenate(points)
             np.add(joined, joined.dtype.type(0.0), out=moved, casting="same_kind")
         else:
-            matrices = np.stack([s.mesh.skel_to_mesh[frame] for s in self.skinners])
-            moved[...] = transform_points(joined, matrices[self._member], rows=True)
+            for skinner, member, lo, hi in zip(self.skinners, points, self.rows[:-1],
+                                               self.rows[1:]):
+                transform_points_f32(member, skinner.mesh.skel_to_mesh[frame], moved[lo:hi])
         if not np.isfinite(moved).all():
             return [None] * len(self.skinners)
         starts = self.rows[:-1]
@@ -478,8 +479,9 @@ def _group_key(skinner: NativeSkinner) -> tuple | None:
 
 
 def _bound_rest(mesh: SkinnedMesh) -> np.ndarray:
-    """(V, 3) float32 rest points through the mesh's (constant) bind, as the kernel does."""
-    return transform_points_f32(mesh.rest_points, mesh.geom_bind[0])
+    """(V, 3) float32 rest points through the mesh's (constant) bind, as the kernel does:
+    Gf's whole sum, whatever the matrix (an identity with −0 entries may keep a −0)."""
+    return transform_points(mesh.rest_points, mesh.geom_bind[0]).astype(np.float32)
 
 
 def _native_skin(method, geom_bind: Gf.Matrix4d, xforms: Vt.Matrix4dArray, rest: np.ndarray,
