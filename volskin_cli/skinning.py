@@ -81,27 +81,35 @@ def transform_directions(vectors: np.ndarray, matrix3: np.ndarray,
 
 
 def compute_extent(points: np.ndarray) -> np.ndarray:
-    """(2, 3) float32 bounding box of float32 points, as ``UsdGeom.PointBased.ComputeExtent``.
+    """(2, 3) float32 bounding box of float32 points, as ``UsdGeom.PointBased.ComputeExtent``
+    (:func:`compute_extents` of one block)."""
+    if len(points) == 0:
+        return np.zeros((2, 3), np.float32)
+    return compute_extents(points, np.array([0, len(points)]))[0]
+
+
+def compute_extents(points: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """(M, 2, 3) float32 :func:`compute_extent` of each block of rows ``starts[m]`` to
+    ``starts[m + 1]`` (none empty), in one reduction over all of them.
 
     A minimum or maximum of finite floats is one of them whatever the order, so numpy's
     reductions give USD's values; USD keeps the first of equal candidates, so a zero bound
-    carries the sign of its axis' first zero (-0 and +0 compare equal). Non-finite points go
-    to USD itself. Copying a frame into a ``VtArray`` for USD costs four times this (the
-    reductions run on a transposed copy: numpy reduces (V, 3) along V one row at a time).
+    carries the sign of its axis' first zero (-0 and +0 compare equal). A block with
+    non-finite points goes to USD itself. Copying a frame into a ``VtArray`` for USD costs
+    four times this (the reductions run on a transposed copy: numpy reduces (V, 3) along V
+    one row at a time).
     """
-    if len(points) == 0:
-        return np.zeros((2, 3), np.float32)
     columns = np.ascontiguousarray(points.T, np.float32)
-    extent = np.empty((2, 3), np.float32)
-    columns.min(axis=1, out=extent[0])
-    columns.max(axis=1, out=extent[1])
-    if not np.isfinite(extent).all():
-        return np.array(UsdGeom.PointBased.ComputeExtent(Vt.Vec3fArray.FromNumpy(points)),
-                        dtype=np.float32)
-    for row, axis in zip(*np.nonzero(extent == 0), strict=True):
-        column = columns[axis]
-        extent[row, axis] = column[np.argmax(column == 0)]
-    return extent
+    first = starts[:-1]
+    extents = np.stack([np.minimum.reduceat(columns, first, axis=1).T,
+                        np.maximum.reduceat(columns, first, axis=1).T], axis=1)
+    for block in np.flatnonzero(~np.isfinite(extents).all(axis=(1, 2))):
+        extents[block] = UsdGeom.PointBased.ComputeExtent(Vt.Vec3fArray.FromNumpy(
+            np.ascontiguousarray(points[starts[block]:starts[block + 1]], np.float32)))
+    for block, row, axis in zip(*np.nonzero(extents == 0), strict=True):
+        column = columns[axis, starts[block]:starts[block + 1]]
+        extents[block, row, axis] = column[np.argmax(column == 0)]
+    return extents
 
 
 class SkeletonFrames:
@@ -396,7 +404,6 @@ class SkinGroup:
             [(s.mesh.skel_to_mesh.view(np.uint64) == IDENTITY.view(np.uint64)).all(axis=(1, 2))
              for s in skinners])
         self._skeleton, self._method = first.skeleton, first._method
-        self._per_point = first.mesh.influences_per_point
         self._rest = np.concatenate([_bound_rest(s.mesh) for s in skinners])
         self._influences = tuple(np.concatenate([getattr(s.mesh, name) for s in skinners])
                                  for name in ("joint_indices", "joint_weights"))
@@ -443,14 +450,8 @@ class SkinGroup:
                 transform_points_f32(member, skinner.mesh.skel_to_mesh[frame], moved[lo:hi])
         if not np.isfinite(moved).all():
             return [None] * len(self.skinners)
-        starts = self.rows[:-1]
-        extents = np.stack([np.minimum.reduceat(moved, starts), np.maximum.reduceat(moved,
-                                                                                    starts)], 1)
-        for member, row, axis in zip(*np.nonzero(extents == 0), strict=True):
-            column = moved[starts[member]:self.rows[member + 1], axis]
-            extents[member, row, axis] = column[np.argmax(column == 0)]  # USD's first zero
-        return [(in_vtarray(moved[lo:hi]), extent)
-                for lo, hi, extent in zip(starts, self.rows[1:], extents)]
+        return [(in_vtarray(moved[lo:hi]), extent) for lo, hi, extent in
+                zip(self.rows[:-1], self.rows[1:], compute_extents(moved, self.rows))]
 
     def _skin(self, method, subset: np.ndarray | None = None, *, frame: int) -> np.ndarray:
         return _native_skin(method, _IDENTITY_BIND, self._skeleton.vt_xforms(frame), self._rest,
