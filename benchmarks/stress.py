@@ -14,7 +14,8 @@ The **pose-stress suite** drives a rig with smooth random joint rotations around
 per axis), seeded, at 24 fps, with bends of up to ±120° and twists of up to ±90° on a few
 joints at once and up to ±25° on the others.
 
-The corpus: the tubes of ``quality.py`` (twist, bend), the bundled samples, the Khronos
+The corpus: the tubes of ``quality.py`` (twist, bend) and one that does both at once
+(twistbend: a 180° twist on a 120° bend), the bundled samples, the Khronos
 RiggedFigure and CesiumMan and the usd-wg RiggedFigure (``tests/data``), the Fox (Run, Walk,
 Survey: ``tests/data/gltf/characters``) and BrainStem when ``../shared/samples-external`` has
 it (its license keeps it out of the repository).
@@ -65,8 +66,10 @@ class Source:
 
 
 CORPUS = {
-    "twist": Source("twist", None, tube={"twist_degrees": 180.0}),
+    "twist": Source("twist", None, tube={"twist_degrees": 180.0, "bend_degrees": 0.0}),
     "bend": Source("bend", None, tube={"bend_degrees": 120.0}),
+    # A forearm that twists as the elbow bends: both at the one joint, at once.
+    "twistbend": Source("twistbend", None, tube={"twist_degrees": 180.0, "bend_degrees": 120.0}),
     "elbow": Source("elbow", REPO / "samples" / "elbow.usda"),
     "candy_wrapper": Source("candy_wrapper", REPO / "samples" / "candy_wrapper.usda"),
     "RiggedFigure": Source("RiggedFigure", DATA / "gltf" / "khronos" / "RiggedFigure.gltf"),
