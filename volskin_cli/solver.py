@@ -1010,16 +1010,21 @@ def _contact_hold(pre: Precomputed, base: np.ndarray, root_rotations: list | Non
     rest, cells = pre.crowding_references
     welded = pre.blocks.welded
     turned = np.empty_like(base)
-    axes_of: dict[bytes, np.ndarray] = {}  # the meshes of one skeleton share its root
-    for k in range(len(pre.members)):
-        rotation = None if root_rotations is None else root_rotations[k]
-        key = b"" if rotation is None else np.asarray(rotation, np.float64).tobytes()
-        if key not in axes_of:
-            axes_of[key] = _root_axes(rotation)
+    rotations = [None] * len(pre.members) if root_rotations is None else root_rotations
+    keys = [b"" if rotation is None else np.asarray(rotation, np.float64).tobytes()
+            for rotation in rotations]
+    # The meshes of one skeleton share its root: each run of members with one root turns in
+    # one product (each column's sum is the same alone or in a run).
+    start = 0
+    for k in range(1, len(keys) + 1):
+        if k < len(keys) and keys[k] == keys[start]:
+            continue
         # einsum, not ``axes @ base``: OpenBLAS spreads that product over every core and
         # leaves its threads spinning there, on the core the bake's other frame thread needs.
-        turned[:, welded[k]:welded[k + 1]] = np.einsum(
-            "ij,jw->iw", axes_of[key], base[:, welded[k]:welded[k + 1]])
+        columns = slice(welded[start], welded[k])
+        turned[:, columns] = np.einsum("ij,jw->iw", _root_axes(rotations[start]),
+                                       base[:, columns])
+        start = k
     crowded = crowding_blocks(rest, turned, pre.vertex_area, welded, cells)
     crowded = blend_with_neighbours(pre.close_average, crowded, CROWD_PASSES)
     x = np.clip((crowded - CROWDED_FROM) / (CROWDED_FULL - CROWDED_FROM), 0.0, 1.0)
