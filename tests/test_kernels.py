@@ -41,10 +41,11 @@ def test_csr_rows_are_scipys_products():
 
 
 @pytest.mark.parametrize("passes", [0, 1, 2, 5])
-@pytest.mark.parametrize("shape", [(400,), (3, 400)])
+@pytest.mark.parametrize("shape", [(400,), (2, 400), (3, 400), (6, 400)])
 def test_neighbour_blends_are_numpys_over_scipys_products(passes, shape):
     """``x ← ½ x + ½ A x`` repeated, as the solver wrote it with scipy, through unsigned
-    index views (the kernels' fast path)."""
+    index views (the kernels' fast path), for a row, a field (3 rows), two fields at once (6)
+    and any other count of rows."""
     from volskin_cli.volume import blend_with_neighbours
 
     matrix = sp.random(400, 400, density=0.015, random_state=4, format="csr")
@@ -155,13 +156,14 @@ print({name: len(kernel.signatures) for name, kernel in vars(_kernels).items()
 def test_a_corrected_bake_compiles_every_kernel_once(tmp_path):
     """numba compiles a kernel (or loads it from the cache) once per dtype, layout and
     read-only flag of its arguments: a bake's callers give each kernel one signature, so a
-    first run compiles each once. ``pairwise_sum`` is called only inside ``bin_sums``: it
-    has a signature of its own where it was compiled, none where ``bin_sums`` was loaded."""
+    first run compiles each once. ``pairwise_sum`` is called only inside ``bin_sums``, and
+    ``csr_blend_six`` only inside ``csr_blends``: each has a signature of its own where it was
+    compiled, none where its caller was loaded."""
     source = Path(__file__).resolve().parents[1] / "samples" / "elbow.usda"
     result = subprocess.run([sys.executable, "-c", ONE_EACH, source, tmp_path / "out.usdc"],
                             capture_output=True, text=True, check=True)
     counts = ast.literal_eval(result.stdout.strip().splitlines()[-1])
-    assert counts.pop("pairwise_sum") <= 1
+    assert counts.pop("pairwise_sum") <= 1 and counts.pop("csr_blend_six") <= 1
     assert counts == dict.fromkeys(counts, 1) and len(counts) == 11, counts
 
 

@@ -163,6 +163,30 @@ def csr_rows(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x0: np.n
 
 
 @_compiled
+def csr_blend_six(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
+                  source: np.ndarray, target: np.ndarray) -> None:
+    """``target[k] = 0.5 source[k] + 0.5 (A @ source[k])`` for the six rows of ``source``
+    (6, n), each row's sum in scipy's order: one pass of :func:`csr_blends`."""
+    s0, s1, s2, s3, s4, s5 = source[0], source[1], source[2], source[3], source[4], source[5]
+    for i in range(len(indptr) - 1):
+        a0 = a1 = a2 = a3 = a4 = a5 = 0.0
+        for j in range(indptr[i], indptr[i + 1]):
+            w, col = data[j], indices[j]
+            a0 += w * s0[col]
+            a1 += w * s1[col]
+            a2 += w * s2[col]
+            a3 += w * s3[col]
+            a4 += w * s4[col]
+            a5 += w * s5[col]
+        target[0, i] = 0.5 * s0[i] + 0.5 * a0
+        target[1, i] = 0.5 * s1[i] + 0.5 * a1
+        target[2, i] = 0.5 * s2[i] + 0.5 * a2
+        target[3, i] = 0.5 * s3[i] + 0.5 * a3
+        target[4, i] = 0.5 * s4[i] + 0.5 * a4
+        target[5, i] = 0.5 * s5[i] + 0.5 * a5
+
+
+@_compiled
 def csr_blends(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.ndarray,
                passes: int, spare: np.ndarray) -> None:
     """``x[k] ← 0.5 x[k] + 0.5 (A @ x[k])``, ``passes`` times, for every row of ``x`` (k, n),
@@ -176,6 +200,8 @@ def csr_blends(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.
             for k in range(3):
                 for i in range(target.shape[1]):
                     target[k, i] = 0.5 * source[k, i] + 0.5 * target[k, i]
+        elif x.shape[0] == 6:  # two fields: one sweep for both (it is the matrix that costs)
+            csr_blend_six(indptr, indices, data, source, target)
         else:
             for k in range(x.shape[0]):
                 row, out = source[k], target[k]

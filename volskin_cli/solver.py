@@ -631,11 +631,11 @@ def _correct_shells(pre: Precomputed, skinned: np.ndarray, points: np.ndarray,
         fill = _fill_layer(pre, view, u, squeeze,
                            np.maximum(budget - np.maximum(look_gain, 0.0), 0.0), shell_sign)
         field, left = np.zeros_like(u), shell_target - vols_before
-        for layer in (look, fill):
-            # A sliver's corners move together (apart, it would turn over); γ = 0 stays
-            # still, and so does the inside of a bend past the squeeze's cut-off.
-            layer = _with_slivers_together(pre, layer)
-            layer *= (pre.welded_gamma > 0) & (bend > 0)
+        # A sliver's corners move together (apart, it would turn over); γ = 0 stays still,
+        # and so does the inside of a bend past the squeeze's cut-off.
+        moves = (pre.welded_gamma > 0) & (bend > 0)
+        for layer in _with_slivers_together(pre, look, fill):
+            layer *= moves
             gain = view.first_order(sums, layer)
             share = np.clip(np.divide(left, gain, out=np.zeros(n_shells),
                                       where=gain * left > 0), 0.0, 1.0)
@@ -691,15 +691,20 @@ def _largest_each(values: np.ndarray, starts: np.ndarray) -> list[float]:
     return out.tolist()
 
 
-def _with_slivers_together(pre: Precomputed, field: np.ndarray) -> np.ndarray:
-    """``field`` blended SLIVER_PASSES times with ``Precomputed.sliver_average``, on the
-    vertices it couples only (the others' rows are the identity)."""
+def _with_slivers_together(pre: Precomputed, look: np.ndarray, fill: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """The two (3, W) layers, each blended SLIVER_PASSES times with
+    ``Precomputed.sliver_average``, on the vertices it couples only (the others' rows are the
+    identity), in one sweep of the matrix a pass for both."""
     coupled, block = pre.sliver_vertices
     if not len(coupled):
-        return field
-    out = field.copy()
-    out[:, coupled] = blend_with_neighbours(block, field[:, coupled], SLIVER_PASSES)
-    return out
+        return look, fill
+    both = np.concatenate((look, fill))
+    if len(coupled) == both.shape[1]:  # every vertex (a mesh of long thin quads)
+        both = blend_with_neighbours(block, both, SLIVER_PASSES)
+    else:
+        both[:, coupled] = blend_with_neighbours(block, both[:, coupled], SLIVER_PASSES)
+    return both[:3], both[3:]
 
 
 def _blend_estimate(pre: Precomputed, blend_loss: np.ndarray | None) -> np.ndarray:
