@@ -341,8 +341,10 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
             continue
         inv_cell = 1.0 / cell
         low = np.empty(3)
+        high = np.empty(3)
         for k in range(3):
             low[k] = points[k, lo:lo + count].min()
+            high[k] = points[k, lo:lo + count].max()
         squares = np.empty(count)
         for i in range(count):
             j = lo + i
@@ -351,33 +353,36 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
             squares[i] = r - (p + points[2, j] * points[2, j])
         total = np.zeros(count)
         share = np.zeros(count)
-        grid = np.empty((3, count), np.int64)
         near = np.empty(count)
         key = np.empty(count, np.int64)
         cube = np.empty(count, np.int64)
+        bits = 1
+        while (1 << bits) < 2 * count:
+            bits += 1
+        slots = 1 << bits
+        slot_key = np.empty(slots, np.int64)
+        slot_cube = np.empty(slots, np.int64)
+        size = np.empty(3, np.int64)
         for shift in shifts:
-            size = np.zeros(3, np.int64)
+            # The grid's extent: each step below is monotone in the coordinate, so the
+            # largest point has the largest cube.
+            for k in range(3):
+                size[k] = np.int64((high[k] - low[k]) * inv_cell + shift) + 1
             for i in range(count):
                 worst = 0.0
+                code = np.int64(0)
                 for k in range(3):
                     shifted = (points[k, lo + i] - low[k]) * inv_cell + shift
                     # shifted >= 0, so truncation is the floor (far cheaper than a floor call)
-                    grid[k, i] = np.int64(shifted)
-                    off = abs(2.0 * (shifted - grid[k, i]) - 1.0)
-                    worst = max(worst, off)
-                    size[k] = max(size[k], grid[k, i] + 1)
+                    g = np.int64(shifted)
+                    worst = max(worst, abs(2.0 * (shifted - g) - 1.0))
+                    code = code * size[k] + g
                 near[i] = 1.0 - worst
-            for i in range(count):
-                key[i] = (grid[0, i] * size[1] + grid[1, i]) * size[2] + grid[2, i]
+                key[i] = code
             # Number the occupied cubes through an open-addressing hash of their keys: O(W),
             # and the numbering does not change any cube's sums (each is summed in point
             # order).
-            bits = 1
-            while (1 << bits) < 2 * count:
-                bits += 1
-            slots = 1 << bits
-            slot_key = np.full(slots, -1, np.int64)
-            slot_cube = np.empty(slots, np.int64)
+            slot_key[:] = -1
             occupied = 0
             for i in range(count):
                 # Fibonacci hashing: the product's top bits, which depend on every bit of the
@@ -391,22 +396,24 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
                     slot_cube[h] = occupied
                     occupied += 1
                 cube[i] = slot_cube[h]
-            moments = np.zeros((8, occupied))  # mass, Σ squares, Σ rest xyz, Σ now xyz
+            # A cube's moments side by side (one cache line): mass, Σ squares, Σ rest xyz,
+            # Σ now xyz.
+            moments = np.zeros((occupied, 8))
             for i in range(count):
                 c = cube[i]
                 j = lo + i
                 w = weight[j] * near[i]
-                moments[0, c] += w
-                moments[1, c] += w * squares[i]
+                moments[c, 0] += w
+                moments[c, 1] += w * squares[i]
                 for k in range(3):
-                    moments[2 + k, c] += w * rest[k, j]
-                    moments[5 + k, c] += w * points[k, j]
+                    moments[c, 2 + k] += w * rest[k, j]
+                    moments[c, 5 + k] += w * points[k, j]
             excess = np.empty(occupied)
             for c in range(occupied):
-                inverse = 1.0 / moments[0, c] if moments[0, c] > 0 else 0.0
-                spread = moments[1, c]
+                inverse = 1.0 / moments[c, 0] if moments[c, 0] > 0 else 0.0
+                spread = moments[c, 1]
                 for k in range(3):
-                    rest_sum, now_sum = moments[2 + k, c], moments[5 + k, c]
+                    rest_sum, now_sum = moments[c, 2 + k], moments[c, 5 + k]
                     spread -= (rest_sum - now_sum) * (rest_sum + now_sum) * inverse
                 excess[c] = max(spread * inverse, 0.0)
             for i in range(count):
