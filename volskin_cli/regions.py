@@ -252,6 +252,16 @@ class Precomputed:
         return _readonly(has), _readonly(towards), _readonly(row.astype(np.intp))
 
     @cached_property
+    def zoned_vertices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The welded vertices of a joint zone, their zones, and each zone's (C,) rest area
+        (the sum of its vertices' areas): what per-zone means of a frame weigh by."""
+        zone = self.welded_constraint
+        inside = np.flatnonzero(zone >= 0)
+        area = np.bincount(zone[inside], weights=self.vertex_area[inside],
+                           minlength=self.num_constraints)
+        return _readonly(inside), _readonly(zone[inside]), _readonly(area)
+
+    @cached_property
     def even_thickness(self) -> np.ndarray:
         """(W,) each vertex's zone's rest volume over its area, averaged EVEN_PASSES times with
         the neighbours: moving every vertex by a fixed share of it along its normal gives
@@ -259,7 +269,7 @@ class Precomputed:
         zone = self.welded_constraint
         inside = zone >= 0
         n = self.num_constraints
-        area = np.bincount(zone[inside], weights=self.vertex_area[inside], minlength=n)
+        area = self.zoned_vertices[2]
         thickness = np.divide(np.abs(self.rest_volumes), area, out=np.zeros(n), where=area > 0)
         per_vertex = np.where(inside, np.r_[thickness, 0.0][zone], 0.0)
         return _readonly(blend_with_neighbours(self.close_average, per_vertex, EVEN_PASSES))
@@ -301,10 +311,7 @@ class Precomputed:
         """(C,) bool: zones whose rest volume is tiny for their area (a thin slab between two
         caps, or a flat piece), whose capped volume a small move changes by a large share;
         the correction gives them none (method.md §4.7)."""
-        zone = self.welded_constraint
-        inside = zone >= 0
-        area = np.bincount(zone[inside], weights=self.vertex_area[inside],
-                           minlength=self.num_constraints)
+        area = self.zoned_vertices[2]
         return _readonly(~(np.abs(self.rest_volumes) >= FLAT_VOLUME * area ** 1.5))
 
     @cached_property

@@ -714,10 +714,8 @@ def _blend_estimate(pre: Precomputed, blend_loss: np.ndarray | None) -> np.ndarr
     if blend_loss is None:
         return np.zeros(n)
     loss = blend_loss if pre.weld_is_identity else pre.weld_average @ blend_loss
-    zone = pre.welded_constraint
-    inside = zone >= 0
-    area = np.bincount(zone[inside], weights=pre.vertex_area[inside], minlength=n)
-    lost = np.bincount(zone[inside], weights=(pre.vertex_area * loss)[inside], minlength=n)
+    inside, zone, area = pre.zoned_vertices
+    lost = np.bincount(zone, weights=pre.vertex_area[inside] * loss[inside], minlength=n)
     return np.divide(lost, area, out=np.zeros(n), where=area > 0) * np.abs(pre.rest_volumes)
 
 
