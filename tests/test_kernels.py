@@ -49,12 +49,14 @@ def test_neighbour_blends_are_numpys_over_scipys_products(passes, shape):
     from volskin_cli.volume import blend_with_neighbours
 
     matrix = sp.random(400, 400, density=0.015, random_state=4, format="csr")
-    x = np.random.default_rng(5).normal(size=shape)
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=shape)
+    x[rng.random(shape) < 0.1] = -0.0  # signed zeros must come out as numpy's
     want = x.copy()
     for _ in range(passes):
         want = 0.5 * want + 0.5 * (matrix @ want.T).T
     got = blend_with_neighbours(matrix, x, passes)
-    assert got.shape == shape and np.array_equal(got, want)
+    assert got.shape == shape and got.tobytes() == want.tobytes()
     with pytest.raises(TypeError):
         blend_with_neighbours(matrix.tocsc(), x, passes)
 
@@ -157,13 +159,13 @@ def test_a_corrected_bake_compiles_every_kernel_once(tmp_path):
     """numba compiles a kernel (or loads it from the cache) once per dtype, layout and
     read-only flag of its arguments: a bake's callers give each kernel one signature, so a
     first run compiles each once. ``pairwise_sum`` is called only inside ``bin_sums``, and
-    ``csr_blend_six`` only inside ``csr_blends``: each has a signature of its own where it was
+    ``csr_rows_six`` only inside ``csr_blends``: each has a signature of its own where it was
     compiled, none where its caller was loaded."""
     source = Path(__file__).resolve().parents[1] / "samples" / "elbow.usda"
     result = subprocess.run([sys.executable, "-c", ONE_EACH, source, tmp_path / "out.usdc"],
                             capture_output=True, text=True, check=True)
     counts = ast.literal_eval(result.stdout.strip().splitlines()[-1])
-    assert counts.pop("pairwise_sum") <= 1 and counts.pop("csr_blend_six") <= 1
+    assert counts.pop("pairwise_sum") <= 1 and counts.pop("csr_rows_six") <= 1
     assert counts == dict.fromkeys(counts, 1) and len(counts) == 11, counts
 
 

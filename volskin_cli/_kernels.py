@@ -163,27 +163,23 @@ def csr_rows(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x0: np.n
 
 
 @_compiled
-def csr_blend_six(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
-                  source: np.ndarray, target: np.ndarray) -> None:
-    """``target[k] = 0.5 source[k] + 0.5 (A @ source[k])`` for the six rows of ``source``
-    (6, n), each row's sum in scipy's order: one pass of :func:`csr_blends`."""
-    s0, s1, s2, s3, s4, s5 = source[0], source[1], source[2], source[3], source[4], source[5]
+def csr_rows_six(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
+                 x: np.ndarray, out: np.ndarray) -> None:
+    """``out[k] = A @ x[k]`` for the six rows of ``x`` (6, n) in one sweep of the matrix (it
+    is the matrix that costs), each row summed as :func:`csr_rows` sums it."""
+    x0, x1, x2, x3, x4, x5 = x[0], x[1], x[2], x[3], x[4], x[5]
     for i in range(len(indptr) - 1):
-        a0 = a1 = a2 = a3 = a4 = a5 = 0.0
+        s0 = s1 = s2 = s3 = s4 = s5 = 0.0
         for j in range(indptr[i], indptr[i + 1]):
             w, col = data[j], indices[j]
-            a0 += w * s0[col]
-            a1 += w * s1[col]
-            a2 += w * s2[col]
-            a3 += w * s3[col]
-            a4 += w * s4[col]
-            a5 += w * s5[col]
-        target[0, i] = 0.5 * s0[i] + 0.5 * a0
-        target[1, i] = 0.5 * s1[i] + 0.5 * a1
-        target[2, i] = 0.5 * s2[i] + 0.5 * a2
-        target[3, i] = 0.5 * s3[i] + 0.5 * a3
-        target[4, i] = 0.5 * s4[i] + 0.5 * a4
-        target[5, i] = 0.5 * s5[i] + 0.5 * a5
+            s0 += w * x0[col]
+            s1 += w * x1[col]
+            s2 += w * x2[col]
+            s3 += w * x3[col]
+            s4 += w * x4[col]
+            s5 += w * x5[col]
+        out[0, i], out[1, i], out[2, i] = s0, s1, s2
+        out[3, i], out[4, i], out[5, i] = s3, s4, s5
 
 
 @_compiled
@@ -194,14 +190,15 @@ def csr_blends(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.
     with no temporaries."""
     source, target = x, spare
     for _ in range(passes):
-        if x.shape[0] == 3:  # a field: one sweep over the matrix for its three rows
-            csr_rows(indptr, indices, data, source[0], source[1], source[2], target[0],
-                     target[1], target[2])
-            for k in range(3):
+        if x.shape[0] == 3 or x.shape[0] == 6:  # one sweep for a field's rows, or two's
+            if x.shape[0] == 3:
+                csr_rows(indptr, indices, data, source[0], source[1], source[2], target[0],
+                         target[1], target[2])
+            else:
+                csr_rows_six(indptr, indices, data, source, target)
+            for k in range(x.shape[0]):
                 for i in range(target.shape[1]):
                     target[k, i] = 0.5 * source[k, i] + 0.5 * target[k, i]
-        elif x.shape[0] == 6:  # two fields: one sweep for both (it is the matrix that costs)
-            csr_blend_six(indptr, indices, data, source, target)
         else:
             for k in range(x.shape[0]):
                 row, out = source[k], target[k]
@@ -341,10 +338,8 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
             continue
         inv_cell = 1.0 / cell
         low = np.empty(3)
-        high = np.empty(3)
         for k in range(3):
             low[k] = points[k, lo:lo + count].min()
-            high[k] = points[k, lo:lo + count].max()
         squares = np.empty(count)
         for i in range(count):
             j = lo + i
@@ -353,36 +348,33 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
             squares[i] = r - (p + points[2, j] * points[2, j])
         total = np.zeros(count)
         share = np.zeros(count)
+        grid = np.empty((3, count), np.int64)
         near = np.empty(count)
         key = np.empty(count, np.int64)
         cube = np.empty(count, np.int64)
-        bits = 1
-        while (1 << bits) < 2 * count:
-            bits += 1
-        slots = 1 << bits
-        slot_key = np.empty(slots, np.int64)
-        slot_cube = np.empty(slots, np.int64)
-        size = np.empty(3, np.int64)
         for shift in shifts:
-            # The grid's extent: each step below is monotone in the coordinate, so the
-            # largest point has the largest cube.
-            for k in range(3):
-                size[k] = np.int64((high[k] - low[k]) * inv_cell + shift) + 1
+            size = np.zeros(3, np.int64)
             for i in range(count):
                 worst = 0.0
-                code = np.int64(0)
                 for k in range(3):
                     shifted = (points[k, lo + i] - low[k]) * inv_cell + shift
                     # shifted >= 0, so truncation is the floor (far cheaper than a floor call)
-                    g = np.int64(shifted)
-                    worst = max(worst, abs(2.0 * (shifted - g) - 1.0))
-                    code = code * size[k] + g
+                    grid[k, i] = np.int64(shifted)
+                    off = abs(2.0 * (shifted - grid[k, i]) - 1.0)
+                    worst = max(worst, off)
+                    size[k] = max(size[k], grid[k, i] + 1)
                 near[i] = 1.0 - worst
-                key[i] = code
+            for i in range(count):
+                key[i] = (grid[0, i] * size[1] + grid[1, i]) * size[2] + grid[2, i]
             # Number the occupied cubes through an open-addressing hash of their keys: O(W),
             # and the numbering does not change any cube's sums (each is summed in point
             # order).
-            slot_key[:] = -1
+            bits = 1
+            while (1 << bits) < 2 * count:
+                bits += 1
+            slots = 1 << bits
+            slot_key = np.full(slots, -1, np.int64)
+            slot_cube = np.empty(slots, np.int64)
             occupied = 0
             for i in range(count):
                 # Fibonacci hashing: the product's top bits, which depend on every bit of the
@@ -396,24 +388,22 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
                     slot_cube[h] = occupied
                     occupied += 1
                 cube[i] = slot_cube[h]
-            # A cube's moments side by side (one cache line): mass, Σ squares, Σ rest xyz,
-            # Σ now xyz.
-            moments = np.zeros((occupied, 8))
+            moments = np.zeros((8, occupied))  # mass, Σ squares, Σ rest xyz, Σ now xyz
             for i in range(count):
                 c = cube[i]
                 j = lo + i
                 w = weight[j] * near[i]
-                moments[c, 0] += w
-                moments[c, 1] += w * squares[i]
+                moments[0, c] += w
+                moments[1, c] += w * squares[i]
                 for k in range(3):
-                    moments[c, 2 + k] += w * rest[k, j]
-                    moments[c, 5 + k] += w * points[k, j]
+                    moments[2 + k, c] += w * rest[k, j]
+                    moments[5 + k, c] += w * points[k, j]
             excess = np.empty(occupied)
             for c in range(occupied):
-                inverse = 1.0 / moments[c, 0] if moments[c, 0] > 0 else 0.0
-                spread = moments[c, 1]
+                inverse = 1.0 / moments[0, c] if moments[0, c] > 0 else 0.0
+                spread = moments[1, c]
                 for k in range(3):
-                    rest_sum, now_sum = moments[c, 2 + k], moments[c, 5 + k]
+                    rest_sum, now_sum = moments[2 + k, c], moments[5 + k, c]
                     spread -= (rest_sum - now_sum) * (rest_sum + now_sum) * inverse
                 excess[c] = max(spread * inverse, 0.0)
             for i in range(count):

@@ -713,7 +713,7 @@ def _blend_estimate(pre: Precomputed, blend_loss: np.ndarray | None) -> np.ndarr
     n = pre.num_constraints
     if blend_loss is None:
         return np.zeros(n)
-    loss = blend_loss if pre.weld_is_identity else pre.weld_average @ blend_loss
+    loss = np.asarray(blend_loss) if pre.weld_is_identity else pre.weld_average @ blend_loss
     inside, zone, area = pre.zoned_vertices
     lost = np.bincount(zone, weights=pre.vertex_area[inside] * loss[inside], minlength=n)
     return np.divide(lost, area, out=np.zeros(n), where=area > 0) * np.abs(pre.rest_volumes)
@@ -1018,15 +1018,17 @@ def _contact_hold(pre: Precomputed, base: np.ndarray, root_rotations: list | Non
             for rotation in rotations]
     # The meshes of one skeleton share its root: each run of members with one root turns in
     # one product (each column's sum is the same alone or in a run).
+    axes_of: dict[bytes, np.ndarray] = {}
     start = 0
     for k in range(1, len(keys) + 1):
         if k < len(keys) and keys[k] == keys[start]:
             continue
+        if keys[start] not in axes_of:
+            axes_of[keys[start]] = _root_axes(rotations[start])
         # einsum, not ``axes @ base``: OpenBLAS spreads that product over every core and
         # leaves its threads spinning there, on the core the bake's other frame thread needs.
         columns = slice(welded[start], welded[k])
-        turned[:, columns] = np.einsum("ij,jw->iw", _root_axes(rotations[start]),
-                                       base[:, columns])
+        turned[:, columns] = np.einsum("ij,jw->iw", axes_of[keys[start]], base[:, columns])
         start = k
     crowded = crowding_blocks(rest, turned, pre.vertex_area, welded, cells)
     crowded = blend_with_neighbours(pre.close_average, crowded, CROWD_PASSES)
