@@ -615,3 +615,20 @@ def test_crowding_matches_its_formula_on_random_points():
         assert want.max() > 0.01 and (want == 0).any()
         np.testing.assert_allclose(crowding(rest, points, weight, cell), want,
                                    rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("axis", [1, 2])
+def test_crowding_of_near_points_ignores_one_vastly_far(axis):
+    """A point 1e20 away puts its cube index past the integers: the grid's extent must not
+    wrap then (the other points' cubes would merge). They read what the formula gives."""
+    from volskin_cli.proximity import crowding
+
+    rng = np.random.default_rng(11)
+    rest = rng.uniform(-1, 1, size=(3, 300))
+    points = rest.copy()
+    points[:, :150] *= 0.3
+    points[axis, -1] = rest[axis, -1] = 1e20
+    weight = rng.uniform(0.5, 1.5, size=300)
+    want = _crowding_by_the_formula(rest, points, weight, 0.2)
+    np.testing.assert_allclose(crowding(rest, points, weight, 0.2)[:-1], want[:-1],
+                               rtol=1e-9, atol=1e-12)

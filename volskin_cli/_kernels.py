@@ -338,8 +338,10 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
             continue
         inv_cell = 1.0 / cell
         low = np.empty(3)
+        high = np.empty(3)
         for k in range(3):
             low[k] = points[k, lo:lo + count].min()
+            high[k] = points[k, lo:lo + count].max()
         squares = np.empty(count)
         for i in range(count):
             j = lo + i
@@ -348,24 +350,37 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
             squares[i] = r - (p + points[2, j] * points[2, j])
         total = np.zeros(count)
         share = np.zeros(count)
-        grid = np.empty((3, count), np.int64)
         near = np.empty(count)
         key = np.empty(count, np.int64)
         cube = np.empty(count, np.int64)
+        size = np.empty(3, np.int64)
         for shift in shifts:
-            size = np.zeros(3, np.int64)
+            # The grid's extent, each axis's largest cube index + 1. Every step of a cube
+            # index is monotone in the coordinate, so with finite cube indices that fit the
+            # integers the largest coordinate has it; else (a non-finite or vast coordinate)
+            # it is the largest over the points.
+            fits = True
+            for k in range(3):
+                reach = (high[k] - low[k]) * inv_cell + shift
+                fits = fits and reach < 2.0 ** 62
+                size[k] = np.int64(reach) + 1 if reach < 2.0 ** 62 else 0
+            if not fits:
+                size[:] = 0
+                for i in range(count):
+                    for k in range(3):
+                        g = np.int64((points[k, lo + i] - low[k]) * inv_cell + shift)
+                        size[k] = max(size[k], g + 1)
             for i in range(count):
                 worst = 0.0
+                code = np.int64(0)
                 for k in range(3):
                     shifted = (points[k, lo + i] - low[k]) * inv_cell + shift
                     # shifted >= 0, so truncation is the floor (far cheaper than a floor call)
-                    grid[k, i] = np.int64(shifted)
-                    off = abs(2.0 * (shifted - grid[k, i]) - 1.0)
-                    worst = max(worst, off)
-                    size[k] = max(size[k], grid[k, i] + 1)
+                    g = np.int64(shifted)
+                    worst = max(worst, abs(2.0 * (shifted - g) - 1.0))
+                    code = code * size[k] + g
                 near[i] = 1.0 - worst
-            for i in range(count):
-                key[i] = (grid[0, i] * size[1] + grid[1, i]) * size[2] + grid[2, i]
+                key[i] = code
             # Number the occupied cubes through an open-addressing hash of their keys: O(W),
             # and the numbering does not change any cube's sums (each is summed in point
             # order).
