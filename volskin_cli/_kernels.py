@@ -362,8 +362,10 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
             fits = True
             for k in range(3):
                 reach = (high[k] - low[k]) * inv_cell + shift
-                fits = fits and reach < 2.0 ** 62
-                size[k] = np.int64(reach) + 1 if reach < 2.0 ** 62 else 0
+                if reach < 2.0 ** 62:  # (false for NaN)
+                    size[k] = np.int64(reach) + 1
+                else:
+                    fits = False
             if not fits:
                 size[:] = 0
                 for i in range(count):

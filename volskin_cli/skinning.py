@@ -34,13 +34,12 @@ IDENTITY = np.eye(4)
 def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     """(V, 3) points through a row-vector (4, 4) matrix, summed in Gf's order, as float64."""
     p = points.astype(np.float64, copy=False)
-    m = matrix
-    out = np.multiply(p[:, 0:1], m[0, :3])
+    out = np.multiply(p[:, 0:1], matrix[0, :3])
     term = np.empty_like(out)
     for row in (1, 2):
-        np.multiply(p[:, row:row + 1], m[row, :3], out=term)
+        np.multiply(p[:, row:row + 1], matrix[row, :3], out=term)
         out += term
-    out += m[3, :3]
+    out += matrix[3, :3]
     return out
 
 
