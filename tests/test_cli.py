@@ -110,6 +110,7 @@ def test_usd_warnings_become_deduplicated_volskin_warnings(tmp_path, cli):
     assert all(line.startswith("volskin: ") for line in lines), result.stderr
     missing = [line for line in lines if "Could not open asset" in line and "USD: " in line]
     assert len(missing) == 3 and len(set(missing)) == 3
+    assert missing == sorted(missing)  # USD composes on threads: the order is volskin's
     assert all(line.startswith("volskin: warning: USD: ") for line in missing)
     ignored = [line for line in lines if line.startswith("volskin: warning: missing layer")]
     assert len(ignored) == 3  # volskin's own word for --allow-missing-layers, one per arc

@@ -804,7 +804,7 @@ def _report(debug: bool) -> None:
 
 
 _POINTER = re.compile(r"\s*<0x[0-9a-fA-F]+>")
-_captured: dict[str, int] = {}  # warning text -> how often it came, in first-seen order
+_captured: dict[str, int] = {}  # warning text -> how often it came, in the order noted
 _TF_DIAGNOSTIC = re.compile(r"^\s*[\w ]*(?:Warning|Error|Status)(?: \(secondary thread\))?: "
                             r"in .*? at line \d+ of .*? -- (?P<message>.*)$")
 
@@ -834,12 +834,25 @@ def _captured_stderr(debug: bool) -> Iterator[None]:
                 faulthandler.enable(file=sys.stderr, all_threads=True)
             os.close(saved)
             capture.seek(0)
-            lines = capture.read().decode(errors="replace").splitlines()
-            for line in lines:
-                match = _TF_DIAGNOSTIC.match(line)
-                _note(f"USD: {match['message']}" if match else line)
+            for diagnostic in _in_stable_order(capture.read().decode(errors="replace")):
+                for line in diagnostic:
+                    match = _TF_DIAGNOSTIC.match(line)
+                    _note(f"USD: {match['message']}" if match else line)
             for warning in caught:
                 _note(f"{warning.category.__name__}: {warning.message}")
+
+
+def _in_stable_order(text: str) -> list[list[str]]:
+    """The captured native output as diagnostics (a Tf line with the lines that follow it),
+    sorted: USD composes on many threads, so the same stage reports the same warnings in a
+    different order from run to run, and a report must not."""
+    diagnostics: list[list[str]] = []
+    for line in text.splitlines():
+        if _TF_DIAGNOSTIC.match(line) or not diagnostics:
+            diagnostics.append([line])
+        else:
+            diagnostics[-1].append(line)
+    return sorted(diagnostics)
 
 
 def _note(text: str) -> None:
