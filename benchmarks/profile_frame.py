@@ -8,7 +8,10 @@ frames and the share of a frame.
 
 With ``--startup`` it prints instead what a fresh process imports for a plain and for a
 corrected bake (``python -X importtime`` over the modules ``volskin bake`` loads, since the
-command line keeps its own stderr), grouped by package, median of five processes.
+command line keeps its own stderr), grouped by package, median of five processes, and the
+floor that numba itself sets on a corrected bake: what a fresh process pays to import it and
+to load one cached, trivial kernel (time and resident memory, over numpy, scipy.sparse and
+usd-core).
 
 Run: ``python benchmarks/profile_frame.py [--frames 12] [--top 15] [--startup]``.
 """
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import os
 import pstats
 import re
 import statistics
@@ -57,6 +61,55 @@ def import_costs(modules: tuple[str, ...]) -> dict[str, float]:
     return costs
 
 
+FLOOR = """
+import os, sys, time
+def resident():
+    with open("/proc/self/statm") as statm:
+        return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+marks = [("python", time.perf_counter(), resident())]
+def mark(name):
+    marks.append((name, time.perf_counter(), resident()))
+import numpy; import scipy.sparse; from pxr import Usd, UsdSkel; mark("numpy, scipy, usd-core")
+import numba; mark("import numba")
+sys.path.insert(0, sys.argv[1]); import trivial_kernel
+trivial_kernel.total(numpy.ones(3)); mark("first call of a cached kernel")
+print(";".join(f"{name}|{seconds}|{mb}" for name, seconds, mb in marks))
+"""
+KERNEL = """
+import numba
+@numba.njit(cache=True, nogil=True)
+def total(values):
+    sum = 0.0
+    for value in values:
+        sum += value
+    return sum
+"""
+
+
+def numba_floor() -> None:
+    """numba's own start on a warm cache, in fresh processes: the part of a corrected bake's
+    fixed start and memory that no volskin code can remove (Linux: resident from /proc)."""
+    if not Path("/proc/self/statm").exists():
+        print("\n(numba's floor: needs /proc, skipped)")
+        return
+    with tempfile.TemporaryDirectory() as folder:
+        (Path(folder) / "trivial_kernel.py").write_text(KERNEL)
+        env = {**os.environ, "NUMBA_CACHE_DIR": str(Path(folder) / "cache")}
+        command = [sys.executable, "-c", FLOOR, folder]
+        subprocess.run(command, check=True, env=env, capture_output=True)  # compile, cache
+        runs = [[row.split("|") for row in subprocess.run(
+            command, check=True, env=env, capture_output=True, text=True).stdout.split(";")]
+            for _ in range(5)]
+    print("\nnumba's floor (fresh processes on a warm cache, median of 5):\n")
+    print("| step | ms | resident MB after | MB added |")
+    print("|---|---|---|---|")
+    for k in range(1, len(runs[0])):
+        ms = statistics.median((float(r[k][1]) - float(r[k - 1][1])) * 1e3 for r in runs)
+        after = statistics.median(float(r[k][2]) for r in runs)
+        added = statistics.median(float(r[k][2]) - float(r[k - 1][2]) for r in runs)
+        print(f"| {runs[0][k][0]} | {ms:.0f} | {after:.0f} | {added:.0f} |")
+
+
 def startup() -> None:
     bare = statistics.median(_seconds([sys.executable, "-c", "pass"]) for _ in range(5))
     print(f"python -c pass: {bare * 1e3:.0f} ms\n")
@@ -69,6 +122,7 @@ def startup() -> None:
         print(f"| {key} | {plain:.0f} | {corrected:.0f} |")
     plain, corrected = (statistics.median(sum(r.values()) for r in runs[n]) * 1e3 for n in runs)
     print(f"| **all** | {plain:.0f} | {corrected:.0f} |")
+    numba_floor()
 
 
 def _seconds(command: list[str]) -> float:
