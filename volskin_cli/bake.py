@@ -801,8 +801,8 @@ def bake_together(meshes: Sequence[SkinnedMesh], options: BakeOptions,
                 for pre, base, rotation, bend, loss in zip(pres, bases, rotations, bends,
                                                            losses))))
         normals = fan_normals(skinned, outs)
-        return [bake.finish(frame, out, reference, solved, fans, turned, placed)
-                for bake, out, (_, reference), solved, fans, turned, placed in zip(
+        return [bake.finish(frame, out, reference, solved, fans, turned, placed, kernel)
+                for bake, out, (kernel, reference), solved, fans, turned, placed in zip(
                     bakes, outs, skinned, diagnostics, normals,
                     turned_normals(frame, skinned, outs, normals), skinning.placed(frame, outs))]
 
@@ -861,26 +861,28 @@ class _MeshBake:
 
     def finish(self, frame: int, skinned: np.ndarray, reference: np.ndarray,
                solved: FrameDiagnostics | None = None, normals: tuple | None = None,
-               turned: np.ndarray | None = None, placed: tuple | None = None
+               turned: np.ndarray | None = None, placed: tuple | None = None,
+               kernel: np.ndarray | None = None
                ) -> tuple[FrameDiagnostics | None, tuple | None]:
         """Store the frame's points (corrected, with ``solved`` its diagnostics), extent and
         normals (``normals``: the smooth vertices' normals of the plain and baked surface,
         when worked out with other meshes'; ``turned``: the skeleton-space normals already
-        turned onto it); returns the diagnostics and the welded (baked, plain) points for
+        turned onto it); returns the diagnostics and the welded (baked, plain, kernel) points for
         the look checks, which take frames in order (:class:`~volskin_cli.harm.HarmChecks`,
-        over every mesh baked together). ``placed``: the
+        over every mesh baked together), with the kernel's uncorrected ``kernel`` points
+        welded too where they are not the plain ones. ``placed``: the
         points already in the mesh's space and their extent, with other meshes' (finite:
         :meth:`~volskin_cli.skinning.Skinning.placed`)."""
         # usd-core: only when frames are skinned
         from ._vt import in_vtarray
         from .skinning import compute_extent
 
-        mesh, pre, skinner = self.mesh, self.pre, self.skinner
+        mesh, skinner = self.mesh, self.skinner
         turn, moved = None, None
         if solved is not None:
-            plain = reference.astype(np.float64)
-            moved = (skinned, plain) if pre.weld_is_identity else (
-                pre.weld_average @ skinned, pre.weld_average @ plain)
+            own = None if kernel is None or np.array_equal(kernel, reference) else kernel
+            moved = tuple(None if values is None else self._welded(np.asarray(values, np.float64))
+                          for values in (skinned, reference, own))
         if turned is None and self.turns(skinned, reference):
             from .normals import rotate_between
 
@@ -904,6 +906,9 @@ class _MeshBake:
                                  "are not finite (input values overflow)",
                                  prim=mesh.prim_path)
         return solved, moved
+
+    def _welded(self, points: np.ndarray) -> np.ndarray:
+        return points if self.pre.weld_is_identity else self.pre.weld_average @ points
 
     def record(self, frame: int, solved: FrameDiagnostics | None, harm: dict | None,
                keep: bool) -> None:

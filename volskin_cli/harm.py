@@ -10,6 +10,14 @@ Against the plain linear skin of the same frame (the points the normals' kernel 
   e, compared with plain skinning's own (whose fast motion counts alike for both);
 - **flips**: the share of triangles whose normal turns by more than 90° against plain
   skinning's.
+
+The table's spike and flips limits grant dual quaternions' own figure (times 1.25 and 1.5):
+a twist kept round moves points many edges from the pinched linear skin, and turns the
+triangles the pinch had folded. The bake grants the same to its kernel's uncorrected points
+of the frame instead (the hybrid kernel's displacement from the linear skin is a share of
+dual quaternions' at every point, so this never allows more than the table; with linear
+skinning it allows nothing): a limit the kernel alone would break is not the correction's
+harm.
 """
 
 from __future__ import annotations
@@ -18,17 +26,31 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# Beyond these a bake warns (and ``--fail-on harm`` fails): the harm table's limits where
-# they do not depend on dual quaternions' own figure (issue 26). The pop limit is plain
-# skinning's own jitter times POP_FACTOR or plus POP_SLACK, whichever is more.
+# Beyond these a bake warns (and ``--fail-on harm`` fails): the harm table's limits (issue
+# 26), with the kernel's own figure where the table has dual quaternions'. The pop limit is
+# plain skinning's own jitter times POP_FACTOR or plus POP_SLACK, whichever is more.
 SPIKE_EDGES = 2.0
+SPIKE_FACTOR = 1.25  # of the kernel's own spike at the frame
 POP_FACTOR = 1.5
 POP_SLACK = 0.25
 FLIP_SHARE = 0.002
+FLIP_FACTOR = 1.5  # of the kernel's own flips at the frame
 FIGURES = ("spike", "pop", "flips")
-WORDS = {"spike": "the correction reaches {value:.2f} local edge lengths",
+WORDS = {"spike": "the correction reaches {value:.2f} local edge lengths (the kernel alone: "
+                  "{kernel:.2f})",
          "pop": "edges jitter by {value:.2f} of their length (plain skinning: {plain:.2f})",
-         "flips": "{value:.2%} of the triangles turn over against plain skinning"}
+         "flips": "{value:.2%} of the triangles turn over against plain skinning (the kernel "
+                  "alone: {kernel:.2%})"}
+
+
+def spike_limit(kernel: float) -> float:
+    """The spike a frame may reach when the kernel's own points reach ``kernel``."""
+    return max(SPIKE_EDGES, SPIKE_FACTOR * kernel)
+
+
+def flip_limit(kernel: float) -> float:
+    """The share of flipped triangles a frame may have when the kernel's own have ``kernel``."""
+    return max(FLIP_SHARE, FLIP_FACTOR * kernel)
 
 
 @dataclass
@@ -38,8 +60,8 @@ class HarmTracker:
 
     triangles: np.ndarray  # (T, 3) welded
     edges: np.ndarray  # (E, 2) welded vertex pairs
-    spikes: list = field(default_factory=list)
-    flips: list = field(default_factory=list)
+    spikes: list = field(default_factory=list)  # (bake's, the kernel's) a frame
+    flips: list = field(default_factory=list)  # (bake's, the kernel's) a frame
     jitter: list = field(default_factory=list)  # (frame, bake's, plain's)
 
     @classmethod
@@ -63,16 +85,18 @@ class HarmTracker:
         return cls(np.asarray(triangles), edges)
 
     def summary(self) -> dict:
-        """Per figure the worst frame and value (and the limit, for pop plain's), and every
-        frame past a limit."""
+        """Per figure the worst frame, its value, the kernel's own there (for pop plain's) and
+        the limit, and every frame past its limit."""
         worst, fired = {}, []
-        for name, values in (("spike", self.spikes), ("flips", self.flips)):
-            if values:
-                frame = int(np.argmax(values))
-                worst[name] = {"value": values[frame], "frame": frame}
-            limit = SPIKE_EDGES if name == "spike" else FLIP_SHARE
-            fired += [{"figure": name, "frame": f, "value": v} for f, v in enumerate(values)
-                      if v > limit]
+        for name, values, limit in (("spike", self.spikes, spike_limit),
+                                    ("flips", self.flips, flip_limit)):
+            entries = [{"figure": name, "frame": f, "value": v, "kernel": k, "limit": limit(k)}
+                       for f, (v, k) in enumerate(values)]
+            if entries:
+                frame = int(np.argmax([v for v, _ in values]))
+                worst[name] = {key: entries[frame][key]
+                               for key in ("value", "frame", "kernel", "limit")}
+            fired += [entry for entry in entries if entry["value"] > entry["limit"]]
         if self.jitter:
             plain = max(p for _, _, p in self.jitter)
             limit = max(POP_FACTOR * plain, plain + POP_SLACK)
@@ -95,15 +119,52 @@ class HarmChecks:
         self._joined: tuple | None = None
         self._recent: list = []
 
-    def add(self, moved: list[tuple[np.ndarray, np.ndarray]]) -> list[dict]:
-        """Record the next frame's (W, 3) welded baked and plain points of every mesh;
-        returns each mesh's figures (the pop one frame late: it needs the frame after)."""
+    def add(self, moved: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]]
+            ) -> list[dict]:
+        """Record the next frame's (W, 3) welded baked, plain and kernel points of every mesh
+        (the kernel's None where they are plain's); returns each mesh's figures (the pop one
+        frame late: it needs the frame after)."""
         from . import _kernels
 
-        points, plain = (np.concatenate([np.asarray(pair[side], np.float64) for pair in moved])
+        points, plain = (np.concatenate([np.asarray(row[side], np.float64) for row in moved])
                          for side in (0, 1))
         if self._joined is None:
-            self._joined = self._join([len(pair[0]) for pair in moved])
+            self._joined = self._join([len(row[0]) for row in moved])
+        spikes, shares, bake_edges, plain_edges = self._figures(points, plain)
+        if all(row[2] is None for row in moved):
+            kernel_spikes = kernel_shares = [0.0] * len(self.trackers)  # plain's own points
+        else:
+            kernel = np.concatenate([np.asarray(row[1] if row[2] is None else row[2],
+                                                np.float64) for row in moved])
+            kernel_spikes, kernel_shares = self._figures(kernel, plain)[:2]
+        figures = [{"spike": spike, "flips": share, "spike_kernel": kernel_spike,
+                    "flips_kernel": kernel_share}
+                   for spike, share, kernel_spike, kernel_share in zip(
+                       spikes, shares, kernel_spikes, kernel_shares)]
+        self._recent.append((bake_edges, plain_edges))
+        frame = len(self.trackers[0].spikes) if self.trackers else 0
+        pops = None
+        if len(self._recent) == 3:
+            (b0, p0), (b1, p1), (b2, p2) = self._recent
+            edge_starts, pops = self._joined[4], []
+            for e0, e1, e2 in ((b0, b1, b2), (p0, p1, p2)):
+                worst = np.empty(len(self.trackers))
+                _kernels.edge_jitter(e0, e1, e2, p1, edge_starts, worst)
+                pops.append(worst.tolist())
+            self._recent.pop(0)
+        for k, (tracker, figure) in enumerate(zip(self.trackers, figures)):
+            tracker.spikes.append((figure["spike"], figure["spike_kernel"]))
+            tracker.flips.append((figure["flips"], figure["flips_kernel"]))
+            if pops is not None:
+                figure["pop"], figure["pop_plain"] = pops[0][k], pops[1][k]
+                tracker.jitter.append((frame - 1, pops[0][k], pops[1][k]))
+        return figures
+
+    def _figures(self, points: np.ndarray, plain: np.ndarray) -> tuple:
+        """Per mesh the spike and the share of flipped triangles of the joined ``points``
+        against ``plain``, and both frames' edge vectors."""
+        from . import _kernels
+
         edges, count, triangles, vertex_starts, edge_starts, triangle_starts = self._joined
         n = len(self.trackers)
         bake_edges, plain_edges = np.empty((len(edges), 3)), np.empty((len(edges), 3))
@@ -113,26 +174,7 @@ class HarmChecks:
                             plain_edges, spikes, turned)
         shares = np.divide(turned, np.diff(triangle_starts), out=np.zeros(n),
                            where=np.diff(triangle_starts) > 0)
-        figures = [{"spike": spike, "flips": share}
-                   for spike, share in zip(spikes.tolist(), shares.tolist())]
-        self._recent.append((bake_edges, plain_edges))
-        frame = len(self.trackers[0].spikes) if self.trackers else 0
-        pops = None
-        if len(self._recent) == 3:
-            (b0, p0), (b1, p1), (b2, p2) = self._recent
-            pops = []
-            for e0, e1, e2 in ((b0, b1, b2), (p0, p1, p2)):
-                worst = np.empty(n)
-                _kernels.edge_jitter(e0, e1, e2, p1, edge_starts, worst)
-                pops.append(worst.tolist())
-            self._recent.pop(0)
-        for k, (tracker, figure) in enumerate(zip(self.trackers, figures)):
-            tracker.spikes.append(figure["spike"])
-            tracker.flips.append(figure["flips"])
-            if pops is not None:
-                figure["pop"], figure["pop_plain"] = pops[0][k], pops[1][k]
-                tracker.jitter.append((frame - 1, pops[0][k], pops[1][k]))
-        return figures
+        return spikes.tolist(), shares.tolist(), bake_edges, plain_edges
 
     def _join(self, vertices: list[int]) -> tuple:
         """Every mesh's edges and triangles over the joined points, read-only and unsigned

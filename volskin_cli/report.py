@@ -205,7 +205,7 @@ class BakeReport:
     def harm_failures(self) -> list[str]:
         """One warning per mesh and look figure past its limit (volskin_cli.harm), naming the
         worst frame and how many frames passed the limit."""
-        from .harm import FIGURES, FLIP_SHARE, SPIKE_EDGES, WORDS
+        from .harm import FIGURES, WORDS
 
         lines = []
         for mesh in self.meshes:
@@ -215,12 +215,16 @@ class BakeReport:
                 if not frames:
                     continue
                 worst = max(frames, key=lambda f: f["value"])
-                limit = {"spike": f"{SPIKE_EDGES:g}", "flips": f"{FLIP_SHARE:.1%}",
-                         "pop": f"{mesh.harm['worst']['pop']['limit']:.2f}"
-                         if name == "pop" else ""}[name]
+                if name == "pop":
+                    limit = f"{mesh.harm['worst']['pop']['limit']:.2f}"
+                elif name == "flips":
+                    limit = f"{worst['limit']:.1%}"
+                else:
+                    limit = f"{worst['limit']:.3g}"
                 lines.append(f"{mesh.prim_path}: at time {worst['time']:g} "
                              + WORDS[name].format(value=worst["value"],
-                                                  plain=worst.get("plain", 0.0))
+                                                  plain=worst.get("plain", 0.0),
+                                                  kernel=worst.get("kernel", 0.0))
                              + f" (limit {limit}; {len(frames)} frame(s) past it)")
         return lines
 
