@@ -432,16 +432,19 @@ def crowding_grid(rest: np.ndarray, points: np.ndarray, weight: np.ndarray,
 
 
 @_compiled
-def harm_frame(points: np.ndarray, plain: np.ndarray, edges: np.ndarray, count: np.ndarray,
-               triangles: np.ndarray, vertex_starts: np.ndarray, edge_starts: np.ndarray,
-               triangle_starts: np.ndarray, bake_edges: np.ndarray, plain_edges: np.ndarray,
-               spikes: np.ndarray, turned: np.ndarray) -> None:
+def harm_frame(points: np.ndarray, plain: np.ndarray, kernel: np.ndarray, edges: np.ndarray,
+               count: np.ndarray, triangles: np.ndarray, vertex_starts: np.ndarray,
+               edge_starts: np.ndarray, triangle_starts: np.ndarray, with_kernel: bool,
+               bake_edges: np.ndarray, plain_edges: np.ndarray, spikes: np.ndarray,
+               turned: np.ndarray, kernel_spikes: np.ndarray, kernel_turned: np.ndarray
+               ) -> None:
     """One frame of :class:`volskin_cli.harm.HarmChecks` for every mesh ``m`` (its welded
     vertices, edges and triangles the rows from ``*_starts[m]`` to ``*_starts[m + 1]``, all
     indexing the joined points), in one pass over the edges and one over the triangles: into
     ``spikes[m]`` the largest |bake − plain| over a vertex's mean plain edge length, into
     ``turned[m]`` the triangles whose normal turns against plain's, and both frames' edge
-    vectors (E, 3) into ``bake_edges`` and ``plain_edges``."""
+    vectors (E, 3) into ``bake_edges`` and ``plain_edges``; ``with_kernel``: the same two
+    figures of the ``kernel`` points into ``kernel_spikes`` and ``kernel_turned`` (else 0)."""
     local = np.zeros(points.shape[0])
     for k in range(edges.shape[0]):
         a, b = edges[k, 0], edges[k, 1]
@@ -454,28 +457,40 @@ def harm_frame(points: np.ndarray, plain: np.ndarray, edges: np.ndarray, count: 
         local[a] += length
         local[b] += length
     for m in range(vertex_starts.shape[0] - 1):
-        spike = 0.0
+        spike, kernel_spike = 0.0, 0.0
         for i in range(vertex_starts[m], vertex_starts[m + 1]):
             if count[i] > 0 and local[i] > 0.0:
+                mean = local[i] / count[i]
                 square = 0.0
                 for d in range(3):
                     square += (points[i, d] - plain[i, d]) ** 2
-                spike = max(spike, np.sqrt(square) / (local[i] / count[i]))
-        spikes[m] = spike
-        flipped = 0
+                spike = max(spike, np.sqrt(square) / mean)
+                if with_kernel:
+                    square = 0.0
+                    for d in range(3):
+                        square += (kernel[i, d] - plain[i, d]) ** 2
+                    kernel_spike = max(kernel_spike, np.sqrt(square) / mean)
+        spikes[m], kernel_spikes[m] = spike, kernel_spike
+        flipped, kernel_flipped = 0, 0
         for t in range(triangle_starts[m], triangle_starts[m + 1]):
             a, b, c = triangles[t, 0], triangles[t, 1], triangles[t, 2]
-            dot = 0.0
+            dot, kernel_dot = 0.0, 0.0
             for d in range(3):
                 e, f = (d + 1) % 3, (d + 2) % 3
-                now = ((points[b, e] - points[a, e]) * (points[c, f] - points[a, f])
-                       - (points[b, f] - points[a, f]) * (points[c, e] - points[a, e]))
                 was = ((plain[b, e] - plain[a, e]) * (plain[c, f] - plain[a, f])
                        - (plain[b, f] - plain[a, f]) * (plain[c, e] - plain[a, e]))
+                now = ((points[b, e] - points[a, e]) * (points[c, f] - points[a, f])
+                       - (points[b, f] - points[a, f]) * (points[c, e] - points[a, e]))
                 dot += now * was
+                if with_kernel:
+                    own = ((kernel[b, e] - kernel[a, e]) * (kernel[c, f] - kernel[a, f])
+                           - (kernel[b, f] - kernel[a, f]) * (kernel[c, e] - kernel[a, e]))
+                    kernel_dot += own * was
             if dot < 0.0:
                 flipped += 1
-        turned[m] = flipped
+            if kernel_dot < 0.0:
+                kernel_flipped += 1
+        turned[m], kernel_turned[m] = flipped, kernel_flipped
 
 
 @_compiled

@@ -126,17 +126,14 @@ class HarmChecks:
         frame late: it needs the frame after)."""
         from . import _kernels
 
-        points, plain = (np.concatenate([np.asarray(row[side], np.float64) for row in moved])
-                         for side in (0, 1))
+        points, plain = (_joined([row[side] for row in moved]) for side in (0, 1))
         if self._joined is None:
             self._joined = self._join([len(row[0]) for row in moved])
-        spikes, shares, bake_edges, plain_edges = self._figures(points, plain)
-        if all(row[2] is None for row in moved):
-            kernel_spikes = kernel_shares = [0.0] * len(self.trackers)  # plain's own points
-        else:
-            kernel = np.concatenate([np.asarray(row[1] if row[2] is None else row[2],
-                                                np.float64) for row in moved])
-            kernel_spikes, kernel_shares = self._figures(kernel, plain)[:2]
+        with_kernel = any(row[2] is not None for row in moved)
+        kernel = (_joined([row[1] if row[2] is None else row[2] for row in moved])
+                  if with_kernel else plain)
+        spikes, shares, kernel_spikes, kernel_shares, bake_edges, plain_edges = self._figures(
+            points, plain, kernel, with_kernel)
         figures = [{"spike": spike, "flips": share, "spike_kernel": kernel_spike,
                     "flips_kernel": kernel_share}
                    for spike, share, kernel_spike, kernel_share in zip(
@@ -160,21 +157,27 @@ class HarmChecks:
                 tracker.jitter.append((frame - 1, pops[0][k], pops[1][k]))
         return figures
 
-    def _figures(self, points: np.ndarray, plain: np.ndarray) -> tuple:
+    def _figures(self, points: np.ndarray, plain: np.ndarray, kernel: np.ndarray,
+                 with_kernel: bool) -> tuple:
         """Per mesh the spike and the share of flipped triangles of the joined ``points``
-        against ``plain``, and both frames' edge vectors."""
+        against ``plain``, and of ``kernel`` (0 unless ``with_kernel``), and both frames' edge
+        vectors."""
         from . import _kernels
 
         edges, count, triangles, vertex_starts, edge_starts, triangle_starts = self._joined
         n = len(self.trackers)
         bake_edges, plain_edges = np.empty((len(edges), 3)), np.empty((len(edges), 3))
         spikes, turned = np.empty(n), np.empty(n, np.int64)
-        _kernels.harm_frame(_kernels.frozen(points), _kernels.frozen(plain), edges, count,
-                            triangles, vertex_starts, edge_starts, triangle_starts, bake_edges,
-                            plain_edges, spikes, turned)
-        shares = np.divide(turned, np.diff(triangle_starts), out=np.zeros(n),
-                           where=np.diff(triangle_starts) > 0)
-        return spikes.tolist(), shares.tolist(), bake_edges, plain_edges
+        kernel_spikes, kernel_turned = np.empty(n), np.empty(n, np.int64)
+        _kernels.harm_frame(_kernels.frozen(points), _kernels.frozen(plain),
+                            _kernels.frozen(kernel), edges, count, triangles, vertex_starts,
+                            edge_starts, triangle_starts, with_kernel, bake_edges, plain_edges,
+                            spikes, turned, kernel_spikes, kernel_turned)
+        sizes = np.diff(triangle_starts)
+        shares = [np.divide(flipped, sizes, out=np.zeros(n), where=sizes > 0).tolist()
+                  for flipped in (turned, kernel_turned)]
+        return (spikes.tolist(), shares[0], kernel_spikes.tolist(), shares[1], bake_edges,
+                plain_edges)
 
     def _join(self, vertices: list[int]) -> tuple:
         """Every mesh's edges and triangles over the joined points, read-only and unsigned
@@ -193,3 +196,10 @@ class HarmChecks:
             [len(t.triangles) for t in self.trackers])]
         return (unsigned(np.ascontiguousarray(edges)), count,
                 unsigned(np.ascontiguousarray(triangles)), *starts)
+
+
+def _joined(arrays: list[np.ndarray]) -> np.ndarray:
+    """The meshes' (W, 3) points as one float64 array (one mesh's as it is: no copy)."""
+    if len(arrays) == 1:
+        return np.asarray(arrays[0], np.float64)
+    return np.concatenate([np.asarray(a, np.float64) for a in arrays])
