@@ -90,13 +90,15 @@ class HarmTracker:
         worst, fired = {}, []
         for name, values, limit in (("spike", self.spikes, spike_limit),
                                     ("flips", self.flips, flip_limit)):
-            entries = [{"figure": name, "frame": f, "value": v, "kernel": k, "limit": limit(k)}
-                       for f, (v, k) in enumerate(values)]
-            if entries:
-                frame = int(np.argmax([v for v, _ in values]))
-                worst[name] = {key: entries[frame][key]
-                               for key in ("value", "frame", "kernel", "limit")}
-            fired += [entry for entry in entries if entry["value"] > entry["limit"]]
+            limits = [limit(kernel) for _, kernel in values]
+            if values:
+                frame = int(np.argmax([value for value, _ in values]))
+                worst[name] = {"value": values[frame][0], "frame": frame,
+                               "kernel": values[frame][1], "limit": limits[frame]}
+            fired += [{"figure": name, "frame": f, "value": value, "kernel": kernel,
+                       "limit": allowed}
+                      for f, ((value, kernel), allowed) in enumerate(zip(values, limits))
+                      if value > allowed]
         if self.jitter:
             plain = max(p for _, _, p in self.jitter)
             limit = max(POP_FACTOR * plain, plain + POP_SLACK)
