@@ -13,6 +13,8 @@ from urllib.parse import unquote
 import pytest
 from conftest import OPENUSD, SAMPLES, run_cli
 
+from volskin_cli import cli as cli_module
+
 
 def test_help_explains_exit_codes(cli):
     result = cli("bake", "--help")
@@ -120,6 +122,19 @@ def test_usd_warnings_become_deduplicated_volskin_warnings(tmp_path, cli):
     quiet = cli("bake", source, tmp_path / "out.usdc", "-q", "--allow-missing-layers").stderr
     # -q silences the progress and the summary, never a warning
     assert quiet.splitlines() == [line for line in lines if line.startswith("volskin: warning")]
+
+
+def test_usd_diagnostics_sort_by_what_is_reported():
+    """Which thread reports a warning, and at what address, changes from run to run: the order
+    is by the warning's text as reported, each diagnostic keeping its following lines."""
+    def tf(message, thread=False):
+        where = " (secondary thread)" if thread else ""
+        return f"Warning{where}: in _Report at line 12 of /src/pcp.cpp -- {message}"
+
+    first = "\n".join([tf("Z at <0x7f01>"), "  detail of Z", tf("Y at <0x7f02>", thread=True)])
+    second = "\n".join([tf("Y at <0x9a03>"), tf("Z at <0x9a04>", thread=True), "  detail of Z"])
+    assert (cli_module._in_stable_order(first) == cli_module._in_stable_order(second)
+            == [["USD: Y at"], ["USD: Z at", "detail of Z"]])
 
 
 def test_numpy_runtime_warnings_become_volskin_warnings(tmp_path):

@@ -165,39 +165,46 @@ def test_a_bake_past_a_limit_warns_even_quietly_and_can_fail(tmp_path, cli):
     assert calm.returncode == 0, calm.stderr
 
 
-def test_the_look_checks_grant_the_kernel_its_own_figures(tmp_path, cli):
+@pytest.mark.parametrize(("source", "args"), [
+    (SAMPLES / "candy_wrapper.usda", []), (FOX, ["--animation", "Walk"])],
+    ids=["candy_wrapper", "FoxWalk"])
+def test_the_look_checks_grant_the_kernel_its_own_figures(source, args, tmp_path, cli):
     """The candy wrapper twists 180°: kept round, its points move 5.7 local edges from the
     pinched linear skin and the pinch's folded triangles turn back, as dual quaternions do
     (the harm table's spike and flips rows grant dual quaternions' own figure). The bake
     grants its kernel's uncorrected points the same and stays quiet there, which the referee
     justifies: the kernel's figures, measured on the hybrid kernel's own bake, are what the
     report names, no more than dual quaternions' at any frame, and the default bake passes
-    both rows against dual quaternions."""
-    source = SAMPLES / "candy_wrapper.usda"
-    result = cli("bake", source, tmp_path / "default.usdc", "-q", "--report",
+    both rows against dual quaternions. The Fox (welded: 1,728 points, 290 places) checks the
+    kernel's points are welded as the bake's are."""
+    result = cli("bake", source, tmp_path / "default.usdc", *args, "-q", "--report",
                  tmp_path / "r.json", "--fail-on", "harm")
     assert result.returncode == 0 and result.stderr == "", result.stderr
-    rig = stress.mesh_rigs(source, [])[0]
+    rig = stress.mesh_rigs(source, args)[0]
     points = {}
-    for name, args in (("plain", ["--method", "none"]), ("DQS", stress.CONFIGS["DQS"]),
-                       ("kernel", ["--method", "none", "--skinning", "hybrid"])):
-        cli("bake", source, tmp_path / f"{name}.usdc", "-q", *args, check=True)
+    for name, extra in (("plain", ["--method", "none"]), ("DQS", stress.CONFIGS["DQS"]),
+                        ("kernel", ["--method", "none", "--skinning", "hybrid"])):
+        cli("bake", source, tmp_path / f"{name}.usdc", *args, "-q", *extra, check=True)
         points[name] = stress.read_points(Usd.Stage.Open(str(tmp_path / f"{name}.usdc")), rig)
     points["default"] = stress.read_points(Usd.Stage.Open(str(tmp_path / "default.usdc")), rig)
     plain = points["plain"]
     spikes = {name: hm.displacement_per_edge(x, plain, rig.edges).max(axis=1)
               for name, x in points.items()}
-    flips = {name: [hm.flipped_share(x[t:t + 1], plain[t:t + 1], rig.tris)
-                    for t in range(len(plain))] for name, x in points.items()}
+    flips = {name: np.array([hm.flipped_share(x[t:t + 1], plain[t:t + 1], rig.tris)
+                             for t in range(len(plain))]) for name, x in points.items()}
     assert (spikes["kernel"] <= spikes["DQS"] + 1e-6).all()
-    assert spikes["kernel"].max() > 4 and max(flips["kernel"]) > 0.01  # past the fixed limits
+    assert (flips["kernel"] <= flips["DQS"]).all()
+    if source.name == "candy_wrapper.usda":
+        assert spikes["kernel"].max() > 4 and flips["kernel"].max() > 0.01  # past fixed limits
+    else:
+        assert len(rig.rest) < rig.mesh.num_points and spikes["kernel"].max() > 0.1
     values = stress.mesh_rows(rig, points, None)
     assert stress.passes("spike", values["default"]["spike"], values)
     assert stress.passes("flips", values["default"]["flips"], values)
     worst = json.loads((tmp_path / "r.json").read_text())["meshes"][0]["harm"]["worst"]
     frame = list(rig.mesh.times).index(worst["spike"]["time"])
     assert worst["spike"]["kernel"] == pytest.approx(spikes["kernel"][frame], rel=2e-3)
-    assert worst["spike"]["limit"] == pytest.approx(1.25 * worst["spike"]["kernel"])
+    assert worst["spike"]["limit"] == pytest.approx(max(2.0, 1.25 * worst["spike"]["kernel"]))
     frame = list(rig.mesh.times).index(worst["flips"]["time"])
     assert worst["flips"]["kernel"] == pytest.approx(flips["kernel"][frame], abs=1e-9)
 

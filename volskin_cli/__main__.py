@@ -2,5 +2,5 @@
 
 from ._launch import main
 
-if __name__ == "__main__":  # a spawned worker imports this module as ``__mp_main__``: no bake
+if __name__ == "__main__":  # only when run as the program, not when imported
     main()

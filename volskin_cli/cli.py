@@ -835,28 +835,33 @@ def _captured_stderr(debug: bool) -> Iterator[None]:
             os.close(saved)
             capture.seek(0)
             for diagnostic in _in_stable_order(capture.read().decode(errors="replace")):
-                for line in diagnostic:
-                    match = _TF_DIAGNOSTIC.match(line)
-                    _note(f"USD: {match['message']}" if match else line)
+                for text in diagnostic:
+                    _note(text)
             for warning in caught:
-                _note(f"{warning.category.__name__}: {warning.message}")
+                _note(_warning_text(f"{warning.category.__name__}: {warning.message}"))
 
 
 def _in_stable_order(text: str) -> list[list[str]]:
     """The captured native output as diagnostics (a Tf line with the lines that follow it),
-    sorted: USD composes on many threads, so the same stage reports the same warnings in a
-    different order from run to run, and a report must not."""
+    each line as it is noted, sorted by that text: USD composes on many threads, so the same
+    stage reports the same warnings in a different order from run to run (from the main thread
+    or a worker, at other addresses), and a report must not."""
     diagnostics: list[list[str]] = []
     for line in text.splitlines():
-        if _TF_DIAGNOSTIC.match(line) or not diagnostics:
-            diagnostics.append([line])
+        match = _TF_DIAGNOSTIC.match(line)
+        text = _warning_text(f"USD: {match['message']}" if match else line)
+        if match or not diagnostics:
+            diagnostics.append([text])
         else:
-            diagnostics[-1].append(line)
+            diagnostics[-1].append(text)
     return sorted(diagnostics)
 
 
+def _warning_text(text: str) -> str:
+    return " ".join(_POINTER.sub("", text).split())  # addresses differ between repeats
+
+
 def _note(text: str) -> None:
-    text = " ".join(_POINTER.sub("", text).split())  # addresses differ between repeats
     if text:
         _captured[text] = _captured.get(text, 0) + 1
 

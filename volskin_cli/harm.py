@@ -14,10 +14,12 @@ Against the plain linear skin of the same frame (the points the normals' kernel 
 The table's spike and flips limits grant dual quaternions' own figure (times 1.25 and 1.5):
 a twist kept round moves points many edges from the pinched linear skin, and turns the
 triangles the pinch had folded. The bake grants the same to its kernel's uncorrected points
-of the frame instead (the hybrid kernel's displacement from the linear skin is a share of
-dual quaternions' at every point, so this never allows more than the table; with linear
-skinning it allows nothing): a limit the kernel alone would break is not the correction's
-harm.
+of the frame instead: a limit the kernel alone would break is not the correction's harm. With
+linear skinning that grants nothing; the hybrid kernel moves every point from the linear skin
+by a share of dual quaternions' move, so its spike is never more than theirs and the spike's
+limit never more lenient than the table's. A partial blend can turn a triangle over that
+neither kernel turns, so for the flips that holds as measured on every rig tried, not by
+construction.
 """
 
 from __future__ import annotations
@@ -36,12 +38,12 @@ POP_SLACK = 0.25
 FLIP_SHARE = 0.002
 FLIP_FACTOR = 1.5  # of the kernel's own flips at the frame
 FIGURES = ("spike", "pop", "flips")
-WORDS = {"spike": "the correction reaches {value:.2f} local edge lengths (the kernel alone: "
-                  "{kernel:.2f})",
-         "pop": "edges jitter by {value:.2f} of their length (plain skinning: {plain:.2f})",
-         "flips": "{value:.2%} of the triangles turn over against plain skinning (the kernel "
-                  "alone: {kernel:.2%})"}
-
+# A warning line: the figure, then in brackets what it is measured against (the kernel's own
+# figure where it is not 0; plain skinning's jitter), the limit and how often it was passed.
+WORDS = {"spike": "the correction reaches {} local edge lengths",
+         "pop": "edges jitter by {} of their length",
+         "flips": "{} of the triangles turn over against plain skinning"}
+FORMATS = {"spike": "{:.2f}", "pop": "{:.2f}", "flips": "{:.2%}"}
 
 def spike_limit(kernel: float) -> float:
     """The spike a frame may reach when the kernel's own points reach ``kernel``."""

@@ -205,7 +205,7 @@ class BakeReport:
     def harm_failures(self) -> list[str]:
         """One warning per mesh and look figure past its limit (volskin_cli.harm), naming the
         worst frame and how many frames passed the limit."""
-        from .harm import FIGURES, WORDS
+        from .harm import FIGURES, FORMATS, WORDS
 
         lines = []
         for mesh in self.meshes:
@@ -215,17 +215,18 @@ class BakeReport:
                 if not frames:
                     continue
                 worst = max(frames, key=lambda f: f["value"])
+                shown = FORMATS[name].format
                 if name == "pop":
-                    limit = f"{mesh.harm['worst']['pop']['limit']:.2f}"
-                elif name == "flips":
-                    limit = f"{worst['limit']:.1%}"
+                    against = [f"plain skinning: {shown(worst['plain'])}"]
+                    limit = mesh.harm["worst"]["pop"]["limit"]
                 else:
-                    limit = f"{worst['limit']:.3g}"
+                    against = ([f"the kernel alone: {shown(worst['kernel'])}"]
+                               if worst["kernel"] > 0 else [])
+                    limit = worst["limit"]
+                bracket = "; ".join([*against, f"limit {shown(limit)}",
+                                     f"{len(frames)} frame(s) past it"])
                 lines.append(f"{mesh.prim_path}: at time {worst['time']:g} "
-                             + WORDS[name].format(value=worst["value"],
-                                                  plain=worst.get("plain", 0.0),
-                                                  kernel=worst.get("kernel", 0.0))
-                             + f" (limit {limit}; {len(frames)} frame(s) past it)")
+                             + WORDS[name].format(shown(worst["value"])) + f" ({bracket})")
         return lines
 
     def left_alone_warnings(self) -> list[str]:
