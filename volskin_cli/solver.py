@@ -80,7 +80,7 @@ SLIVER_PASSES = 8
 ZONE_SLACK = 0.25
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frame of a 59-mesh character makes 700, at 3.5 µs each
 class ConstraintDiagnostics:
     """One constraint's volumes; ``rel_error_*`` is ``(V − V̄) / |V̄|`` (NaN for V̄ = 0)."""
 
