@@ -857,7 +857,7 @@ class _MeshBake:
     def turns(self, skinned: np.ndarray, reference: np.ndarray) -> bool:
         """Whether the frame's normals turn onto the baked surface: they follow it, and it is
         not the kernel's own."""
-        return self.follow and not np.array_equal(skinned, reference)
+        return self.follow and not (skinned is reference or np.array_equal(skinned, reference))
 
     def finish(self, frame: int, skinned: np.ndarray, reference: np.ndarray,
                solved: FrameDiagnostics | None = None, normals: tuple | None = None,
@@ -880,7 +880,8 @@ class _MeshBake:
         mesh, skinner = self.mesh, self.skinner
         turn, moved = None, None
         if solved is not None:
-            own = None if kernel is None or np.array_equal(kernel, reference) else kernel
+            own = (None if kernel is None or kernel is reference
+                   or np.array_equal(kernel, reference) else kernel)
             moved = tuple(None if values is None else self._welded(np.asarray(values, np.float64))
                           for values in (skinned, reference, own))
         if turned is None and self.turns(skinned, reference):

@@ -427,8 +427,10 @@ class SkinGroup:
         else:
             points, reference = _hybrid(partial(self._skin, frame=frame),
                                         self._twist.twist(frame))
-        return [(points[lo:hi], reference[lo:hi])
-                for lo, hi in zip(self.rows[:-1], self.rows[1:])]
+        rows = zip(self.rows[:-1], self.rows[1:])
+        if points is reference:  # one view for both, as a mesh skinned alone gets one array
+            return [(points[lo:hi],) * 2 for lo, hi in rows]
+        return [(points[lo:hi], reference[lo:hi]) for lo, hi in rows]
 
     def blend_loss(self, frame: int) -> list[np.ndarray]:
         """Per member, what its :meth:`NativeSkinner.blend_loss` gives at ``frame``."""
