@@ -196,6 +196,12 @@ class NativeSkinner:
         constant = len(binds) and _same_bits(binds, np.broadcast_to(binds[0], binds.shape))
         self._geom_bind = Gf.Matrix4d(*binds[0].ravel()) if constant else None
         self._normal_bind = _inverse_transpose(binds[0]) if constant else None
+        # And one for the normals' way into the mesh's space when the mesh does not move
+        # against its skeleton (a Gf inverse a mesh-frame cost a character 1 % of its bake).
+        moves = mesh.skel_to_mesh
+        self._normals_to_mesh = (
+            _normal_matrix(moves[0]) if mesh.normals is not None and len(moves)
+            and _same_bits(moves, np.broadcast_to(moves[0], moves.shape)) else None)
         if mesh.normals_interpolation == "faceVarying":
             # One influence set per face-vertex, taken from the point it refers to.
             corners = mesh.face_vertex_indices
@@ -307,9 +313,9 @@ class NativeSkinner:
             skinned = self.skinned_normals(frame)
             if turn is not None:
                 skinned = turn(skinned.astype(np.float64))
-        s2g = _inverse_transpose(mesh.skel_to_mesh[frame])
-        return transform_directions(skinned, np.array(s2g, np.float64).reshape(3, 3),
-                                    np.float32)
+        to_mesh = (self._normals_to_mesh if self._normals_to_mesh is not None
+                   else _normal_matrix(mesh.skel_to_mesh[frame]))
+        return transform_directions(skinned, to_mesh, np.float32)
 
     def skinned_normals(self, frame: int) -> np.ndarray:
         """(N, 3) float32 skeleton-space normals as the kernel skins them (of a deformed prim
@@ -686,3 +692,10 @@ def _unit(vectors: np.ndarray) -> np.ndarray:
 def _inverse_transpose(matrix: np.ndarray) -> Gf.Matrix3d:
     """Gf's own inverse transpose of the rotation part, as the bake computes it."""
     return Gf.Matrix4d(*matrix.ravel()).ExtractRotationMatrix().GetInverse().GetTranspose()
+
+
+def _normal_matrix(matrix: np.ndarray) -> np.ndarray:
+    """(3, 3) float64 :func:`_inverse_transpose`, as :func:`transform_directions` takes it."""
+    matrix3 = np.array(_inverse_transpose(matrix), np.float64).reshape(3, 3)
+    matrix3.flags.writeable = False  # one array for every frame
+    return matrix3
