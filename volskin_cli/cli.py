@@ -849,11 +849,11 @@ def _in_stable_order(text: str) -> list[list[str]]:
     diagnostics: list[list[str]] = []
     for line in text.splitlines():
         match = _TF_DIAGNOSTIC.match(line)
-        text = _warning_text(f"USD: {match['message']}" if match else line)
+        noted = _warning_text(f"USD: {match['message']}" if match else line)
         if match or not diagnostics:
-            diagnostics.append([text])
+            diagnostics.append([noted])
         else:
-            diagnostics[-1].append(text)
+            diagnostics[-1].append(noted)
     return sorted(diagnostics)
 
 

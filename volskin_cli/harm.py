@@ -111,7 +111,6 @@ class HarmTracker:
         return {"worst": worst, "fired": sorted(fired, key=lambda f: f["frame"])}
 
 
-
 class HarmChecks:
     """The look checks of meshes baked together, frame after frame in order, in one compiled
     pass a frame over all of them (a character of many parts paid a pass per part); each
@@ -120,7 +119,7 @@ class HarmChecks:
 
     def __init__(self, trackers: list[HarmTracker]):
         self.trackers = trackers
-        self._joined: tuple | None = None
+        self._layout: tuple | None = None
         self._recent: list = []
 
     def add(self, moved: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]]
@@ -130,11 +129,11 @@ class HarmChecks:
         frame late: it needs the frame after)."""
         from . import _kernels
 
-        points, plain = (_joined([row[side] for row in moved]) for side in (0, 1))
-        if self._joined is None:
-            self._joined = self._join([len(row[0]) for row in moved])
+        points, plain = (_as_one([row[side] for row in moved]) for side in (0, 1))
+        if self._layout is None:
+            self._layout = self._join([len(row[0]) for row in moved])
         with_kernel = any(row[2] is not None for row in moved)
-        kernel = (_joined([row[1] if row[2] is None else row[2] for row in moved])
+        kernel = (_as_one([row[1] if row[2] is None else row[2] for row in moved])
                   if with_kernel else plain)
         spikes, shares, kernel_spikes, kernel_shares, bake_edges, plain_edges = self._figures(
             points, plain, kernel, with_kernel)
@@ -147,7 +146,7 @@ class HarmChecks:
         pops = None
         if len(self._recent) == 3:
             (b0, p0), (b1, p1), (b2, p2) = self._recent
-            edge_starts, pops = self._joined[4], []
+            edge_starts, pops = self._layout[4], []
             for e0, e1, e2 in ((b0, b1, b2), (p0, p1, p2)):
                 worst = np.empty(len(self.trackers))
                 _kernels.edge_jitter(e0, e1, e2, p1, edge_starts, worst)
@@ -168,7 +167,7 @@ class HarmChecks:
         vectors."""
         from . import _kernels
 
-        edges, count, triangles, vertex_starts, edge_starts, triangle_starts = self._joined
+        edges, count, triangles, vertex_starts, edge_starts, triangle_starts = self._layout
         n = len(self.trackers)
         bake_edges, plain_edges = np.empty((len(edges), 3)), np.empty((len(edges), 3))
         spikes, turned = np.empty(n), np.empty(n, np.int64)
@@ -202,7 +201,7 @@ class HarmChecks:
                 unsigned(np.ascontiguousarray(triangles)), *starts)
 
 
-def _joined(arrays: list[np.ndarray]) -> np.ndarray:
+def _as_one(arrays: list[np.ndarray]) -> np.ndarray:
     """The meshes' (W, 3) points as one float64 array (one mesh's as it is: no copy)."""
     if len(arrays) == 1:
         return np.asarray(arrays[0], np.float64)
