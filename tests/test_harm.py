@@ -202,11 +202,11 @@ def test_the_look_checks_grant_the_kernel_its_own_figures(source, args, tmp_path
     assert stress.passes("spike", values["default"]["spike"], values)
     assert stress.passes("flips", values["default"]["flips"], values)
     worst = json.loads((tmp_path / "r.json").read_text())["meshes"][0]["harm"]["worst"]
-    frame = list(rig.mesh.times).index(worst["spike"]["time"])
-    assert worst["spike"]["kernel"] == pytest.approx(spikes["kernel"][frame], rel=2e-3)
+    # The limits come from the kernel's worst over the frames, as the table's from DQS's.
+    assert worst["spike"]["kernel"] == pytest.approx(spikes["kernel"].max(), rel=2e-3)
     assert worst["spike"]["limit"] == pytest.approx(max(2.0, 1.25 * worst["spike"]["kernel"]))
-    frame = list(rig.mesh.times).index(worst["flips"]["time"])
-    assert worst["flips"]["kernel"] == pytest.approx(flips["kernel"][frame], abs=1e-9)
+    assert worst["flips"]["kernel"] == pytest.approx(flips["kernel"].max(), abs=1e-9)
+    assert worst["flips"]["limit"] == pytest.approx(max(0.002, 1.5 * worst["flips"]["kernel"]))
 
 
 def _tube_and_pieces():

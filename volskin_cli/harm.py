@@ -14,12 +14,13 @@ Against the plain linear skin of the same frame (the points the normals' kernel 
 The table's spike and flips limits grant dual quaternions' own figure (times 1.25 and 1.5):
 a twist kept round moves points many edges from the pinched linear skin, and turns the
 triangles the pinch had folded. The bake grants the same to its kernel's uncorrected points
-of the frame instead: a limit the kernel alone would break is not the correction's harm. With
-linear skinning that grants nothing; the hybrid kernel moves every point from the linear skin
-by a share of dual quaternions' move, so its spike is never more than theirs and the spike's
-limit never more lenient than the table's. A partial blend can turn a triangle over that
-neither kernel turns, so for the flips that holds as measured on every rig tried, not by
-construction.
+instead: a limit the kernel alone would break is not the correction's harm. Like the table,
+and like pop against plain skinning's jitter, each figure is the worst over the frames baked
+together, its limit from the kernel's worst over them. With linear skinning that grants
+nothing; the hybrid kernel moves every point from the linear skin by a share of dual
+quaternions' move, so its spike is never more than theirs and the spike's limit never more
+lenient than the table's. A partial blend can turn a triangle over that neither kernel
+turns, so for the flips that holds as measured on every rig tried, not by construction.
 """
 
 from __future__ import annotations
@@ -32,11 +33,11 @@ import numpy as np
 # 26), with the kernel's own figure where the table has dual quaternions'. The pop limit is
 # plain skinning's own jitter times POP_FACTOR or plus POP_SLACK, whichever is more.
 SPIKE_EDGES = 2.0
-SPIKE_FACTOR = 1.25  # of the kernel's own spike at the frame
+SPIKE_FACTOR = 1.25  # of the kernel's own worst spike
 POP_FACTOR = 1.5
 POP_SLACK = 0.25
 FLIP_SHARE = 0.002
-FLIP_FACTOR = 1.5  # of the kernel's own flips at the frame
+FLIP_FACTOR = 1.5  # of the kernel's own worst flips
 FIGURES = ("spike", "pop", "flips")
 # A warning line: the figure, then in brackets what it is measured against (the kernel's own
 # figure where it is not 0; plain skinning's jitter), the limit and how often it was passed.
@@ -45,13 +46,14 @@ WORDS = {"spike": "the correction reaches {} local edge lengths",
          "flips": "{} of the triangles turn over against plain skinning"}
 FORMATS = {"spike": "{:.2f}", "pop": "{:.2f}", "flips": "{:.2%}"}
 
+
 def spike_limit(kernel: float) -> float:
-    """The spike a frame may reach when the kernel's own points reach ``kernel``."""
+    """The spike a bake may reach when the kernel's own points reach ``kernel``."""
     return max(SPIKE_EDGES, SPIKE_FACTOR * kernel)
 
 
 def flip_limit(kernel: float) -> float:
-    """The share of flipped triangles a frame may have when the kernel's own have ``kernel``."""
+    """The share of flipped triangles a bake may have when the kernel's own have ``kernel``."""
     return max(FLIP_SHARE, FLIP_FACTOR * kernel)
 
 
@@ -87,20 +89,20 @@ class HarmTracker:
         return cls(np.asarray(triangles), edges)
 
     def summary(self) -> dict:
-        """Per figure the worst frame, its value, the kernel's own there (for pop plain's) and
-        the limit, and every frame past its limit."""
+        """Per figure the worst frame and value, what it is measured against (the kernel's
+        worst; for pop plain skinning's) and the limit that gives, and every frame past it."""
         worst, fired = {}, []
         for name, values, limit in (("spike", self.spikes, spike_limit),
                                     ("flips", self.flips, flip_limit)):
-            limits = [limit(kernel) for _, kernel in values]
-            if values:
-                frame = int(np.argmax([value for value, _ in values]))
-                worst[name] = {"value": values[frame][0], "frame": frame,
-                               "kernel": values[frame][1], "limit": limits[frame]}
-            fired += [{"figure": name, "frame": f, "value": value, "kernel": kernel,
-                       "limit": allowed}
-                      for f, ((value, kernel), allowed) in enumerate(zip(values, limits))
-                      if value > allowed]
+            if not values:
+                continue
+            kernel = max(k for _, k in values)
+            allowed = limit(kernel)
+            frame = int(np.argmax([value for value, _ in values]))
+            worst[name] = {"value": values[frame][0], "frame": frame, "kernel": kernel,
+                           "limit": allowed}
+            fired += [{"figure": name, "frame": f, "value": value, "kernel": kernel}
+                      for f, (value, _) in enumerate(values) if value > allowed]
         if self.jitter:
             plain = max(p for _, _, p in self.jitter)
             limit = max(POP_FACTOR * plain, plain + POP_SLACK)

@@ -216,14 +216,13 @@ class BakeReport:
                     continue
                 worst = max(frames, key=lambda f: f["value"])
                 shown = FORMATS[name].format
+                measured = mesh.harm["worst"][name]
                 if name == "pop":
-                    against = [f"plain skinning: {shown(worst['plain'])}"]
-                    limit = mesh.harm["worst"]["pop"]["limit"]
+                    against = [f"plain skinning: {shown(measured['plain'])}"]
                 else:
-                    against = ([f"the kernel alone: {shown(worst['kernel'])}"]
-                               if worst["kernel"] > 0 else [])
-                    limit = worst["limit"]
-                bracket = "; ".join([*against, f"limit {shown(limit)}",
+                    against = ([f"the kernel alone: {shown(measured['kernel'])}"]
+                               if measured["kernel"] > 0 else [])
+                bracket = "; ".join([*against, f"limit {shown(measured['limit'])}",
                                      f"{len(frames)} frame(s) past it"])
                 lines.append(f"{mesh.prim_path}: at time {worst['time']:g} "
                              + WORDS[name].format(shown(worst["value"])) + f" ({bracket})")
